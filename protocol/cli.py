@@ -1,0 +1,158 @@
+"""The ``handover`` console script: one entry point for every process (DESIGN.md).
+
+Each command's module provides ``add_arguments(parser)`` and ``run(args) -> int``; modules are
+imported only when their command runs, so ``handover perception`` never imports the simulator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import sys
+from collections.abc import Sequence
+
+from .session import DEFAULT_ENDPOINT, ENV, RouterUnreachable
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "router": ("protocol.cli", "a Zenoh router (what the compose file runs as the eclipse/zenoh image)"),
+    "sim": ("sim_server.server", "the simulation server: physics, world, clock, sensors, truth"),
+    "up": ("protocol.cli", "embedded router + every process of the table, until Ctrl-C"),
+    "schema": ("protocol.cli", "print the JSON Schema of every message with its key"),
+    "compose": ("protocol.cli", "print docker-compose.yml generated from the process table"),
+}
+
+
+# -- router -----------------------------------------------------------------------------------
+def _router_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on, repeatable (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--config", default=None, metavar="FILE", help="zenoh JSON5 config file")
+
+
+def _router_run(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from .router import open_router
+
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    listen = tuple(args.listen or (DEFAULT_ENDPOINT,))
+    with open_router(listen, config_file=args.config):
+        logging.getLogger("router").info("listening on %s", ", ".join(listen))
+        stop.wait()
+    return 0
+
+
+# -- up ---------------------------------------------------------------------------------------
+def _up_args(p: argparse.ArgumentParser) -> None:
+    _router_args(p)
+    p.add_argument("--root", default="coop", help="key expression root (default %(default)s)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop everything after S seconds of wall time (default: run until Ctrl-C)")
+    p.add_argument("--headless", action="store_true",
+                   help="leave the GUI processes (the dashboard) out")
+    p.add_argument("--seed", type=int, default=None, help="episode seed passed to the sim")
+    p.add_argument("--sim-mode", choices=["lockstep", "realtime"], default="realtime",
+                   help="sim clock mode (default %(default)s)")
+
+
+def _up_run(args: argparse.Namespace) -> int:
+    from .launcher import UpConfig, run_up
+
+    if args.duration is not None and args.duration <= 0:
+        raise SystemExit("--duration must be > 0")
+    sim_args: tuple[str, ...] = ("--mode", args.sim_mode)
+    if args.seed is not None:
+        sim_args += ("--seed", str(args.seed))
+    cfg = UpConfig(listen=tuple(args.listen or (DEFAULT_ENDPOINT,)), config_file=args.config,
+                   root=args.root, duration_s=args.duration, headless=args.headless,
+                   child_args={"sim": sim_args})
+    return run_up(cfg)
+
+
+# -- schema and compose -----------------------------------------------------------------------
+def _schema_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--root", default="coop", help="key expression root (default %(default)s)")
+
+
+def _schema_run(args: argparse.Namespace) -> int:
+    from .catalog import catalog
+    from .keys import Keys
+
+    out = [
+        {"key": e.key, "message": e.model.__name__, "encoding": e.encoding,
+         "from": e.publisher, "to": e.subscribers, "schema": e.model.model_json_schema()}
+        for e in catalog(Keys(args.root))
+    ]
+    json.dump(out, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+def _compose_args(p: argparse.ArgumentParser) -> None:
+    pass
+
+
+def _compose_run(args: argparse.Namespace) -> int:
+    from .compose import compose_yaml
+
+    sys.stdout.write(compose_yaml())
+    return 0
+
+
+_LOCAL = {
+    "router": (_router_args, _router_run),
+    "up": (_up_args, _up_run),
+    "schema": (_schema_args, _schema_run),
+    "compose": (_compose_args, _compose_run),
+}
+
+
+def _chosen_command(argv: Sequence[str]) -> str | None:
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg
+    return None
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The parser; only the chosen command's module is imported to add its arguments."""
+    chosen = _chosen_command(argv)
+    parser = argparse.ArgumentParser(
+        prog="handover",
+        description="Two youBots hand an object over on the fly: Zenoh services and a pybullet sim.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name in _LOCAL:
+            _LOCAL[name][0](p)
+        elif name == chosen:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose > 1 else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S",
+        stream=sys.stderr,
+    )
+    try:
+        if args.command in _LOCAL:
+            return _LOCAL[args.command][1](args)
+        return importlib.import_module(COMMANDS[args.command][0]).run(args)
+    except RouterUnreachable as exc:
+        print(f"handover {args.command}: {exc}", file=sys.stderr)
+        print(f"  set --connect or {ENV['connect']} to the router's endpoint", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

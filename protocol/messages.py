@@ -1,0 +1,354 @@
+"""Pydantic v2 models of every message on the bus: the one schema source (DESIGN.md).
+
+Conventions: SI units, carried in field names (``_m``, ``_rad``, ``_radps``, ``_n``, ``_s``);
+``stamp`` is always the sim time in seconds that the message refers to (the sim owns the only
+clock). Models are strict about shape (``extra="forbid"``) and reject non-finite numbers, so a
+malformed or hostile message is refused before any process acts on it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .keys import ROBOTS
+
+# -- shared field types -----------------------------------------------------------------------
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNegFinite = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="sim time, s")]
+Tick = Annotated[int, Field(ge=0, description="sim tick counter since the episode reset")]
+RobotField = Literal["youbot1", "youbot2"]
+
+MAX_WHEEL_SPEED_RADPS = 40.0
+"""Hard bound accepted on the wire; the sim clips to the robot description's own maximum."""
+
+
+class Message(BaseModel):
+    """Base of every message: frozen, no unknown fields, finite numbers."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    stamp: Stamp
+
+
+# -- sim --------------------------------------------------------------------------------------
+class Clock(Message):
+    """One sim tick: published once per control tick, before that tick's sensor data."""
+
+    tick: Tick
+    dt_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False, description="tick period, s")]
+    episode: Annotated[int, Field(ge=0, description="episode counter, +1 at every reset")]
+    seed: int
+
+
+class InvalidCounter(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    key: str
+    count: int
+    last_reason: str
+
+
+class SimStatus(Message):
+    """Sim status, published at about 1 Hz of wall time and on every state change."""
+
+    mode: Literal["lockstep", "realtime"]
+    seed: int
+    episode: int
+    tick: Tick
+    paused: bool
+    renderer: Literal["egl", "tiny"]
+    real_time_factor: NonNegFinite = Field(description="sim seconds per wall second, recent")
+    physics_hz: float
+    tick_hz: float
+    camera_hz: float
+    camera_width_px: int
+    camera_height_px: int
+    laser_hz: float
+    waiting_for: list[str] = Field(
+        default_factory=list, description="lockstep responders not yet heard for this tick"
+    )
+    invalid_messages: list[InvalidCounter] = Field(default_factory=list)
+
+
+class SimControl(BaseModel):
+    """A command to the sim: ``reset`` (to ``seed``), ``pause`` or ``resume``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    command: Literal["reset", "pause", "resume"]
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+
+    @model_validator(mode="after")
+    def _seed_only_with_reset(self) -> SimControl:
+        if self.command == "reset" and self.seed is None:
+            raise ValueError("reset needs a seed")
+        if self.command != "reset" and self.seed is not None:
+            raise ValueError(f"{self.command} takes no seed")
+        return self
+
+
+class LockstepAck(Message):
+    """Lockstep: the responder has handled the sensor data of ``tick`` and sent its commands."""
+
+    tick: Tick
+    episode: Annotated[int, Field(ge=0)]
+
+
+class Pose2D(BaseModel):
+    """Planar pose: position on the floor (m) and heading about +z (rad), world or odom frame."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    x_m: Finite
+    y_m: Finite
+    yaw_rad: Finite
+
+
+class BodyPose(BaseModel):
+    """3D pose in the world frame: position (m) and orientation quaternion (x, y, z, w)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    position_m: tuple[Finite, Finite, Finite]
+    orientation_xyzw: tuple[Finite, Finite, Finite, Finite]
+
+
+class RobotTruth(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    base: Pose2D
+    arm_q_rad: tuple[Finite, Finite, Finite, Finite, Finite]
+    finger_position_m: tuple[Finite, Finite]
+
+
+class TruthWorld(Message):
+    """Ground truth for the dashboard and evaluation only: services never read it."""
+
+    tick: Tick
+    episode: int
+    robots: dict[RobotField, RobotTruth]
+    workpiece: BodyPose
+    workpiece_contacts: list[str] = Field(
+        description="what touches the workpiece: 'floor', 'wall', '<robot>/<link>', ..."
+    )
+    place_spot_m: tuple[Finite, Finite]
+
+
+# -- sensors ----------------------------------------------------------------------------------
+class ImageHeader(Message):
+    """Header of a raw image, sent as the sample's attachment; the payload is the pixels."""
+
+    seq: Annotated[int, Field(ge=0)]
+    tick: Tick
+    width: Annotated[int, Field(gt=0, le=4096)]
+    height: Annotated[int, Field(gt=0, le=4096)]
+    encoding: Literal["rgb8", "mono16"]
+    frame: str = Field(description="'<robot>/camera_optical': z forward, x right, y down")
+
+    @property
+    def nbytes(self) -> int:
+        """Payload size this header implies."""
+        return self.width * self.height * (3 if self.encoding == "rgb8" else 2)
+
+
+class CameraInfo(Message):
+    """Pinhole intrinsics (pixel-index coordinates, pixel (0,0) centre at (0,0))."""
+
+    frame: str
+    width: int
+    height: int
+    fx_px: Finite
+    fy_px: Finite
+    cx_px: Finite
+    cy_px: Finite
+    hfov_deg: Finite
+    vfov_deg: Finite
+    depth_min_m: Finite = Field(description="closer returns read 0, as the device reports")
+    depth_max_m: Finite
+    rate_hz: Finite
+
+
+class LaserScan(Message):
+    """Hokuyo scan: ``ranges_m[i]`` at ``angle_min_rad + i * angle_increment_rad``, CCW about z
+    of the laser frame (x forward); 0.0 marks no valid return, as the device reports errors."""
+
+    seq: Annotated[int, Field(ge=0)]
+    tick: Tick
+    frame: str
+    angle_min_rad: Finite
+    angle_max_rad: Finite
+    angle_increment_rad: Finite
+    range_min_m: Finite
+    range_max_m: Finite
+    ranges_m: list[NonNegFinite]
+
+
+class JointState(Message):
+    """Arm joint angles (DH convention of ``protocol.robot``), finger positions and forces."""
+
+    tick: Tick
+    arm_q_rad: tuple[Finite, Finite, Finite, Finite, Finite]
+    arm_dq_radps: tuple[Finite, Finite, Finite, Finite, Finite]
+    finger_position_m: tuple[NonNegFinite, NonNegFinite] = Field(
+        description="left, right finger travel from closed, m"
+    )
+    finger_force_n: tuple[NonNegFinite, NonNegFinite] = Field(
+        description="sum of contact normal forces on the left, right finger pad, N"
+    )
+
+
+class Odometry(Message):
+    """Wheel odometry: eq. 1 integrated from the measured wheel speeds, in the odom frame
+    (the robot's pose at episode start); twist in the base frame."""
+
+    tick: Tick
+    pose: Pose2D
+    v_long_mps: Finite
+    v_trans_mps: Finite
+    omega_radps: Finite
+    wheel_speeds_radps: tuple[Finite, Finite, Finite, Finite] = Field(
+        description="front-left, front-right, rear-left, rear-right"
+    )
+
+
+# -- commands to the sim ----------------------------------------------------------------------
+WheelSpeed = Annotated[
+    float, Field(ge=-MAX_WHEEL_SPEED_RADPS, le=MAX_WHEEL_SPEED_RADPS, allow_inf_nan=False)
+]
+
+
+class BaseCommand(Message):
+    """Four wheel angular speeds (rad/s): front-left, front-right, rear-left, rear-right."""
+
+    wheel_speeds_radps: tuple[WheelSpeed, WheelSpeed, WheelSpeed, WheelSpeed]
+
+
+class ArmCommand(Message):
+    """Arm joint position targets, rad, DH convention; each within the joint's limits."""
+
+    q_rad: tuple[Finite, Finite, Finite, Finite, Finite]
+
+    @model_validator(mode="after")
+    def _within_limits(self) -> ArmCommand:
+        from .robot import arm
+
+        lo, hi = arm.JOINT_LIMITS_RAD
+        for i, q in enumerate(self.q_rad):
+            if not (lo[i] - 1e-9 <= q <= hi[i] + 1e-9):
+                raise ValueError(
+                    f"joint {i + 1} target {math.degrees(q):.1f} deg outside "
+                    f"[{math.degrees(lo[i]):.1f}, {math.degrees(hi[i]):.1f}] deg"
+                )
+        return self
+
+
+class GripperCommand(Message):
+    """Finger opening (gap between the pads, m) and the force limit per finger (N)."""
+
+    opening_m: NonNegFinite
+    max_force_n: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)]
+
+    @model_validator(mode="after")
+    def _within_travel(self) -> GripperCommand:
+        from .robot import gripper
+
+        lo, hi = gripper.OPENING_RANGE_M
+        if not (lo - 1e-9 <= self.opening_m <= hi + 1e-9):
+            raise ValueError(
+                f"opening {self.opening_m * 1000:.1f} mm outside [{lo * 1000:.1f}, {hi * 1000:.1f}] mm"
+            )
+        if self.max_force_n > gripper.MAX_FORCE_N:
+            raise ValueError(f"force {self.max_force_n} N above the gripper's {gripper.MAX_FORCE_N} N")
+        return self
+
+
+# -- services ---------------------------------------------------------------------------------
+ArmGoalName = Literal["search", "pre_grasp", "grasp", "lift", "present", "release", "stow"]
+
+
+class ArmGoal(Message):
+    """A named arm goal; ``grasp`` and ``pre_grasp`` take a point in the base frame (m)."""
+
+    goal_id: Annotated[int, Field(ge=0)]
+    name: ArmGoalName
+    target_base_m: tuple[Finite, Finite, Finite] | None = None
+
+
+class ArmStatus(Message):
+    """Progress of one arm goal."""
+
+    goal_id: Annotated[int, Field(ge=0)]
+    name: ArmGoalName
+    state: Literal["accepted", "moving", "done", "failed"]
+    reason: str | None = Field(default=None, description="why it failed: unreachable, timeout, ...")
+
+
+class BlobDetection(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    centroid_px: tuple[Finite, Finite]
+    area_px: NonNegFinite
+    bbox_px: tuple[int, int, int, int] = Field(description="x, y, width, height")
+    depth_m: NonNegFinite | None = Field(description="depth at the centroid, None when invalid")
+
+
+class PerceptionObject(Message):
+    """The blue workpiece in one camera frame (``None`` when not seen)."""
+
+    frame_seq: Annotated[int, Field(ge=0)]
+    latency_s: NonNegFinite
+    blob: BlobDetection | None
+
+
+class Marker(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    text: str
+    corners_px: tuple[
+        tuple[Finite, Finite], tuple[Finite, Finite], tuple[Finite, Finite], tuple[Finite, Finite]
+    ]
+    centroid_px: tuple[Finite, Finite]
+    area_px: NonNegFinite
+    orientation_rad: Finite
+    corner_depth_m: tuple[
+        NonNegFinite | None, NonNegFinite | None, NonNegFinite | None, NonNegFinite | None
+    ]
+
+
+class PerceptionMarkers(Message):
+    """Every QR marker decoded in one camera frame."""
+
+    frame_seq: Annotated[int, Field(ge=0)]
+    latency_s: NonNegFinite
+    markers: list[Marker]
+
+
+class ServoError(Message):
+    """The image errors of eq. 4 in the current phase (``None`` when not measured)."""
+
+    phase: str
+    e_x_px: Finite | None
+    e_y_px: Finite | None
+    e_z_px2: Finite | None = Field(description="area_d - area, px^2")
+    e_d_m: Finite | None = Field(description="depth difference p2 - p1, m")
+
+
+class AgentState(Message):
+    """The robot's phase in the cooperative task."""
+
+    robot: RobotField
+    phase: str
+    phase_since: Stamp
+    failure: str | None = Field(default=None, description="phase and reason, when failed")
+
+
+class LinkWord(Message):
+    """A handover word or the acknowledgement of one (``kind == "ack"`` echoes ``seq``)."""
+
+    kind: Literal["word", "ack"]
+    seq: Annotated[int, Field(ge=0)]
+    word: Literal["view", "grasped", "left"]

@@ -1,0 +1,35 @@
+"""The Zenoh router, embedded in a Python process (``handover router``, ``handover up``)."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import zenoh
+
+from .session import DEFAULT_ENDPOINT
+
+log = logging.getLogger(__name__)
+
+
+class RouterError(RuntimeError):
+    """The router could not start (port in use, bad config)."""
+
+
+def router_config(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
+                  config_file: str | None = None) -> zenoh.Config:
+    """Router config: the file first, then the listen endpoints, multicast scouting off."""
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def open_router(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
+                config_file: str | None = None) -> zenoh.Session:
+    """Start a router session listening on ``listen``; close it to stop the router."""
+    try:
+        return zenoh.open(router_config(listen, config_file=config_file))
+    except zenoh.ZError as exc:
+        raise RouterError(f"cannot start the Zenoh router on {', '.join(listen)}: {exc}") from None

@@ -1,0 +1,273 @@
+"""``handover sim``: the Zenoh adapter around :class:`~sim_server.simulation.Simulation`.
+
+All Zenoh I/O of the sim lives here. Subscriber callbacks only copy the sample into one inbox
+queue (no Zenoh calls in callbacks); the main loop drains it, validates every message, applies
+valid ones and counts invalid ones per key, steps the physics and publishes the sensors.
+
+Lockstep: after publishing tick ``k`` the sim waits until every configured responder has sent a
+:class:`~protocol.messages.LockstepAck` for tick ``k`` of this episode; a responder publishes
+its commands before its ack on the same session, so they arrive first. Realtime: ticks are paced
+to the wall clock and commands apply when they arrive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import zenoh
+
+from protocol import codec
+from protocol import messages as m
+from protocol.keys import ROBOTS, Keys
+from protocol.session import ZenohSettings, add_zenoh_args, declare_alive, open_session, settings_from_args
+
+from .config import SimConfig, add_sim_arguments, config_from_args
+
+log = logging.getLogger("sim")
+
+
+@dataclass(frozen=True)
+class Inbound:
+    kind: str
+    """'control', 'ack' or 'cmd'."""
+    key: str
+    payload: bytes
+    encoding: str
+
+
+class InvalidLog:
+    """Counts invalid messages per key and logs them (first few, then every 100th)."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, tuple[int, str]] = {}
+
+    def add(self, key: str, reason: str) -> None:
+        n = self.counts.get(key, (0, ""))[0] + 1
+        self.counts[key] = (n, reason)
+        if n <= 5 or n % 100 == 0:
+            log.warning("invalid message #%d on %s: %s", n, key, reason)
+
+    @property
+    def total(self) -> int:
+        return sum(n for n, _ in self.counts.values())
+
+    def report(self) -> list[m.InvalidCounter]:
+        return [m.InvalidCounter(key=k, count=n, last_reason=r)
+                for k, (n, r) in sorted(self.counts.items())]
+
+
+class SimServer:
+    """Runs a :class:`Simulation` on a Zenoh session until ``stop`` is set."""
+
+    def __init__(self, sim, session: zenoh.Session, keys: Keys, config: SimConfig) -> None:
+        self.sim = sim
+        self.session = session
+        self.keys = keys
+        self.config = config
+        self.inbox: queue.Queue[Inbound] = queue.Queue()
+        self.invalid = InvalidLog()
+        self.paused = False
+        self.acked: dict[str, tuple[int, int]] = {}  # responder -> (episode, tick)
+        self._cmd_routes: dict[str, tuple[str, str]] = {}
+        for robot in ROBOTS:
+            self._cmd_routes[keys.base_cmd(robot)] = (robot, "base")
+            self._cmd_routes[keys.arm_cmd(robot)] = (robot, "arm")
+            self._cmd_routes[keys.gripper_cmd(robot)] = (robot, "gripper")
+        self._wall_window: deque[tuple[float, float]] = deque(maxlen=120)
+        self._last_status_wall = 0.0
+        self._subs: list = []
+
+    # -- inbound --------------------------------------------------------------------------
+    def _enqueue(self, kind: str):
+        def callback(sample: zenoh.Sample) -> None:
+            self.inbox.put(Inbound(kind, str(sample.key_expr), sample.payload.to_bytes(),
+                                   str(sample.encoding)))
+        return callback
+
+    def declare(self) -> None:
+        s, k = self.session, self.keys
+        self._subs.append(s.declare_subscriber(k.control, self._enqueue("control")))
+        self._subs.append(s.declare_subscriber(k.ack_all, self._enqueue("ack")))
+        for robot in ROBOTS:
+            for key in k.command_keys(robot):
+                self._subs.append(s.declare_subscriber(key, self._enqueue("cmd")))
+        self._pub_clock = s.declare_publisher(k.clock, encoding=codec.JSON)
+        self._pub_truth = s.declare_publisher(k.truth_world, encoding=codec.JSON)
+
+    def _decode(self, item: Inbound, model):
+        if item.encoding != str(codec.JSON):
+            raise codec.DecodeError(f"encoding {item.encoding!r} is not application/json")
+        return codec.decode(model, item.payload)
+
+    def handle(self, item: Inbound) -> None:
+        """Validate and apply one inbound message; invalid ones are counted, never applied."""
+        try:
+            if item.kind == "control":
+                self._control(self._decode(item, m.SimControl))
+            elif item.kind == "ack":
+                ack = self._decode(item, m.LockstepAck)
+                parts = item.key.split("/")
+                responder = "/".join(parts[-2:])
+                self.acked[responder] = max(self.acked.get(responder, (-1, -1)),
+                                            (ack.episode, ack.tick))
+            else:
+                robot, what = self._cmd_routes[item.key]
+                model = {"base": m.BaseCommand, "arm": m.ArmCommand,
+                         "gripper": m.GripperCommand}[what]
+                self.sim.apply_command(robot, self._decode(item, model))
+        except (codec.DecodeError, ValueError) as exc:
+            self.invalid.add(item.key, getattr(exc, "reason", str(exc)))
+
+    def _control(self, ctl: m.SimControl) -> None:
+        if ctl.command == "pause":
+            self.paused = True
+        elif ctl.command == "resume":
+            self.paused = False
+        else:
+            assert ctl.seed is not None
+            log.info("reset to seed %d", ctl.seed)
+            self.sim.reset(ctl.seed)
+            self._wall_window.clear()
+            self.publish_tick()
+        log.info("control: %s", ctl.command)
+        self.publish_status(force=True)
+
+    def drain(self, timeout_s: float = 0.0) -> bool:
+        """Handle queued messages; wait up to ``timeout_s`` for the first. True if any."""
+        got = False
+        try:
+            item = self.inbox.get(timeout=timeout_s) if timeout_s > 0 else self.inbox.get_nowait()
+            while True:
+                self.handle(item)
+                got = True
+                item = self.inbox.get_nowait()
+        except queue.Empty:
+            return got
+
+    # -- lockstep -------------------------------------------------------------------------
+    def waiting_for(self) -> list[str]:
+        want = (self.sim.episode, self.sim.tick)
+        return [r for r in self.config.lockstep_responders if self.acked.get(r, (-1, -1)) < want]
+
+    # -- outbound -------------------------------------------------------------------------
+    def publish_tick(self) -> None:
+        """Everything the sim publishes for the current tick: clock first, then the rest."""
+        sim, k = self.sim, self.keys
+        codec.put_json(self._pub_clock, None, sim.clock())
+        for robot in ROBOTS:
+            codec.put_json(self.session, k.joints_state(robot), sim.joint_state(robot))
+            codec.put_json(self.session, k.base_odom(robot), sim.odometry(robot))
+        codec.put_json(self._pub_truth, None, sim.truth())
+        if sim.camera_due():
+            for robot in ROBOTS:
+                rgb, depth = sim.render_camera(robot)
+                codec.put_image(self.session, k.camera_rgb(robot), rgb.header, rgb.pixels)
+                codec.put_image(self.session, k.camera_depth(robot), depth.header, depth.pixels)
+                codec.put_json(self.session, k.camera_info(robot), sim.camera_info(robot))
+        if sim.laser_due():
+            codec.put_json(self.session, k.laser_scan("youbot1"), sim.laser_scan("youbot1"))
+
+    def real_time_factor(self) -> float:
+        w = self._wall_window
+        if len(w) < 2 or w[-1][0] <= w[0][0]:
+            return 0.0
+        return (w[-1][1] - w[0][1]) / (w[-1][0] - w[0][0])
+
+    def publish_status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_status_wall < self.config.status_period_s:
+            return
+        self._last_status_wall = now
+        c, sim = self.config, self.sim
+        status = m.SimStatus(
+            stamp=sim.time_s, mode=c.mode, seed=sim.seed, episode=sim.episode, tick=sim.tick,
+            paused=self.paused, renderer=sim.renderer_name,
+            real_time_factor=self.real_time_factor(), physics_hz=c.physics_hz,
+            tick_hz=1.0 / c.dt_tick_s, camera_hz=c.camera_hz, camera_width_px=c.camera_width_px,
+            camera_height_px=c.camera_height_px, laser_hz=c.laser_hz,
+            waiting_for=self.waiting_for() if c.mode == "lockstep" else [],
+            invalid_messages=self.invalid.report(),
+        )
+        codec.put_json(self.session, self.keys.status, status)
+
+    # -- main loop ------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        c = self.config
+        self.publish_tick()
+        self.publish_status(force=True)
+        next_wall = time.monotonic()
+        wait_since = time.monotonic()
+        warned = False
+        while not stop.is_set():
+            self.drain()
+            self.publish_status()
+            if c.max_sim_time_s is not None and self.sim.time_s >= c.max_sim_time_s:
+                log.info("max sim time %.1f s reached", c.max_sim_time_s)
+                break
+            if self.paused:
+                self.drain(timeout_s=0.05)
+                next_wall = time.monotonic()
+                continue
+            if c.mode == "lockstep":
+                missing = self.waiting_for()
+                if missing:
+                    if not warned and time.monotonic() - wait_since > c.lockstep_warn_s:
+                        log.warning("lockstep: tick %d waits for %s", self.sim.tick,
+                                    ", ".join(missing))
+                        warned = True
+                    self.drain(timeout_s=0.05)
+                    continue
+                self.drain()  # commands that came with the acks
+            else:
+                delay = next_wall - time.monotonic()
+                if delay > 0:
+                    self.drain(timeout_s=delay)
+                    continue
+                next_wall = max(next_wall + c.dt_tick_s / c.realtime_factor,
+                                time.monotonic() - 0.5)
+            self.sim.step_tick()
+            self._wall_window.append((time.monotonic(), self.sim.time_s))
+            self.publish_tick()
+            wait_since = time.monotonic()
+            warned = False
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_sim_arguments(p)
+    add_zenoh_args(p, mode_flag="--zenoh-mode")
+
+
+def serve(config: SimConfig, settings: ZenohSettings, stop: threading.Event) -> None:
+    """Build the simulation and serve it on Zenoh until ``stop`` is set."""
+    keys = settings.keys
+    with open_session(settings) as session:
+        from .simulation import Simulation  # after the session: a missing router fails fast
+
+        sim = Simulation(config)
+        try:
+            server = SimServer(sim, session, keys, config)
+            server.declare()
+            with declare_alive(session, keys, "sim", "sim"):
+                log.info("sim up: mode %s, seed %d, renderer %s, %dx%d cameras at %g Hz",
+                         config.mode, config.seed, sim.renderer_name, config.camera_width_px,
+                         config.camera_height_px, config.camera_hz)
+                server.run(stop)
+        finally:
+            sim.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    settings = settings_from_args(args)
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    serve(config, settings, stop)
+    return 0
