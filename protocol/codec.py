@@ -53,10 +53,20 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview) -> M:
         ) from None
 
 
+JSON_COMPATIBLE = frozenset({str(JSON), "text/json", str(zenoh.Encoding.ZENOH_BYTES)})
+"""Encodings a JSON message may arrive with: ours, and the default of clients that set none
+(``zenoh put`` of the zenoh-cli package sends ``zenoh/bytes``); the content is validated anyway."""
+
+
+def check_json_encoding(encoding: str) -> None:
+    """Raise :class:`DecodeError` unless ``encoding`` may carry a JSON message."""
+    if encoding.split(";", 1)[0] not in JSON_COMPATIBLE:
+        raise DecodeError(f"encoding {encoding!r} is not {JSON}")
+
+
 def decode_sample(model: type[M], sample: zenoh.Sample) -> M:
     """Decode a JSON sample, checking its encoding too."""
-    if sample.encoding != JSON:
-        raise DecodeError(f"encoding {sample.encoding} is not {JSON}")
+    check_json_encoding(str(sample.encoding))
     return decode(model, sample.payload.to_bytes())
 
 

@@ -13,7 +13,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .keys import ROBOTS
+from .robot.arm import Q_MAX_RAD, Q_MIN_RAD
+from .robot.base import WHEEL_MAX_SPEED_RADPS
+from .robot.gripper import CLOSED_GAP_M, GRIP_FORCE_MAX_N, OPEN_GAP_M
 
 # -- shared field types -----------------------------------------------------------------------
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -22,8 +24,6 @@ Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="sim tim
 Tick = Annotated[int, Field(ge=0, description="sim tick counter since the episode reset")]
 RobotField = Literal["youbot1", "youbot2"]
 
-MAX_WHEEL_SPEED_RADPS = 40.0
-"""Hard bound accepted on the wire; the sim clips to the robot description's own maximum."""
 
 
 class Message(BaseModel):
@@ -217,7 +217,8 @@ class Odometry(Message):
 
 # -- commands to the sim ----------------------------------------------------------------------
 WheelSpeed = Annotated[
-    float, Field(ge=-MAX_WHEEL_SPEED_RADPS, le=MAX_WHEEL_SPEED_RADPS, allow_inf_nan=False)
+    float, Field(ge=-WHEEL_MAX_SPEED_RADPS, le=WHEEL_MAX_SPEED_RADPS, allow_inf_nan=False,
+                 description="rad/s, within the youBot's wheel speed limit")
 ]
 
 
@@ -234,9 +235,7 @@ class ArmCommand(Message):
 
     @model_validator(mode="after")
     def _within_limits(self) -> ArmCommand:
-        from .robot import arm
-
-        lo, hi = arm.JOINT_LIMITS_RAD
+        lo, hi = Q_MIN_RAD, Q_MAX_RAD
         for i, q in enumerate(self.q_rad):
             if not (lo[i] - 1e-9 <= q <= hi[i] + 1e-9):
                 raise ValueError(
@@ -254,15 +253,13 @@ class GripperCommand(Message):
 
     @model_validator(mode="after")
     def _within_travel(self) -> GripperCommand:
-        from .robot import gripper
-
-        lo, hi = gripper.OPENING_RANGE_M
+        lo, hi = CLOSED_GAP_M, OPEN_GAP_M
         if not (lo - 1e-9 <= self.opening_m <= hi + 1e-9):
             raise ValueError(
                 f"opening {self.opening_m * 1000:.1f} mm outside [{lo * 1000:.1f}, {hi * 1000:.1f}] mm"
             )
-        if self.max_force_n > gripper.MAX_FORCE_N:
-            raise ValueError(f"force {self.max_force_n} N above the gripper's {gripper.MAX_FORCE_N} N")
+        if self.max_force_n > GRIP_FORCE_MAX_N:
+            raise ValueError(f"force {self.max_force_n} N above the gripper's {GRIP_FORCE_MAX_N} N")
         return self
 
 

@@ -102,8 +102,7 @@ class SimServer:
         self._pub_truth = s.declare_publisher(k.truth_world, encoding=codec.JSON)
 
     def _decode(self, item: Inbound, model):
-        if item.encoding != str(codec.JSON):
-            raise codec.DecodeError(f"encoding {item.encoding!r} is not application/json")
+        codec.check_json_encoding(item.encoding)
         return codec.decode(model, item.payload)
 
     def handle(self, item: Inbound) -> None:
@@ -190,8 +189,8 @@ class SimServer:
             stamp=sim.time_s, mode=c.mode, seed=sim.seed, episode=sim.episode, tick=sim.tick,
             paused=self.paused, renderer=sim.renderer_name,
             real_time_factor=self.real_time_factor(), physics_hz=c.physics_hz,
-            tick_hz=1.0 / c.dt_tick_s, camera_hz=c.camera_hz, camera_width_px=c.camera_width_px,
-            camera_height_px=c.camera_height_px, laser_hz=c.laser_hz,
+            tick_hz=1.0 / c.dt_tick_s, camera_hz=sim.camera_hz, camera_width_px=c.camera_width_px,
+            camera_height_px=c.camera_height_px, laser_hz=sim.laser_hz,
             waiting_for=self.waiting_for() if c.mode == "lockstep" else [],
             invalid_messages=self.invalid.report(),
         )

@@ -1,0 +1,245 @@
+"""The sim server on Zenoh: lockstep determinism, bad input, control, and `handover up`."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import zenoh
+from _support import ROOT, free_port
+
+from protocol import codec
+from protocol import messages as m
+from protocol.keys import ROBOTS
+from protocol.session import ZenohSettings, open_session
+from sim_server.config import SimConfig
+from sim_server.server import serve
+
+RESPONDER = "youbot1/script"
+
+
+class SimThread:
+    """A sim server in a thread of this process, stopped on exit."""
+
+    def __init__(self, settings: ZenohSettings, config: SimConfig) -> None:
+        self.stop = threading.Event()
+        self.error: BaseException | None = None
+
+        def target():
+            try:
+                serve(config, settings, self.stop)
+            except BaseException as exc:  # surfaced in the test thread
+                self.error = exc
+
+        self.thread = threading.Thread(target=target, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(30)
+        assert not self.thread.is_alive(), "sim did not stop"
+        if self.error:
+            raise self.error
+
+
+class Driver:
+    """Plays the lockstep responder: sees each tick's truth, sends commands, acks the tick."""
+
+    def __init__(self, session: zenoh.Session, keys) -> None:
+        self.s, self.k = session, keys
+        self.truth: queue.Queue[m.TruthWorld] = queue.Queue()
+        self.status: queue.Queue[m.SimStatus] = queue.Queue()
+        self._subs = [
+            session.declare_subscriber(keys.truth_world, lambda s: self.truth.put(
+                codec.decode_sample(m.TruthWorld, s))),
+            session.declare_subscriber(keys.status, lambda s: self.status.put(
+                codec.decode_sample(m.SimStatus, s))),
+        ]
+
+    def next_truth(self, timeout: float = 20.0) -> m.TruthWorld:
+        return self.truth.get(timeout=timeout)
+
+    def ack(self, t: m.TruthWorld) -> None:
+        robot, service = RESPONDER.split("/")
+        codec.put_json(self.s, self.k.ack(robot, service),
+                       m.LockstepAck(stamp=t.stamp, tick=t.tick, episode=t.episode))
+
+    def latest_status(self, min_tick: int = 0, timeout: float = 5.0) -> m.SimStatus:
+        """The newest status, waiting for one that reports at least ``min_tick``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            st = self.status.get(timeout=max(0.01, deadline - time.monotonic()))
+            while not self.status.empty():
+                st = self.status.get_nowait()
+            if st.tick >= min_tick:
+                return st
+
+
+def script(tick: int) -> list[tuple[str, m.Message]]:
+    """A fixed command script: drive, strafe and turn youbot1; move youbot2's arm."""
+    w = [(4.0, 4.0, 4.0, 4.0), (-3.0, 3.0, 3.0, -3.0), (-2.0, 2.0, -2.0, 2.0)][(tick // 20) % 3]
+    out: list[tuple[str, m.Message]] = [("youbot1/base", m.BaseCommand(
+        stamp=tick / 30, wheel_speeds_radps=w))]
+    if tick == 3:
+        out.append(("youbot2/arm", m.ArmCommand(stamp=0.1, q_rad=(0.3, 0.2, -0.3, 0.2, 0.0))))
+    return out
+
+
+def run_episode(settings, config, ticks: int, *, bad_input_at: int | None = None):
+    """Drive a lockstep sim through ``ticks`` ticks; return the truth of every tick."""
+    keys = settings.keys
+    truths = []
+    with open_session(settings) as s:
+        d = Driver(s, keys)
+        time.sleep(0.3)
+        with SimThread(settings, config):
+            for _ in range(ticks):
+                t = d.next_truth()
+                truths.append(t)
+                if bad_input_at is not None and t.tick == bad_input_at:
+                    send_bad_input(s, keys)
+                for target, cmd in script(t.tick):
+                    robot, what = target.split("/")
+                    key = {"base": keys.base_cmd, "arm": keys.arm_cmd}[what](robot)
+                    codec.put_json(s, key, cmd)
+                d.ack(t)
+            status = d.latest_status(min_tick=ticks)
+    return truths, status
+
+
+BAD_PAYLOADS = {
+    "malformed": (b"{this is not json", codec.JSON),
+    "wrong schema": (b'{"stamp": 0.0, "speeds": [1, 2, 3, 4]}', codec.JSON),
+    "huge": (b"x" * (10 * 1024 * 1024), codec.JSON),
+    "not json encoding": (b'{"stamp": 0.0}', zenoh.Encoding.TEXT_PLAIN),
+}
+OUT_OF_RANGE = {
+    "base/cmd": b'{"stamp": 0.0, "wheel_speeds_radps": [1e9, 0, 0, 0]}',
+    "arm/cmd": b'{"stamp": 0.0, "q_rad": [0.0, 0.0, 0.0, 7.0, 0.0]}',
+    "gripper/cmd": b'{"stamp": 0.0, "opening_m": 0.5, "max_force_n": 5.0}',
+}
+
+
+def send_bad_input(s: zenoh.Session, keys) -> None:
+    block = zenoh.CongestionControl.BLOCK  # the 10 MB payloads must not be dropped in transit
+    for robot in ROBOTS:
+        for key in keys.command_keys(robot):
+            for payload, enc in BAD_PAYLOADS.values():
+                s.put(key, payload, encoding=enc, congestion_control=block)
+            s.put(key, OUT_OF_RANGE[key.split("/", 2)[2]], encoding=codec.JSON,
+                  congestion_control=block)
+    s.put(keys.control, b'{"command": "reset"}', encoding=codec.JSON)  # reset needs a seed
+    s.put(keys.control, b'{"command": "explode"}', encoding=codec.JSON)
+
+
+def lockstep_config(**kw) -> SimConfig:
+    base = dict(mode="lockstep", seed=7, camera_hz=0.0, laser_hz=0.0,
+                lockstep_responders=(RESPONDER,), status_period_s=0.2)
+    base.update(kw)
+    return SimConfig(**base)
+
+
+def poses(t: m.TruthWorld):
+    return (t.tick, {r: (v.base, v.arm_q_rad) for r, v in t.robots.items()},
+            t.workpiece.position_m)
+
+
+def test_lockstep_is_deterministic_and_bad_input_changes_nothing(client_settings):
+    cfg = lockstep_config()
+    a, status_a = run_episode(client_settings, cfg, 70)
+    b, status_b = run_episode(client_settings, cfg, 70, bad_input_at=10)
+    assert [t.tick for t in a] == list(range(70))
+    # The script moved things: youbot1 drove, youbot2's arm turned.
+    assert abs(a[-1].robots["youbot1"].base.x_m - a[0].robots["youbot1"].base.x_m) > 0.05 or \
+        abs(a[-1].robots["youbot1"].base.y_m - a[0].robots["youbot1"].base.y_m) > 0.05
+    assert abs(a[-1].robots["youbot2"].arm_q_rad[0] - 0.3) < 0.02
+    # Same seed + same script -> the same truth, tick for tick; the bad input changed nothing.
+    assert [poses(t) for t in a] == [poses(t) for t in b]
+    assert status_a.invalid_messages == []
+    counted = {c.key: c.count for c in status_b.invalid_messages}
+    keys = client_settings.keys
+    for robot in ROBOTS:
+        for key in keys.command_keys(robot):
+            assert counted.get(key) == len(BAD_PAYLOADS) + 1, (key, counted)
+    assert counted[keys.control] == 2
+
+
+def test_control_pause_resume_reset(client_settings):
+    keys = client_settings.keys
+    cfg = lockstep_config(seed=1)
+    with open_session(client_settings) as s:
+        d = Driver(s, keys)
+        time.sleep(0.3)
+        with SimThread(client_settings, cfg):
+            first = d.next_truth()
+            for _ in range(5):
+                t = d.next_truth() if _ else first
+                d.ack(t)
+            codec.put_json(s, keys.control, m.SimControl(command="pause"))
+            time.sleep(0.5)
+            while not d.truth.empty():
+                t = d.truth.get_nowait()
+                d.ack(t)
+            assert d.latest_status().paused
+            time.sleep(0.5)
+            assert d.truth.empty(), "the sim stepped while paused"
+            codec.put_json(s, keys.control, m.SimControl(command="resume"))
+            t = d.next_truth()
+            assert t.tick >= 5
+            codec.put_json(s, keys.control, m.SimControl(command="reset", seed=99))
+            d.ack(t)
+            deadline = time.monotonic() + 10
+            while True:
+                t = d.next_truth()
+                if t.episode != first.episode:
+                    break
+                d.ack(t)
+                assert time.monotonic() < deadline
+            assert t.tick == 0 and t.robots["youbot1"].base != first.robots["youbot1"].base
+            st = d.latest_status()
+            assert st.seed == 99 and not st.paused
+
+
+def test_handover_up_headless_runs_the_sim(tmp_path):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "protocol", "up", "--headless", "--listen", endpoint,
+         "--duration", "60"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    try:
+        seen: dict[str, list] = {"clock": [], "joints": set(), "odom": set()}
+        with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=20)) as s:
+            subs = [s.declare_subscriber(k) for k in ("coop/sim/clock", "coop/*/joints/state",
+                                                       "coop/*/base/odom")]
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not (
+                    len(seen["clock"]) >= 10 and len(seen["joints"]) == 2
+                    and len(seen["odom"]) == 2):
+                if (c := subs[0].try_recv()) is not None:
+                    seen["clock"].append(codec.decode_sample(m.Clock, c).stamp)
+                if (j := subs[1].try_recv()) is not None:
+                    codec.decode_sample(m.JointState, j)
+                    seen["joints"].add(str(j.key_expr).split("/")[1])
+                if (o := subs[2].try_recv()) is not None:
+                    codec.decode_sample(m.Odometry, o)
+                    seen["odom"].add(str(o.key_expr).split("/")[1])
+                time.sleep(0.005)
+        assert len(seen["clock"]) >= 10, seen
+        assert seen["clock"] == sorted(seen["clock"]) and seen["clock"][-1] > seen["clock"][0]
+        assert seen["joints"] == {"youbot1", "youbot2"} and seen["odom"] == seen["joints"]
+    finally:
+        proc.send_signal(2)  # Ctrl-C
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert "sim " in out and "router listening" in out and "stopping" in out
