@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from .session import DEFAULT_ENDPOINT, ENV, RouterUnreachable
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("protocol.cli", "a Zenoh router (what the compose file runs as the eclipse/zenoh image)"),
+    "router": ("protocol.cli", "a Zenoh router (compose runs the eclipse/zenoh image instead)"),
     "sim": ("sim_server.server", "the simulation server: physics, world, clock, sensors, truth"),
     "up": ("protocol.cli", "embedded router + every process of the table, until Ctrl-C"),
     "schema": ("protocol.cli", "print the JSON Schema of every message with its key"),
@@ -124,7 +124,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     chosen = _chosen_command(argv)
     parser = argparse.ArgumentParser(
         prog="handover",
-        description="Two youBots hand an object over on the fly: Zenoh services and a pybullet sim.",
+        description="Two youBots hand an object over on the fly: Zenoh services, pybullet sim.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

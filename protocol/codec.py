@@ -86,7 +86,8 @@ def encode_image(header: ImageHeader, pixels: np.ndarray) -> tuple[bytes, bytes]
     dtype = np.uint8 if header.encoding == "rgb8" else np.dtype("<u2")
     if pixels.shape != want or pixels.dtype != dtype:
         raise ValueError(
-            f"{header.encoding} image must be {want} {np.dtype(dtype)}, got {pixels.shape} {pixels.dtype}"
+            f"{header.encoding} image must be {want} {np.dtype(dtype)}, "
+            f"got {pixels.shape} {pixels.dtype}"
         )
     return np.ascontiguousarray(pixels).tobytes(), encode(header)
 

@@ -135,7 +135,7 @@ class Keys:
         return f"{self.root}/link/{parts[0]}/{parts[1]}"
 
     def alive(self, robot_or_role: str, service: str) -> str:
-        """Liveliness token of one process, e.g. ``alive("youbot1", "servo")``, ``alive("sim", "sim")``."""
+        """Liveliness key of one process, e.g. ``alive("youbot1", "servo")``."""
         for part in (robot_or_role, service):
             if not _CHUNK.match(part):
                 raise ValueError(f"invalid liveliness key chunk {part!r}")

@@ -256,7 +256,8 @@ class GripperCommand(Message):
         lo, hi = CLOSED_GAP_M, OPEN_GAP_M
         if not (lo - 1e-9 <= self.opening_m <= hi + 1e-9):
             raise ValueError(
-                f"opening {self.opening_m * 1000:.1f} mm outside [{lo * 1000:.1f}, {hi * 1000:.1f}] mm"
+                f"opening {self.opening_m * 1000:.1f} mm outside "
+                f"[{lo * 1000:.1f}, {hi * 1000:.1f}] mm"
             )
         if self.max_force_n > GRIP_FORCE_MAX_N:
             raise ValueError(f"force {self.max_force_n} N above the gripper's {GRIP_FORCE_MAX_N} N")

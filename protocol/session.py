@@ -149,3 +149,18 @@ def declare_alive(session: zenoh.Session, keys: Keys, robot_or_role: str,
     """Declare the liveliness token ``<root>/alive/<robot_or_role>/<service>``."""
     return session.liveliness().declare_token(keys.alive(robot_or_role, service))
 
+
+
+def wait_matching(publishers: list[zenoh.Publisher], timeout_s: float) -> bool:
+    """Wait until every publisher has a matching subscriber; False on timeout.
+
+    A client session drops a put for which it knows no subscriber yet, and subscriptions
+    propagate asynchronously: a lockstep responder waits here before its first command so
+    that no command of the first ticks is lost.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not all(pub.matching_status.matching for pub in publishers):
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True

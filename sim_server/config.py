@@ -64,7 +64,8 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
                    help="lockstep: deterministic, waits for the responders; realtime: paced to "
                         "the wall clock (default %(default)s)")
     p.add_argument("--seed", type=int, default=d.seed,
-                   help="random initial poses of both robots and the workpiece (default %(default)s)")
+                   help="draws the initial poses of both robots and the workpiece "
+                        "(default %(default)s)")
     p.add_argument("--physics-hz", type=float, default=d.physics_hz)
     p.add_argument("--tick-hz", type=float, default=d.tick_hz,
                    help="clock/joint states/odometry rate (default %(default)s)")
@@ -93,7 +94,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     try:
         w, h = (int(v) for v in args.camera_size.lower().split("x"))
     except ValueError:
-        raise SystemExit(f"--camera-size must look like 320x240, got {args.camera_size!r}") from None
+        raise SystemExit(
+            f"--camera-size must look like 320x240, got {args.camera_size!r}") from None
     try:
         return SimConfig(
             mode=args.sim_mode, seed=args.seed, physics_hz=args.physics_hz, tick_hz=args.tick_hz,

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import math
 import tempfile
-from pathlib import Path
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as p

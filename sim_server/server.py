@@ -26,7 +26,13 @@ import zenoh
 from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS, Keys
-from protocol.session import ZenohSettings, add_zenoh_args, declare_alive, open_session, settings_from_args
+from protocol.session import (
+    ZenohSettings,
+    add_zenoh_args,
+    declare_alive,
+    open_session,
+    settings_from_args,
+)
 
 from .config import SimConfig, add_sim_arguments, config_from_args
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+
 import jsonschema
 import yaml
 from _support import ROOT

@@ -11,14 +11,13 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from _support import ROOT, free_port
 
 from protocol import codec
 from protocol import messages as m
 from protocol.catalog import catalog, model_for_key
 from protocol.keys import ROBOTS, Keys
 from protocol.session import RouterUnreachable, ZenohSettings, declare_alive, open_session
-
-from _support import ROOT, free_port
 
 
 def test_every_key_under_root_and_robot_checked():

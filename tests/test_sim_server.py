@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import queue
 import subprocess
@@ -10,14 +9,13 @@ import sys
 import threading
 import time
 
-import pytest
 import zenoh
 from _support import ROOT, free_port
 
 from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS
-from protocol.session import ZenohSettings, open_session
+from protocol.session import ZenohSettings, open_session, wait_matching
 from sim_server.config import SimConfig
 from sim_server.server import serve
 
@@ -56,6 +54,10 @@ class Driver:
 
     def __init__(self, session: zenoh.Session, keys) -> None:
         self.s, self.k = session, keys
+        robot, service = RESPONDER.split("/")
+        self.pubs = {key: session.declare_publisher(key, encoding=codec.JSON) for key in (
+            keys.ack(robot, service), *keys.command_keys("youbot1"), *keys.command_keys("youbot2"),
+            keys.control)}
         self.truth: queue.Queue[m.TruthWorld] = queue.Queue()
         self.status: queue.Queue[m.SimStatus] = queue.Queue()
         self._subs = [
@@ -68,19 +70,24 @@ class Driver:
     def next_truth(self, timeout: float = 20.0) -> m.TruthWorld:
         return self.truth.get(timeout=timeout)
 
+    def ready(self) -> None:
+        """Wait until the sim subscribes to everything this driver sends."""
+        assert wait_matching(list(self.pubs.values()), 10.0), "the sim never subscribed"
+
+    def send(self, key: str, msg) -> None:
+        codec.put_json(self.pubs[key], None, msg)
+
     def ack(self, t: m.TruthWorld) -> None:
         robot, service = RESPONDER.split("/")
-        codec.put_json(self.s, self.k.ack(robot, service),
-                       m.LockstepAck(stamp=t.stamp, tick=t.tick, episode=t.episode))
+        self.send(self.k.ack(robot, service),
+                  m.LockstepAck(stamp=t.stamp, tick=t.tick, episode=t.episode))
 
-    def latest_status(self, min_tick: int = 0, timeout: float = 5.0) -> m.SimStatus:
-        """The newest status, waiting for one that reports at least ``min_tick``."""
+    def status_where(self, predicate, timeout: float = 5.0) -> m.SimStatus:
+        """The first status (oldest first) for which ``predicate`` holds."""
         deadline = time.monotonic() + timeout
         while True:
             st = self.status.get(timeout=max(0.01, deadline - time.monotonic()))
-            while not self.status.empty():
-                st = self.status.get_nowait()
-            if st.tick >= min_tick:
+            if predicate(st):
                 return st
 
 
@@ -102,6 +109,7 @@ def run_episode(settings, config, ticks: int, *, bad_input_at: int | None = None
         d = Driver(s, keys)
         time.sleep(0.3)
         with SimThread(settings, config):
+            d.ready()
             for _ in range(ticks):
                 t = d.next_truth()
                 truths.append(t)
@@ -110,9 +118,9 @@ def run_episode(settings, config, ticks: int, *, bad_input_at: int | None = None
                 for target, cmd in script(t.tick):
                     robot, what = target.split("/")
                     key = {"base": keys.base_cmd, "arm": keys.arm_cmd}[what](robot)
-                    codec.put_json(s, key, cmd)
+                    d.send(key, cmd)
                 d.ack(t)
-            status = d.latest_status(min_tick=ticks)
+            status = d.status_where(lambda st: st.tick >= ticks)
     return truths, status
 
 
@@ -180,22 +188,23 @@ def test_control_pause_resume_reset(client_settings):
         d = Driver(s, keys)
         time.sleep(0.3)
         with SimThread(client_settings, cfg):
+            d.ready()
             first = d.next_truth()
             for _ in range(5):
                 t = d.next_truth() if _ else first
                 d.ack(t)
-            codec.put_json(s, keys.control, m.SimControl(command="pause"))
+            d.send(keys.control, m.SimControl(command="pause"))
             time.sleep(0.5)
             while not d.truth.empty():
                 t = d.truth.get_nowait()
                 d.ack(t)
-            assert d.latest_status().paused
+            assert d.status_where(lambda st: st.paused).paused
             time.sleep(0.5)
             assert d.truth.empty(), "the sim stepped while paused"
-            codec.put_json(s, keys.control, m.SimControl(command="resume"))
+            d.send(keys.control, m.SimControl(command="resume"))
             t = d.next_truth()
             assert t.tick >= 5
-            codec.put_json(s, keys.control, m.SimControl(command="reset", seed=99))
+            d.send(keys.control, m.SimControl(command="reset", seed=99))
             d.ack(t)
             deadline = time.monotonic() + 10
             while True:
@@ -205,7 +214,7 @@ def test_control_pause_resume_reset(client_settings):
                 d.ack(t)
                 assert time.monotonic() < deadline
             assert t.tick == 0 and t.robots["youbot1"].base != first.robots["youbot1"].base
-            st = d.latest_status()
+            st = d.status_where(lambda st: st.episode == t.episode)
             assert st.seed == 99 and not st.paused
 
 
