@@ -170,7 +170,8 @@ def test_pybullet_frames_match_fk_and_mounts(robot, tmp_path, client):
 
 
 def test_yourdfpy_loads_the_urdf(tmp_path):
-    yourdfpy = pytest.importorskip("yourdfpy")  # the dashboard's URDF loader (a viser dependency)
+    import yourdfpy  # the dashboard's URDF loader (viser.extras.ViserUrdf)
+
     for robot in ROBOT_NAMES:
         model = yourdfpy.URDF.load(str(write_urdf(robot, tmp_path)))
         assert set(ARM_JOINT_NAMES) <= set(model.actuated_joint_names)

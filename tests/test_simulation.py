@@ -1,0 +1,116 @@
+"""The assembled Simulation: both robots' own sensors see what the models say."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from protocol.robot import T_BASE_ARM0, ik_closest, mounts
+from protocol.robot.arm import Q_TUCKED
+from sim_server.config import SimConfig
+from sim_server.simulation import Simulation
+
+CAMERA_HEIGHT_M = 0.55
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = Simulation(SimConfig(seed=11, mode="lockstep", camera_hz=15.0))
+    yield s
+    s.close()
+
+
+def decode_qr(rgb: np.ndarray) -> str:
+    for detector in (cv2.QRCodeDetector(), cv2.QRCodeDetectorAruco()):
+        text, _, _ = detector.detectAndDecode(rgb)
+        if text:
+            return text
+    return ""
+
+
+def level_camera_q(height_m: float) -> np.ndarray:
+    """youbot1's arm with the wrist camera looking straight ahead (pitch 0) at ``height_m``."""
+    T_tcp_cam = mounts("youbot1").T_parent_camera
+    # At pitch 0 the tool's x5 axis points up, and the camera sits T_tcp_cam[0, 3] along it.
+    z_arm0 = height_m - T_BASE_ARM0[2, 3] - T_tcp_cam[0, 3]
+    return ik_closest((0.30, 0.0, z_arm0), 0.0, Q_TUCKED)
+
+
+def put_board_ahead(sim: Simulation, distance_m: float) -> None:
+    """Stand youbot2 facing -x with its QR board ``distance_m`` ahead of youbot1's camera."""
+    cam, _ = sim.robots["youbot1"].camera_pose()
+    bot2 = sim.robots["youbot2"]
+    bot2.reset((0.0, 0.0, math.pi), q_arm_rad=Q_TUCKED)
+    board_x = bot2.link_pose("qr_board")[0][0]  # board face x when the base is at the origin
+    bot2.reset((cam[0] + distance_m - board_x, cam[1], math.pi), q_arm_rad=Q_TUCKED)
+
+
+def test_youbot1_sees_youbot2s_qr_board_at_1_5_m(sim):
+    q = level_camera_q(CAMERA_HEIGHT_M)
+    bot1 = sim.robots["youbot1"]
+    bot1.reset((-1.2, -0.6, 0.0), q_arm_rad=q)
+    put_board_ahead(sim, 1.5)
+    sim.step_tick()
+    cam, R = bot1.camera_pose()
+    assert R[:, 2] @ np.array([1.0, 0.0, 0.0]) > 0.99  # looking ahead along +x
+    board, _ = sim.robots["youbot2"].link_pose("qr_board")
+    assert board[0] - cam[0] == pytest.approx(1.5, abs=0.02)
+    rgb, depth = sim.render_camera("youbot1")
+    assert decode_qr(rgb.pixels) == "youbot2"
+    # Depth at the image centre is the board: 1.5 m away along the optical axis.
+    h, w = depth.pixels.shape
+    centre_mm = np.median(depth.pixels[h // 2 - 2:h // 2 + 3, w // 2 - 2:w // 2 + 3])
+    assert centre_mm / 1000.0 == pytest.approx(board[0] - cam[0], abs=0.01)
+
+
+def test_youbot2_sees_the_place_board_at_1_5_m(sim):
+    bx, by, _ = sim.world.place_board_centre_w
+    bot2 = sim.robots["youbot2"]
+    bot2.reset((0.0, 0.0, 0.0), q_arm_rad=Q_TUCKED)
+    cam, _ = bot2.camera_pose()
+    bot2.reset((bx - 1.5 - cam[0], by, 0.0), q_arm_rad=Q_TUCKED)
+    sim.robots["youbot1"].reset((-1.5, 1.5, 0.0), q_arm_rad=Q_TUCKED)
+    sim.step_tick()
+    cam, _ = bot2.camera_pose()
+    assert bx - cam[0] == pytest.approx(1.5, abs=1e-3)
+    rgb, _ = sim.render_camera("youbot2")
+    assert decode_qr(rgb.pixels) == "place"
+
+
+def test_camera_info_and_laser_match_the_device_figures(sim):
+    info = sim.camera_info("youbot1")
+    assert (info.width, info.height) == (320, 240)
+    assert info.hfov_deg == pytest.approx(57.8, abs=0.1) and info.vfov_deg == 45.0
+    assert info.fx_px == pytest.approx(120.0 / math.tan(math.radians(22.5)))
+    assert (info.cx_px, info.cy_px) == (159.5, 119.5)
+    # youbot1 squarely facing the -x wall from 1.0 m (laser origin to wall surface).
+    bot1 = sim.robots["youbot1"]
+    bot1.reset((0.0, 0.0, math.pi), q_arm_rad=Q_TUCKED)
+    laser_pos, _ = bot1.laser_pose()
+    bot1.reset((-2.0 + 1.0 + (0.0 - laser_pos[0]) * -1, 0.0, math.pi), q_arm_rad=Q_TUCKED)
+    sim.robots["youbot2"].reset((1.0, 1.2, 0.0), q_arm_rad=Q_TUCKED)
+    sim.step_tick()
+    laser_pos, _ = bot1.laser_pose()
+    scan = sim.laser_scan("youbot1")
+    assert len(scan.ranges_m) == 683
+    assert math.degrees(scan.angle_max_rad - scan.angle_min_rad) == pytest.approx(240.0)
+    centre = scan.ranges_m[341]
+    assert centre == pytest.approx(laser_pos[0] - (-2.0), abs=0.01)
+    assert scan.range_max_m == 5.6 and all(0.0 <= r <= 5.6 for r in scan.ranges_m)
+
+
+def test_workpiece_starts_upright_on_the_floor_touching_only_the_floor():
+    s = Simulation(SimConfig(seed=4, camera_hz=0.0, laser_hz=0.0))
+    try:
+        for _ in range(15):
+            s.step_tick()
+        t = s.truth()
+        assert t.workpiece_contacts == ["floor"]
+        assert t.workpiece.position_m[2] == pytest.approx(0.045, abs=1e-3)
+        qx, qy, _, _ = t.workpiece.orientation_xyzw
+        assert math.hypot(qx, qy) < 1e-3  # upright
+    finally:
+        s.close()
