@@ -91,19 +91,32 @@ class SimServer:
         self._subs: list = []
 
     # -- inbound --------------------------------------------------------------------------
-    def _enqueue(self, kind: str):
-        def callback(sample: zenoh.Sample) -> None:
-            self.inbox.put(Inbound(kind, str(sample.key_expr), sample.payload.to_bytes(),
-                                   str(sample.encoding)))
-        return callback
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Zenoh thread: classify by key and queue; no Zenoh calls and no decoding here.
+        key = str(sample.key_expr)
+        if key in self._cmd_routes:
+            kind = "cmd"
+        elif key == self.keys.control:
+            kind = "control"
+        elif key.startswith(self._ack_prefix):
+            kind = "ack"
+        else:
+            return  # other processes' traffic: not for the sim
+        self.inbox.put(Inbound(kind, key, sample.payload.to_bytes(), str(sample.encoding)))
 
     def declare(self) -> None:
+        """Declare the sim's one subscriber and its publishers.
+
+        One subscriber on the whole root, not one per key: zenoh-python runs each subscriber's
+        callback on its own thread, so samples of two subscribers can be queued out of order
+        (measured: a command overtaken by the ack sent after it in a quarter of the tries),
+        which would break lockstep's "commands before the ack". One callback sees each link's
+        samples in the order they were sent. Own publications are excluded (remote origin).
+        """
         s, k = self.session, self.keys
-        self._subs.append(s.declare_subscriber(k.control, self._enqueue("control")))
-        self._subs.append(s.declare_subscriber(k.ack_all, self._enqueue("ack")))
-        for robot in ROBOTS:
-            for key in k.command_keys(robot):
-                self._subs.append(s.declare_subscriber(key, self._enqueue("cmd")))
+        self._ack_prefix = k.ack_all.removesuffix("**")
+        self._subs.append(s.declare_subscriber(k.everything, self._on_sample,
+                                               allowed_origin=zenoh.Locality.REMOTE))
         self._pub_clock = s.declare_publisher(k.clock, encoding=codec.JSON)
         self._pub_truth = s.declare_publisher(k.truth_world, encoding=codec.JSON)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import subprocess
@@ -93,7 +94,10 @@ class Driver:
 
 def script(tick: int) -> list[tuple[str, m.Message]]:
     """A fixed command script: drive, strafe and turn youbot1; move youbot2's arm."""
-    w = [(4.0, 4.0, 4.0, 4.0), (-3.0, 3.0, 3.0, -3.0), (-2.0, 2.0, -2.0, 2.0)][(tick // 20) % 3]
+    patterns = [(4.0, 4.0, 4.0, 4.0), (-3.0, 3.0, 3.0, -3.0), (-2.0, 2.0, -2.0, 2.0)]
+    pattern = patterns[(tick // 20) % 3]
+    # A new speed every tick, so a command applied one tick late changes the run.
+    w = tuple(v * (1.0 + 0.5 * math.sin(tick)) for v in pattern)
     out: list[tuple[str, m.Message]] = [("youbot1/base", m.BaseCommand(
         stamp=tick / 30, wheel_speeds_radps=w))]
     if tick == 3:
