@@ -24,19 +24,21 @@ from typing import Literal, NamedTuple
 import numpy as np
 import pybullet as p
 
+from protocol.robot.sensors import XTION
+from protocol.robot.sensors import CameraSpec as DeviceCameraSpec
+
 RendererName = Literal["egl", "tiny"]
 
-XTION_VFOV_DEG = 45.0
-"""Asus Xtion Pro vertical field of view (data sheet: 58 x 45 deg)."""
-XTION_HFOV_DEG = 58.0
-"""Asus Xtion Pro horizontal FOV; with square pixels at 4:3 it follows from the vertical
-one (57.8 deg), so only the vertical FOV parametrises the model."""
-XTION_DEPTH_MIN_M = 0.8
+# The device figures have one source, the robot description (Asus Xtion Pro data sheet).
+XTION_VFOV_DEG = math.degrees(XTION.vfov_rad)
+"""Asus Xtion Pro vertical field of view (58 x 45 deg); the horizontal one follows from square
+pixels at 4:3 (57.8 deg), so only the vertical FOV parametrises the model."""
+XTION_DEPTH_MIN_M = XTION.depth_min_m
 """Xtion depth range lower limit; the device reports 0 below it."""
-XTION_DEPTH_MAX_M = 3.5
+XTION_DEPTH_MAX_M = XTION.depth_max_m
 """Xtion depth range upper limit; the device reports 0 beyond it."""
-DEFAULT_WIDTH_PX = 320
-DEFAULT_HEIGHT_PX = 240
+DEFAULT_WIDTH_PX = XTION.width_px
+DEFAULT_HEIGHT_PX = XTION.height_px
 """Default image size (QVGA, 15 Hz here for speed; the device also gives 640 x 480 @ 30)."""
 CLIP_NEAR_M = 0.05
 """Near clip plane: well below the depth range so close objects still appear in RGB."""
@@ -101,8 +103,9 @@ def intrinsics(width_px: int, height_px: int, vfov_deg: float) -> Intrinsics:
     between the two middle pixels. `render_camera` images agree with it to a fraction of a
     pixel with either renderer (TinyRenderer's half-pixel offset is compensated).
     """
-    fy = 0.5 * height_px / math.tan(math.radians(vfov_deg) / 2.0)
-    return Intrinsics(fx=fy, fy=fy, cx=0.5 * width_px - 0.5, cy=0.5 * height_px - 0.5)
+    k = DeviceCameraSpec(width_px=width_px, height_px=height_px,
+                         vfov_rad=math.radians(vfov_deg)).intrinsics()
+    return Intrinsics(fx=k.fx_px, fy=k.fy_px, cx=k.cx_px, cy=k.cy_px)
 
 
 def look_at(

@@ -71,7 +71,7 @@ def test_intrinsics_follow_the_contract():
     assert K.fx == K.fy == pytest.approx(120.0 / math.tan(math.radians(22.5)))
     assert (K.cx, K.cy) == (159.5, 119.5)
     hfov_deg = math.degrees(2 * math.atan(160.0 / K.fx))
-    assert hfov_deg == pytest.approx(render.XTION_HFOV_DEG, abs=0.5)  # Xtion: 58 x 45 deg
+    assert hfov_deg == pytest.approx(58.0, abs=0.5)  # Xtion data sheet: 58 x 45 deg
     assert intrinsics(640, 480, 45.0).fx == pytest.approx(2 * K.fx)
 
 
