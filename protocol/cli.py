@@ -29,19 +29,22 @@ def _router_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help=f"endpoint to listen on, repeatable (default {DEFAULT_ENDPOINT})")
     p.add_argument("--config", default=None, metavar="FILE", help="zenoh JSON5 config file")
+    p.add_argument("--root", default="coop", help="key expression root (default %(default)s)")
 
 
 def _router_run(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from .keys import Keys
     from .router import open_router
 
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
     listen = tuple(args.listen or (DEFAULT_ENDPOINT,))
-    with open_router(listen, config_file=args.config):
+    with open_router(listen, config_file=args.config) as router, \
+            router.liveliness().declare_token(Keys(args.root).alive("router", "router")):
         logging.getLogger("router").info("listening on %s", ", ".join(listen))
         stop.wait()
     return 0
@@ -50,7 +53,6 @@ def _router_run(args: argparse.Namespace) -> int:
 # -- up ---------------------------------------------------------------------------------------
 def _up_args(p: argparse.ArgumentParser) -> None:
     _router_args(p)
-    p.add_argument("--root", default="coop", help="key expression root (default %(default)s)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop everything after S seconds of wall time (default: run until Ctrl-C)")
     p.add_argument("--headless", action="store_true",

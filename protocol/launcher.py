@@ -16,6 +16,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from .keys import Keys
 from .processes import PROCESS_TABLE, ProcessSpec
 from .router import open_router
 from .session import ENV
@@ -79,7 +80,8 @@ def run_up(config: UpConfig) -> int:
     children: list[tuple[ProcessSpec, subprocess.Popen]] = []
     code = 0
     try:
-        with open_router(config.listen, config_file=config.config_file):
+        with open_router(config.listen, config_file=config.config_file) as router, \
+                router.liveliness().declare_token(Keys(config.root).alive("router", "router")):
             say(f"router listening on {', '.join(config.listen)}")
             for spec in specs:
                 proc = subprocess.Popen(

@@ -248,6 +248,8 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                     codec.decode_sample(m.Odometry, o)
                     seen["odom"].add(str(o.key_expr).split("/")[1])
                 time.sleep(0.005)
+            alive = {str(r.ok.key_expr) for r in s.liveliness().get("coop/alive/**", timeout=2)}
+        assert alive == {"coop/alive/router/router", "coop/alive/sim/sim"}
         assert len(seen["clock"]) >= 10, seen
         assert seen["clock"] == sorted(seen["clock"]) and seen["clock"][-1] > seen["clock"][0]
         assert seen["joints"] == {"youbot1", "youbot2"} and seen["odom"] == seen["joints"]
