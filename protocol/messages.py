@@ -156,8 +156,11 @@ class ImageHeader(Message):
 
 
 class CameraInfo(Message):
-    """Pinhole intrinsics (pixel-index coordinates, pixel (0,0) centre at (0,0))."""
+    """Pinhole intrinsics (pixel-index coordinates, pixel (0,0) centre at (0,0)), published with
+    every frame: ``seq`` and ``tick`` are those of the frame it comes with."""
 
+    seq: Annotated[int, Field(ge=0)]
+    tick: Tick
     frame: str
     width: int
     height: int
@@ -295,9 +298,11 @@ class BlobDetection(BaseModel):
 
 
 class PerceptionObject(Message):
-    """The blue workpiece in one camera frame (``None`` when not seen)."""
+    """The blue workpiece in one camera frame (``None`` when not seen); ``stamp`` and ``tick``
+    are the frame's."""
 
     frame_seq: Annotated[int, Field(ge=0)]
+    tick: Tick
     latency_s: NonNegFinite
     blob: BlobDetection | None
 
@@ -318,9 +323,10 @@ class Marker(BaseModel):
 
 
 class PerceptionMarkers(Message):
-    """Every QR marker decoded in one camera frame."""
+    """Every QR marker decoded in one camera frame; ``stamp`` and ``tick`` are the frame's."""
 
     frame_seq: Annotated[int, Field(ge=0)]
+    tick: Tick
     latency_s: NonNegFinite
     markers: list[Marker]
 

@@ -176,9 +176,8 @@ class SimServer:
 
     # -- outbound -------------------------------------------------------------------------
     def publish_tick(self) -> None:
-        """Everything the sim publishes for the current tick: clock first, then the rest."""
+        """Everything the sim publishes for the current tick, the clock last (closing the tick)."""
         sim, k = self.sim, self.keys
-        codec.put_json(self._pub_clock, None, sim.clock())
         for robot in ROBOTS:
             codec.put_json(self.session, k.joints_state(robot), sim.joint_state(robot))
             codec.put_json(self.session, k.base_odom(robot), sim.odometry(robot))
@@ -191,6 +190,9 @@ class SimServer:
                 codec.put_json(self.session, k.camera_info(robot), sim.camera_info(robot))
         if sim.laser_due():
             codec.put_json(self.session, k.laser_scan("youbot1"), sim.laser_scan("youbot1"))
+        # Last: a process with one ordered subscriber knows at the clock that it has every
+        # sensor message of this tick.
+        codec.put_json(self._pub_clock, None, sim.clock())
 
     def real_time_factor(self) -> float:
         w = self._wall_window

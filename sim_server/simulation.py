@@ -100,7 +100,7 @@ class Simulation:
         self.episode += 1
         self.tick = 0
         self.time_s = 0.0
-        self._frame_seq = 0
+        self._frame_seq = {r: 0 for r in ROBOTS}
         self._scan_seq = 0
 
     # -- commands -------------------------------------------------------------------------
@@ -213,8 +213,8 @@ class Simulation:
         position, R = self.robots[robot].camera_pose()
         spec = self._camera_specs[robot]
         rgb, depth = render.render_camera(self.client, self.renderer, position, R, spec)
-        self._frame_seq += 1
-        common = dict(stamp=self.time_s, seq=self._frame_seq, tick=self.tick,
+        self._frame_seq[robot] += 1
+        common = dict(stamp=self.time_s, seq=self._frame_seq[robot], tick=self.tick,
                       width=spec.width_px, height=spec.height_px,
                       frame=f"{robot}/camera_optical")
         return (Image(m.ImageHeader(encoding="rgb8", **common), rgb),
@@ -225,10 +225,11 @@ class Simulation:
         k = render.intrinsics(spec.width_px, spec.height_px, spec.vfov_deg)
         hfov = 2.0 * math.degrees(math.atan(spec.width_px / 2.0 / k.fx))
         return m.CameraInfo(
-            stamp=self.time_s, frame=f"{robot}/camera_optical", width=spec.width_px,
-            height=spec.height_px, fx_px=k.fx, fy_px=k.fy, cx_px=k.cx, cy_px=k.cy,
-            hfov_deg=hfov, vfov_deg=spec.vfov_deg, depth_min_m=spec.depth_min_m,
-            depth_max_m=spec.depth_max_m, rate_hz=self.camera_hz)
+            stamp=self.time_s, seq=self._frame_seq[robot], tick=self.tick,
+            frame=f"{robot}/camera_optical", width=spec.width_px, height=spec.height_px,
+            fx_px=k.fx, fy_px=k.fy, cx_px=k.cx, cy_px=k.cy, hfov_deg=hfov,
+            vfov_deg=spec.vfov_deg, depth_min_m=spec.depth_min_m, depth_max_m=spec.depth_max_m,
+            rate_hz=self.camera_hz)
 
     def laser_scan(self, robot: str) -> m.LaserScan:
         spec = mounts(robot).laser
