@@ -268,7 +268,9 @@ class GripperCommand(Message):
 
 
 # -- services ---------------------------------------------------------------------------------
-ArmGoalName = Literal["search", "pre_grasp", "grasp", "lift", "present", "release", "stow"]
+ArmGoalName = Literal[
+    "search", "approach", "pre_grasp", "grasp", "lift", "present", "release", "stow"
+]
 
 
 class ArmGoal(Message):

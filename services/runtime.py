@@ -1,0 +1,188 @@
+"""The thin I/O adapter every robot service shares: one ordered inbox, validation, publishing.
+
+A service registers a handler per key; the runtime declares ONE subscriber on the root (remote
+origin only) and queues the samples of registered keys in arrival order: zenoh-python runs
+each subscriber's callback on its own thread, so separate subscribers would reorder samples
+(a sensor message overtaking the clock that closes its tick). Handlers run in the main thread,
+with the decoded, validated message; invalid ones are counted per key, logged, and never
+reach a handler.
+
+Lockstep (``--lockstep``): the sim publishes every sensor message of tick k and then the clock
+of tick k. The servo acts at the clock (after waiting for its perception's results of that
+tick's frame), sends its commands and acks; the arm acts at the servo's ack and then acks. The
+sim waits for both acks before stepping, so every run is a function of the seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+from pydantic import BaseModel
+
+from protocol import codec
+from protocol import messages as m
+from protocol.keys import Keys
+from protocol.session import (
+    ZenohSettings,
+    add_zenoh_args,
+    declare_alive,
+    open_session,
+    settings_from_args,
+    wait_matching,
+)
+
+IMAGE = "image"
+"""Pass as the model of a raw image key: the handler gets a :class:`protocol.codec.Image`."""
+
+
+@dataclass(frozen=True)
+class _Sample:
+    key: str
+    payload: bytes
+    encoding: str
+    attachment: bytes | None
+
+
+class Node:
+    """One service process on one Zenoh session (see the module docstring)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, robot: str, service: str) -> None:
+        self.session = session
+        self.keys = keys
+        self.robot = robot
+        self.service = service
+        self.log = logging.getLogger(f"{robot}.{service}")
+        self._handlers: dict[str, tuple[Any, Callable[[Any], None]]] = {}
+        self._prefix_handlers: list[tuple[str, Any, Callable[[str, Any], None]]] = []
+        self._inbox: queue.Queue[_Sample] = queue.Queue()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self.invalid: dict[str, int] = {}
+        self._sub = None
+
+    # -- registration ---------------------------------------------------------------------
+    def on(self, key: str, model: type[BaseModel] | str, handler: Callable[[Any], None]) -> None:
+        """Call ``handler(message)`` for every valid message on ``key`` (exact key)."""
+        self._handlers[key] = (model, handler)
+
+    def on_prefix(self, prefix: str, model: type[BaseModel],
+                  handler: Callable[[str, Any], None]) -> None:
+        """Call ``handler(key, message)`` for valid messages on keys starting with ``prefix``."""
+        self._prefix_handlers.append((prefix, model, handler))
+
+    def publisher(self, key: str) -> zenoh.Publisher:
+        if key not in self._publishers:
+            self._publishers[key] = self.session.declare_publisher(key, encoding=codec.JSON)
+        return self._publishers[key]
+
+    def publish(self, key: str, msg: BaseModel) -> None:
+        codec.put_json(self.publisher(key), None, msg)
+
+    def ack(self, tick: int, episode: int, stamp: float) -> None:
+        """Lockstep: tell the sim (and the next responder) this tick is answered."""
+        self.publish(self.keys.ack(self.robot, self.service),
+                     m.LockstepAck(stamp=stamp, tick=tick, episode=episode))
+
+    def wait_ready(self, keys: list[str], timeout_s: float = 30.0) -> bool:
+        """Wait until someone subscribes to each of ``keys`` (lockstep: nothing gets lost)."""
+        return wait_matching([self.publisher(k) for k in keys], timeout_s)
+
+    # -- receiving ------------------------------------------------------------------------
+    def _wanted(self, key: str) -> bool:
+        return key in self._handlers or any(key.startswith(p) for p, _, _ in self._prefix_handlers)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if not self._wanted(key):
+            return
+        att = sample.attachment
+        self._inbox.put(_Sample(key, sample.payload.to_bytes(), str(sample.encoding),
+                                att.to_bytes() if att is not None else None))
+
+    def declare(self) -> None:
+        """Declare the one ordered subscriber (after registering every handler)."""
+        self._sub = self.session.declare_subscriber(
+            self.keys.everything, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
+
+    def _count_invalid(self, key: str, reason: str) -> None:
+        n = self.invalid.get(key, 0) + 1
+        self.invalid[key] = n
+        if n <= 5 or n % 100 == 0:
+            self.log.warning("invalid message #%d on %s: %s", n, key, reason)
+
+    def _dispatch(self, s: _Sample) -> None:
+        if s.key in self._handlers:
+            model, handler = self._handlers[s.key]
+            args: tuple = ()
+        else:
+            prefix, model, handler = next(h for h in self._prefix_handlers
+                                          if s.key.startswith(h[0]))
+            args = (s.key,)
+        try:
+            if model == IMAGE:
+                msg = codec.decode_image(s.payload, s.attachment)
+            else:
+                codec.check_json_encoding(s.encoding)
+                msg = codec.decode(model, s.payload)
+        except codec.DecodeError as exc:
+            self._count_invalid(s.key, exc.reason)
+            return
+        handler(*args, msg)
+
+    def poll(self, timeout_s: float) -> bool:
+        """Handle every queued sample, waiting up to ``timeout_s`` for the first."""
+        try:
+            s = self._inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return False
+        while True:
+            self._dispatch(s)
+            try:
+                s = self._inbox.get_nowait()
+            except queue.Empty:
+                return True
+
+    def spin(self, stop: threading.Event, idle: Callable[[], None] | None = None) -> None:
+        """Dispatch until ``stop`` is set; ``idle`` runs after every batch and timeout."""
+        while not stop.is_set():
+            self.poll(0.05)
+            if idle is not None:
+                idle()
+
+
+def add_service_arguments(p: argparse.ArgumentParser) -> None:
+    """Flags every robot service takes: the robot, lockstep, and the Zenoh flags."""
+    p.add_argument("--robot", required=True, choices=["youbot1", "youbot2"],
+                   help="which robot this process serves")
+    p.add_argument("--lockstep", action="store_true",
+                   help="answer every sim tick (the sim runs with --mode lockstep and awaits "
+                        "this service's ack)")
+    add_zenoh_args(p)
+
+
+def run_node(args: argparse.Namespace, service: str,
+             build: Callable[[Node, argparse.Namespace], Callable[[], None] | None]) -> int:
+    """Open the session, build the service on a :class:`Node`, and spin until SIGINT/SIGTERM.
+
+    ``build`` registers handlers and returns an optional idle callback.
+    """
+    settings: ZenohSettings = settings_from_args(args)
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    with open_session(settings) as session:
+        node = Node(session, settings.keys, args.robot, service)
+        idle = build(node, args)
+        node.declare()
+        with declare_alive(session, settings.keys, args.robot, service):
+            node.log.info("%s up for %s%s", service, args.robot,
+                          " (lockstep)" if args.lockstep else "")
+            node.spin(stop, idle)
+    return 0
