@@ -18,6 +18,11 @@ from .session import DEFAULT_ENDPOINT, ENV, RouterUnreachable
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("protocol.cli", "a Zenoh router (compose runs the eclipse/zenoh image instead)"),
     "sim": ("sim_server.server", "the simulation server: physics, world, clock, sensors, truth"),
+    "perception": ("services.perception.service",
+                   "a robot's perception: blue blob and QR markers with corner depths"),
+    "servo": ("services.servo.service",
+              "a robot's task sequence, the PD visual-servo law (eq. 4-5) and wheel speeds"),
+    "arm": ("services.arm.service", "a robot's arm: named goals -> IK joint motions, gripper"),
     "up": ("protocol.cli", "embedded router + every process of the table, until Ctrl-C"),
     "schema": ("protocol.cli", "print the JSON Schema of every message with its key"),
     "compose": ("protocol.cli", "print docker-compose.yml generated from the process table"),

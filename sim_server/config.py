@@ -30,6 +30,9 @@ class SimConfig(BaseModel):
     lockstep_responders: tuple[str, ...] = Field(
         (), description="'<robot>/<service>' names whose ack the sim awaits every tick")
     lockstep_warn_s: float = Field(5.0, gt=0.0, description="warn when waiting longer (wall s)")
+    lockstep_repeat_s: float = Field(
+        1.0, gt=0.0, description="resend the current tick when waiting longer (wall s), for "
+        "responders that joined after it was sent")
     status_period_s: float = Field(1.0, gt=0.0, description="status period, wall s")
     realtime_factor: float = Field(1.0, gt=0.0, le=100.0,
                                    description="realtime mode: target sim s per wall s")

@@ -89,6 +89,8 @@ class SimServer:
         self._wall_window: deque[tuple[float, float]] = deque(maxlen=120)
         self._last_status_wall = 0.0
         self._subs: list = []
+        self._tick_samples: list = []
+        self._last_publish_wall = 0.0
 
     # -- inbound --------------------------------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -117,8 +119,6 @@ class SimServer:
         self._ack_prefix = k.ack_all.removesuffix("**")
         self._subs.append(s.declare_subscriber(k.everything, self._on_sample,
                                                allowed_origin=zenoh.Locality.REMOTE))
-        self._pub_clock = s.declare_publisher(k.clock, encoding=codec.JSON)
-        self._pub_truth = s.declare_publisher(k.truth_world, encoding=codec.JSON)
 
     def _decode(self, item: Inbound, model):
         codec.check_json_encoding(item.encoding)
@@ -176,23 +176,45 @@ class SimServer:
 
     # -- outbound -------------------------------------------------------------------------
     def publish_tick(self) -> None:
-        """Everything the sim publishes for the current tick, the clock last (closing the tick)."""
+        """Everything the sim publishes for the current tick, the clock last (closing the tick).
+
+        The samples are kept so that :meth:`republish_tick` can send the very same ones again.
+        """
         sim, k = self.sim, self.keys
+        out: list[tuple[str, bytes, zenoh.Encoding, bytes | None]] = []
+
+        def json(key: str, msg) -> None:
+            out.append((key, codec.encode(msg), codec.JSON, None))
+
         for robot in ROBOTS:
-            codec.put_json(self.session, k.joints_state(robot), sim.joint_state(robot))
-            codec.put_json(self.session, k.base_odom(robot), sim.odometry(robot))
-        codec.put_json(self._pub_truth, None, sim.truth())
+            json(k.joints_state(robot), sim.joint_state(robot))
+            json(k.base_odom(robot), sim.odometry(robot))
+        json(k.truth_world, sim.truth())
         if sim.camera_due():
             for robot in ROBOTS:
-                rgb, depth = sim.render_camera(robot)
-                codec.put_image(self.session, k.camera_rgb(robot), rgb.header, rgb.pixels)
-                codec.put_image(self.session, k.camera_depth(robot), depth.header, depth.pixels)
-                codec.put_json(self.session, k.camera_info(robot), sim.camera_info(robot))
+                for img, key, enc in zip(sim.render_camera(robot),
+                                         (k.camera_rgb(robot), k.camera_depth(robot)),
+                                         (codec.RGB8, codec.MONO16), strict=True):
+                    payload, attachment = codec.encode_image(img.header, img.pixels)
+                    out.append((key, payload, enc, attachment))
+                json(k.camera_info(robot), sim.camera_info(robot))
         if sim.laser_due():
-            codec.put_json(self.session, k.laser_scan("youbot1"), sim.laser_scan("youbot1"))
+            json(k.laser_scan("youbot1"), sim.laser_scan("youbot1"))
         # Last: a process with one ordered subscriber knows at the clock that it has every
         # sensor message of this tick.
-        codec.put_json(self._pub_clock, None, sim.clock())
+        json(k.clock, sim.clock())
+        self._tick_samples = out
+        self._last_publish_wall = time.monotonic()
+        self._send(out)
+
+    def republish_tick(self) -> None:
+        """Lockstep: send the current tick again, for responders that joined after it."""
+        self._last_publish_wall = time.monotonic()
+        self._send(self._tick_samples)
+
+    def _send(self, samples) -> None:
+        for key, payload, enc, attachment in samples:
+            self.session.put(key, payload, encoding=enc, attachment=attachment)
 
     def real_time_factor(self) -> float:
         w = self._wall_window
@@ -238,6 +260,8 @@ class SimServer:
             if c.mode == "lockstep":
                 missing = self.waiting_for()
                 if missing:
+                    if time.monotonic() - self._last_publish_wall > c.lockstep_repeat_s:
+                        self.republish_tick()
                     if not warned and time.monotonic() - wait_since > c.lockstep_warn_s:
                         log.warning("lockstep: tick %d waits for %s", self.sim.tick,
                                     ", ".join(missing))

@@ -1,0 +1,451 @@
+"""youBot_1's and youBot_2's task sequences as explicit state machines (pure, no I/O).
+
+Each phase has an entry action, a control law, an exit condition and a timeout; the table is
+:data:`YOUBOT1_PHASES`. The agent is fed the robot's own sensor-derived messages (perception,
+depth, joint states, odometry, arm status, the partner's words) and, once per control tick,
+:meth:`Agent.step` returns what to send: the base twist, an arm goal, words, and the errors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol import messages as m
+from protocol.robot import CHASSIS_SIZE_M
+
+from .config import ServoConfig
+from .geometry import T_base_camera, object_on_floor, pixel_ray_base
+from .pd import PdChannel, TwistLimiter
+
+FRONT_X_M = float(CHASSIS_SIZE_M[0]) / 2.0
+"""The front bumper's x in base_link (the 0.58 m long chassis is centred)."""
+
+
+@dataclass(frozen=True)
+class PhaseSpec:
+    name: str
+    entry: str
+    control: str
+    exit: str
+    timeout_s: float | None
+    on_timeout: str
+
+
+def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
+    P = PhaseSpec
+    return {p.name: p for p in (
+        P("init", "arm goal 'search'", "base still", "arm goal done", c.arm_timeout_s,
+          "failed"),
+        P("align_wall", "search pose", "v_a = PD(e_d) from the depth of two points on the wall",
+          "|e_d| < tol for hold_s", c.align_wall_timeout_s, "search_object (go on unaligned)"),
+        P("search_object", "search pose (then approach pose for the 2nd turn)",
+          "rotate about z (direction from the laser's nearest narrow return)",
+          "blob seen in 2 frames", c.search_timeout_s, "failed"),
+        P("approach_far", "blob seen (search pose)", "v_t = PD(e_x), v_l = PD(e_y)",
+          "object within handover range of the approach pose", c.approach_timeout_s, "failed"),
+        P("look_down", "arm goal 'approach'", "base still", "arm goal done", c.arm_timeout_s,
+          "failed"),
+        P("approach_near", "approach pose", "v_t = PD(e_x), v_l = PD(e_y)",
+          f"|e_x| < {c.stop_ex_px} px and |e_y| < {c.stop_ey_px} px (object {c.stop_gap_m} m "
+          "ahead of the front)", c.approach_timeout_s, "failed"),
+        P("grasp", "target from the camera geometry", "arm goals pre_grasp, grasp, lift",
+          "lift done", c.grasp_timeout_s, "failed"),
+        P("back_off", "holding", "v_l = -back_off speed", f"{c.back_off_m} m by odometry",
+          c.back_off_timeout_s, "failed"),
+        P("present", "arm goal 'present'", "base still", "arm goal done", c.arm_timeout_s,
+          "failed"),
+        P("search_partner", "present pose", "rotate about z", "'youbot2' marker in 2 frames",
+          c.search_timeout_s, "failed"),
+        P("align_partner", "marker seen", "v_a = PD(e_d) of two QR corner depths, v_t = PD(e_x)",
+          "|e_d| < tol and |e_x| < tol for hold_s", c.align_partner_timeout_s, "failed"),
+        P("view_sent", "word 'view' sent", "base still", "(terminal here)", None, "-"),
+        P("wait_view", "arm goal 'search'", "base still", "word 'view' received", None, "-"),
+        P("view_received", "word 'view' received", "base still", "(terminal here)", None, "-"),
+        P("failed", "a phase failed", "base still", "(terminal)", None, "-"),
+    )}
+
+
+@dataclass
+class Output:
+    """What the agent sends after one control tick."""
+
+    twist: tuple[float, float, float]
+    """v_long (m/s), v_trans (m/s), omega (rad/s) in base_link."""
+    arm_goal: m.ArmGoal | None = None
+    words: list[str] = field(default_factory=list)
+    error: dict[str, float | None] = field(default_factory=dict)
+
+
+class Agent:
+    """One robot's task sequence. ``robot`` selects youBot_1's or youBot_2's sequence."""
+
+    def __init__(self, robot: str, config: ServoConfig) -> None:
+        self.robot = robot
+        self.c = config
+        self.phases = _phases(config)
+        self.limiter = TwistLimiter(config.limits)
+        self.ch_x = PdChannel(config.gains_x)
+        self.ch_y = PdChannel(config.gains_y)
+        self.ch_d = PdChannel(config.gains_d)
+        self.ch_dp = PdChannel(config.gains_d_partner)
+        self.ch_xp = PdChannel(config.gains_x_partner)
+        self.ch_zp = PdChannel(config.gains_z_partner)
+        self.obj: m.PerceptionObject | None = None
+        self.markers: m.PerceptionMarkers | None = None
+        self.joints: m.JointState | None = None
+        self.odom: m.Odometry | None = None
+        self.info: m.CameraInfo | None = None
+        self.laser: m.LaserScan | None = None
+        self.wall_depth: tuple[float | None, float | None] | None = None
+        self.wall_depth_stamp = -1.0
+        self.arm_status: dict[int, m.ArmStatus] = {}
+        self.words_in: list[str] = []
+        self._goal_id = 0
+        self._pending_goal: m.ArmGoal | None = None
+        self.failure: str | None = None
+        self.phase = ""
+        self.phase_since = 0.0
+        self.now = 0.0
+        self._enter("init", 0.0)
+
+    # -- inputs ---------------------------------------------------------------------------
+    def on_object(self, msg: m.PerceptionObject) -> None:
+        self.obj = msg
+
+    def on_markers(self, msg: m.PerceptionMarkers) -> None:
+        self.markers = msg
+
+    def on_joints(self, msg: m.JointState) -> None:
+        self.joints = msg
+
+    def on_odom(self, msg: m.Odometry) -> None:
+        self.odom = msg
+
+    def on_camera_info(self, msg: m.CameraInfo) -> None:
+        self.info = msg
+
+    def on_laser(self, msg: m.LaserScan) -> None:
+        self.laser = msg
+
+    def on_wall_depth(self, stamp: float, left_m: float | None, right_m: float | None) -> None:
+        """Depth (m, None if invalid) at the two wall points of the depth image."""
+        self.wall_depth = (left_m, right_m)
+        self.wall_depth_stamp = stamp
+
+    def on_arm_status(self, msg: m.ArmStatus) -> None:
+        self.arm_status[msg.goal_id] = msg
+
+    def on_word(self, word: str) -> None:
+        self.words_in.append(word)
+
+    # -- helpers --------------------------------------------------------------------------
+    def _enter(self, phase: str, now: float) -> None:
+        self.phase = phase
+        self.phase_since = now
+        self._hold_since: float | None = None
+        self._seen = 0
+        self._last_seen_t = now
+        self._goal: m.ArmGoal | None = None
+        self._stage = 0
+        self._odom_start = self.odom.pose if self.odom else None
+        for ch in (self.ch_x, self.ch_y, self.ch_d, self.ch_dp, self.ch_xp, self.ch_zp):
+            ch.reset()
+        entry = {"init": "search", "look_down": "approach", "present": "present",
+                 "wait_view": "search"}
+        if phase in entry:
+            self._send_goal(entry[phase], None, now)
+
+    def _fail(self, reason: str, now: float) -> None:
+        self.failure = f"{self.phase}: {reason}"
+        self._enter("failed", now)
+
+    def _send_goal(self, name: str, target, now: float) -> None:
+        self._goal_id += 1
+        self._goal = m.ArmGoal(stamp=now, goal_id=self._goal_id, name=name,
+                               target_base_m=None if target is None else tuple(
+                                   float(v) for v in target))
+        self._pending_goal = self._goal
+
+    def _goal_state(self) -> tuple[str | None, str | None]:
+        if self._goal is None:
+            return None, None
+        st = self.arm_status.get(self._goal.goal_id)
+        return (st.state, st.reason) if st else (None, None)
+
+    def _blob(self):
+        """The blob of the latest frame, or None."""
+        return self.obj.blob if self.obj is not None else None
+
+    def _seen_update(self, seen: bool, now: float) -> None:
+        if seen:
+            self._seen += 1
+            self._last_seen_t = now
+        else:
+            self._seen = 0
+
+    def _project_base(self, p_base: np.ndarray) -> tuple[float, float] | None:
+        """Pixel (u, v) of a base-frame point in the current camera pose."""
+        if self.joints is None or self.info is None:
+            return None
+        T = T_base_camera(self.robot, self.joints.arm_q_rad)
+        p = np.linalg.inv(T) @ np.array([*p_base, 1.0])
+        if p[2] <= 1e-3:
+            return None
+        i = self.info
+        return i.fx_px * p[0] / p[2] + i.cx_px, i.fy_px * p[1] / p[2] + i.cy_px
+
+    def _object_base(self) -> np.ndarray | None:
+        blob = self._blob()
+        if blob is None or self.joints is None or self.info is None:
+            return None
+        T = T_base_camera(self.robot, self.joints.arm_q_rad)
+        return object_on_floor(T, self.info, blob, self.c.object_radius_m,
+                               self.c.object_centre_height_m)
+
+    def _laser_turn_sign(self) -> float:
+        """+1 (CCW) or -1: towards the nearest narrow laser return, CCW if there is none."""
+        scan = self.laser
+        if scan is None:
+            return 1.0
+        r = np.asarray(scan.ranges_m)
+        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+        valid = (r > self.c.laser_self_m) & (r < self.c.laser_search_max_m)
+        best = None
+        for i in np.flatnonzero(valid):
+            # A narrow object: much nearer than both neighbours a few beams away.
+            lo, hi = max(0, i - 6), min(len(r) - 1, i + 6)
+            if r[lo] - r[i] > 0.15 and r[hi] - r[i] > 0.15 and (best is None or r[i] < r[best]):
+                best = i
+        if best is None:
+            return 1.0
+        return 1.0 if ang[best] >= 0.0 else -1.0
+
+    # -- the control tick -----------------------------------------------------------------
+    def step(self, now: float, dt_s: float) -> Output:
+        """One control tick at sim time ``now``."""
+        self.now = now
+        spec = self.phases[self.phase]
+        if spec.timeout_s is not None and now - self.phase_since > spec.timeout_s:
+            self._timeout(now)
+        want, err = getattr(self, f"_run_{self.phase}")(now)
+        twist = self.limiter(*want, dt_s)
+        out = Output(twist=twist, error=err)
+        if self._pending_goal is not None:
+            out.arm_goal, self._pending_goal = self._pending_goal, None
+        if getattr(self, "_words_out", None):
+            out.words, self._words_out = self._words_out, []
+        return out
+
+    def _timeout(self, now: float) -> None:
+        if self.phase == "align_wall":
+            self._enter("search_object", now)
+        else:
+            self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s", now)
+
+    def _arm_wait(self, now: float, then: str):
+        state, reason = self._goal_state()
+        if state == "done":
+            self._enter(then, now)
+        elif state == "failed":
+            self._fail(f"arm goal {self._goal.name} failed: {reason}", now)
+        return (0.0, 0.0, 0.0), {}
+
+    # youBot_1 ----------------------------------------------------------------------------
+    def _run_init(self, now):
+        return self._arm_wait(now, "align_wall" if self.robot == "youbot1" else "wait_view")
+
+    def _run_align_wall(self, now):
+        c = self.c
+        if self.wall_depth is None or None in self.wall_depth:
+            # No wall within the depth range here: turn until one is.
+            return (0.0, 0.0, c.search_omega_radps), {"e_d_m": None}
+        left, right = self.wall_depth
+        e_d = right - left
+        omega = self.ch_d.update(e_d, self.wall_depth_stamp)
+        if abs(e_d) < c.align_tol_m:
+            self._hold_since = self._hold_since if self._hold_since is not None else now
+            if now - self._hold_since >= c.hold_s:
+                self._enter("search_object", now)
+        else:
+            self._hold_since = None
+        return (0.0, 0.0, omega), {"e_d_m": e_d}
+
+    def _run_search_object(self, now):
+        c = self.c
+        blob = self._blob()
+        self._seen_update(blob is not None and blob.area_px >= c.min_blob_area_px, now)
+        if self._seen >= 2:
+            pose = self._goal.name if self._goal else "search"
+            self._enter("approach_far" if pose == "search" else "approach_near", now)
+            return (0.0, 0.0, 0.0), {}
+        turn_s = 2.0 * math.pi / c.search_omega_radps
+        if self._stage == 0:
+            self._turn_sign = self._laser_turn_sign()
+            self._stage = 1
+        if self._stage == 1 and now - self.phase_since > turn_s:
+            self._send_goal("approach", None, now)  # second turn: look at the near floor
+            self._stage = 2
+        return (0.0, 0.0, self._turn_sign * c.search_omega_radps), {}
+
+    def _approach(self, now, target_x_m: float, next_phase: str, stop_px: tuple[float, float]):
+        c = self.c
+        blob = self._blob()
+        self._seen_update(blob is not None and blob.area_px >= c.min_blob_area_px, now)
+        if blob is None:
+            if now - self._last_seen_t > c.lost_s:
+                self._send_goal("search", None, now)
+                self._enter("search_object", now)
+            return (0.0, 0.0, 0.0), {"e_x_px": None, "e_y_px": None}
+        ref = self._project_base(np.array([target_x_m, 0.0, c.object_centre_height_m]))
+        if ref is None:
+            return (0.0, 0.0, 0.0), {}
+        cx, cy = blob.centroid_px
+        e_x, e_y = ref[0] - cx, ref[1] - cy
+        t = self.obj.stamp
+        v_t = self.ch_x.update(e_x, t)
+        v_l = self.ch_y.update(e_y, t)
+        if abs(e_x) < stop_px[0] and abs(e_y) < stop_px[1]:
+            self._hold_since = self._hold_since if self._hold_since is not None else now
+            if now - self._hold_since >= c.stop_hold_s:
+                self._enter(next_phase, now)
+                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
+        else:
+            self._hold_since = None
+        return (v_l, v_t, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
+
+    def _run_approach_far(self, now):
+        c = self.c
+        return self._approach(now, c.far_handover_x_m, "look_down", (c.far_tol_px, c.far_tol_px))
+
+    def _run_look_down(self, now):
+        return self._arm_wait(now, "approach_near")
+
+    def _run_approach_near(self, now):
+        c = self.c
+        target_x = FRONT_X_M + c.stop_gap_m + c.object_radius_m
+        return self._approach(now, target_x, "grasp", (c.stop_ex_px, c.stop_ey_px))
+
+    def _run_grasp(self, now):
+        c = self.c
+        if self._stage == 0:
+            target = self._object_base()
+            if target is None:
+                self._fail("object not in view for the grasp", now)
+                return (0.0, 0.0, 0.0), {}
+            self._target = target
+            self._send_goal("pre_grasp", target, now)
+            self._stage = 1
+        state, reason = self._goal_state()
+        if state == "failed":
+            self._fail(f"arm goal {self._goal.name} failed: {reason}", now)
+        elif state == "done":
+            if self._stage == 1:
+                self._send_goal("grasp", self._target, now)
+                self._stage = 2
+            elif self._stage == 2:
+                self._send_goal("lift", None, now)
+                self._stage = 3
+            else:
+                self._enter("back_off", now)
+        del c
+        return (0.0, 0.0, 0.0), {}
+
+    def _run_back_off(self, now):
+        c = self.c
+        if self.odom is not None and self._odom_start is None:
+            self._odom_start = self.odom.pose
+        if self.odom is not None and self._odom_start is not None:
+            d = math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
+                           self.odom.pose.y_m - self._odom_start.y_m)
+            if d >= c.back_off_m:
+                self._enter("present", now)
+                return (0.0, 0.0, 0.0), {}
+        return (-c.back_off_speed_mps, 0.0, 0.0), {}
+
+    def _run_present(self, now):
+        return self._arm_wait(now, "search_partner")
+
+    def _partner_marker(self) -> m.Marker | None:
+        if self.markers is None:
+            return None
+        return next((mk for mk in self.markers.markers if mk.text == self.c.partner_marker), None)
+
+    def _run_search_partner(self, now):
+        c = self.c
+        self._check_holding(now)
+        self._seen_update(self._partner_marker() is not None, now)
+        if self._seen >= 2:
+            self._enter("align_partner", now)
+            return (0.0, 0.0, 0.0), {}
+        return (0.0, 0.0, c.search_omega_radps), {}
+
+    def _check_holding(self, now) -> None:
+        state, reason = self._goal_state()
+        if state == "failed":
+            self._fail(f"arm: {reason}", now)
+
+    def _run_align_partner(self, now):
+        c = self.c
+        self._check_holding(now)
+        mk = self._partner_marker()
+        self._seen_update(mk is not None, now)
+        if mk is None:
+            if now - self._last_seen_t > c.lost_s:
+                self._enter("search_partner", now)
+            return (0.0, 0.0, 0.0), {"e_x_px": None, "e_d_m": None}
+        t = self.markers.stamp
+        order = sorted(range(4), key=lambda i: mk.corners_px[i][0])
+        left = [mk.corner_depth_m[i] for i in order[:2]]
+        right = [mk.corner_depth_m[i] for i in order[2:]]
+        e_x = (self.info.width / 2.0 - 0.5 if self.info else 159.5) - mk.centroid_px[0]
+        v_t = self.ch_xp.update(e_x, t)
+        depths = [d for d in left + right if d is not None]
+        e_d = None
+        omega = 0.0
+        if all(d is not None for d in left + right):
+            e_d = float(np.mean(right) - np.mean(left))
+            omega = self.ch_dp.update(e_d, t)
+        if depths:
+            v_l = self.ch_zp.update(float(np.mean(depths)) - c.partner_distance_m, t)
+        else:  # closer than the depth range (or beyond it): the code's size tells which
+            v_l = -c.back_off_speed_mps if mk.area_px > c.partner_close_area_px else \
+                c.back_off_speed_mps
+        ok = e_d is not None and abs(e_d) < c.align_tol_m and abs(e_x) < c.partner_ex_tol_px
+        if ok:
+            self._hold_since = self._hold_since if self._hold_since is not None else now
+            if now - self._hold_since >= c.hold_s:
+                self._words_out = ["view"]
+                self._enter("view_sent", now)
+                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
+        else:
+            self._hold_since = None
+        return (v_l, v_t, omega), {"e_x_px": e_x, "e_d_m": e_d}
+
+    def _run_view_sent(self, now):
+        self._check_holding(now)
+        return (0.0, 0.0, 0.0), {}
+
+    # youBot_2 ----------------------------------------------------------------------------
+    def _run_wait_view(self, now):
+        if "view" in self.words_in:
+            self._enter("view_received", now)
+        return (0.0, 0.0, 0.0), {}
+
+    def _run_view_received(self, now):
+        return (0.0, 0.0, 0.0), {}
+
+    def _run_failed(self, now):
+        return (0.0, 0.0, 0.0), {}
+
+
+def pixel_depth_points(info: m.CameraInfo, c: ServoConfig) -> tuple[tuple[int, int], ...]:
+    """The two depth-image points (u, v) of the wall alignment: left, right."""
+    v = int(round(c.wall_row_frac * (info.height - 1)))
+    return ((int(round(c.wall_col_frac * (info.width - 1))), v),
+            (int(round((1.0 - c.wall_col_frac) * (info.width - 1))), v))
+
+
+__all__ = ["Agent", "Output", "PhaseSpec", "pixel_depth_points", "pixel_ray_base"]

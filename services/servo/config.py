@@ -1,0 +1,73 @@
+"""The servo controller's one typed config: gains and references per phase, limits, timeouts."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict
+
+from .pd import PdGains, TwistLimits
+
+
+class ServoConfig(BaseModel):
+    """Every number of the task sequence, with its unit. Gains: output unit per error unit."""
+
+    model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
+
+    # eq. 5 gains
+    gains_x: PdGains = PdGains(kp=0.0025, kd=0.0004, u_max=0.20)
+    """e_x (px) -> v_t (m/s): lateral."""
+    gains_y: PdGains = PdGains(kp=0.0030, kd=0.0004, u_max=0.25)
+    """e_y (px) -> v_l (m/s): longitudinal."""
+    gains_d: PdGains = PdGains(kp=2.0, kd=0.2, u_max=0.5)
+    """e_d (m) -> v_a (rad/s): wall alignment."""
+    gains_d_partner: PdGains = PdGains(kp=2.0, kd=0.2, u_max=0.4)
+    """e_d (m, QR corner depths) -> v_a (rad/s)."""
+    gains_x_partner: PdGains = PdGains(kp=0.0015, kd=0.0, u_max=0.10)
+    """e_x (px, QR centroid) -> v_t (m/s) while aligning with the partner."""
+    gains_z_partner: PdGains = PdGains(kp=0.3, kd=0.0, u_max=0.10)
+    """distance error (m, QR depth) -> v_l (m/s) while aligning with the partner."""
+    limits: TwistLimits = TwistLimits()
+
+    # references and tolerances
+    wall_row_frac: float = 0.30
+    """Wall alignment: image row of the two depth points, fraction of the height from the top."""
+    wall_col_frac: float = 0.25
+    """... their columns: this fraction from the left and from the right edge."""
+    align_tol_m: float = 0.01
+    """|e_d| below which an alignment counts."""
+    hold_s: float = 0.5
+    """How long an exit condition must hold."""
+    search_omega_radps: float = 0.45
+    min_blob_area_px: float = 6.0
+    lost_s: float = 1.5
+    """A target unseen this long is lost: back to the search."""
+    far_handover_x_m: float = 0.85
+    """approach_far drives until the object is this far ahead of the base centre (m)."""
+    far_tol_px: float = 10.0
+    stop_gap_m: float = 0.10
+    """The paper's stop: the object 0.1 m ahead of the front bumper."""
+    stop_ex_px: float = 5.0
+    """... with |e_x| under 5 px, as in the paper."""
+    stop_ey_px: float = 5.0
+    stop_hold_s: float = 0.3
+    object_radius_m: float = 0.015
+    object_centre_height_m: float = 0.045
+    """The workpiece: 30 mm across, 90 mm tall, upright on the floor."""
+    laser_self_m: float = 0.08
+    """Laser returns nearer than this are the robot's own chassis."""
+    laser_search_max_m: float = 3.0
+    back_off_m: float = 0.35
+    back_off_speed_mps: float = 0.12
+    partner_marker: str = "youbot2"
+    partner_distance_m: float = 1.4
+    """Distance kept from the partner's QR board while aligning (m, within the depth range)."""
+    partner_ex_tol_px: float = 12.0
+    partner_close_area_px: float = 12000.0
+
+    # timeouts (sim s)
+    arm_timeout_s: float = 20.0
+    align_wall_timeout_s: float = 25.0
+    search_timeout_s: float = 35.0
+    approach_timeout_s: float = 45.0
+    grasp_timeout_s: float = 40.0
+    back_off_timeout_s: float = 10.0
+    align_partner_timeout_s: float = 40.0
