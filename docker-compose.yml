@@ -26,3 +26,87 @@ services:
     build:
       context: "."
       dockerfile: "Dockerfile"
+  perception-youbot1:
+    image: "youbot-handover:latest"
+    command:
+      - "handover"
+      - "perception"
+      - "--robot"
+      - "youbot1"
+    environment:
+      HANDOVER_ZENOH_MODE: "client"
+      HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
+      HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+    depends_on:
+      - "router"
+    restart: "on-failure"
+  servo-youbot1:
+    image: "youbot-handover:latest"
+    command:
+      - "handover"
+      - "servo"
+      - "--robot"
+      - "youbot1"
+    environment:
+      HANDOVER_ZENOH_MODE: "client"
+      HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
+      HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+    depends_on:
+      - "router"
+    restart: "on-failure"
+  arm-youbot1:
+    image: "youbot-handover:latest"
+    command:
+      - "handover"
+      - "arm"
+      - "--robot"
+      - "youbot1"
+    environment:
+      HANDOVER_ZENOH_MODE: "client"
+      HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
+      HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+    depends_on:
+      - "router"
+    restart: "on-failure"
+  perception-youbot2:
+    image: "youbot-handover:latest"
+    command:
+      - "handover"
+      - "perception"
+      - "--robot"
+      - "youbot2"
+    environment:
+      HANDOVER_ZENOH_MODE: "client"
+      HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
+      HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+    depends_on:
+      - "router"
+    restart: "on-failure"
+  servo-youbot2:
+    image: "youbot-handover:latest"
+    command:
+      - "handover"
+      - "servo"
+      - "--robot"
+      - "youbot2"
+    environment:
+      HANDOVER_ZENOH_MODE: "client"
+      HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
+      HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+    depends_on:
+      - "router"
+    restart: "on-failure"
+  arm-youbot2:
+    image: "youbot-handover:latest"
+    command:
+      - "handover"
+      - "arm"
+      - "--robot"
+      - "youbot2"
+    environment:
+      HANDOVER_ZENOH_MODE: "client"
+      HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
+      HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+    depends_on:
+      - "router"
+    restart: "on-failure"

@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "servo": ("services.servo.service",
               "a robot's task sequence, the PD visual-servo law (eq. 4-5) and wheel speeds"),
     "arm": ("services.arm.service", "a robot's arm: named goals -> IK joint motions, gripper"),
+    "eval": ("sim_server.evaluate",
+             "headless lockstep episodes per seed, milestones judged from ground truth"),
     "up": ("protocol.cli", "embedded router + every process of the table, until Ctrl-C"),
     "schema": ("protocol.cli", "print the JSON Schema of every message with its key"),
     "compose": ("protocol.cli", "print docker-compose.yml generated from the process table"),

@@ -46,81 +46,106 @@ def child_command(spec: ProcessSpec, config: UpConfig) -> list[str]:
     return [sys.executable, "-m", "protocol", *spec.argv, *config.child_args.get(spec.name, ())]
 
 
-def _pump(name: str, stream, width: int, lock: threading.Lock) -> None:
+def _pump(name: str, stream, width: int, lock: threading.Lock, sink) -> None:
     for raw in iter(stream.readline, b""):
         line = raw.decode(errors="replace").rstrip("\n")
         with lock:
-            sys.stdout.write(f"{name:<{width}} | {line}\n")
-            sys.stdout.flush()
+            sink.write(f"{name:<{width}} | {line}\n")
+            sink.flush()
     stream.close()
+
+
+def child_env(connect: Sequence[str], root: str) -> dict[str, str]:
+    """The environment of a child: connect to the router as a client under ``root``."""
+    env = dict(os.environ)
+    env[ENV["mode"]] = "client"
+    env[ENV["connect"]] = ",".join(e.replace("0.0.0.0", "127.0.0.1") for e in connect)
+    env[ENV["root"]] = root
+    env.pop(ENV["listen"], None)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+class Children:
+    """Child processes with prefixed output; stopped (SIGTERM, then SIGKILL) on exit."""
+
+    def __init__(self, env: dict[str, str], *, sink=None, width: int = 16) -> None:
+        self.env = env
+        self.sink = sink if sink is not None else sys.stdout
+        self.width = width
+        self.lock = threading.Lock()
+        self.procs: list[tuple[ProcessSpec, subprocess.Popen]] = []
+
+    def say(self, msg: str) -> None:
+        with self.lock:
+            self.sink.write(f"{'up':<{self.width}} | {msg}\n")
+            self.sink.flush()
+
+    def start(self, spec: ProcessSpec, extra: Sequence[str] = ()) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", "protocol", *spec.argv, *extra]
+        proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+        threading.Thread(target=_pump, args=(spec.name, proc.stdout, self.width, self.lock,
+                                             self.sink), daemon=True).start()
+        self.procs.append((spec, proc))
+        self.say(f"started {spec.name} (pid {proc.pid}): handover {' '.join(cmd[3:])}")
+        return proc
+
+    def exited(self) -> list[tuple[ProcessSpec, int]]:
+        """The children that have exited, with their codes."""
+        return [(s, p.returncode) for s, p in self.procs if p.poll() is not None]
+
+    def stop(self) -> None:
+        alive = [(s, p) for s, p in self.procs if p.poll() is None]
+        for _, proc in alive:
+            proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + GRACE_S
+        for spec, proc in alive:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.say(f"{spec.name} ignored SIGTERM for {GRACE_S:g} s: killing it")
+                proc.kill()
+                proc.wait()
+
+    def __enter__(self) -> Children:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
 
 
 def run_up(config: UpConfig) -> int:
     """Run the system until stopped; return the exit code (0 unless a child failed)."""
     specs = selected(config)
     width = max(len(s.name) for s in [*specs, ProcessSpec("up", ())])
-    lock = threading.Lock()
     stop = threading.Event()
 
     def on_signal(signum, _frame):
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    env = dict(os.environ)
-    env[ENV["mode"]] = "client"
-    env[ENV["connect"]] = ",".join(e.replace("0.0.0.0", "127.0.0.1") for e in config.listen)
-    env[ENV["root"]] = config.root
-    env.pop(ENV["listen"], None)
-    env.setdefault("PYTHONUNBUFFERED", "1")
-
-    def say(msg: str) -> None:
-        with lock:
-            print(f"{'up':<{width}} | {msg}", flush=True)
-
-    children: list[tuple[ProcessSpec, subprocess.Popen]] = []
     code = 0
     try:
         with open_router(config.listen, config_file=config.config_file) as router, \
-                router.liveliness().declare_token(Keys(config.root).alive("router", "router")):
-            say(f"router listening on {', '.join(config.listen)}")
+                router.liveliness().declare_token(Keys(config.root).alive("router", "router")), \
+                Children(child_env(config.listen, config.root), width=width) as children:
+            children.say(f"router listening on {', '.join(config.listen)}")
             for spec in specs:
-                proc = subprocess.Popen(
-                    child_command(spec, config), env=env, stdout=subprocess.PIPE,
-                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
-                threading.Thread(target=_pump, args=(spec.name, proc.stdout, width, lock),
-                                 daemon=True).start()
-                children.append((spec, proc))
-                say(f"started {spec.name} (pid {proc.pid}): handover {' '.join(spec.argv)}")
+                children.start(spec, config.child_args.get(spec.name, ()))
             deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
             while not stop.is_set():
                 if deadline is not None and time.monotonic() >= deadline:
-                    say(f"--duration {config.duration_s:g} s reached")
+                    children.say(f"--duration {config.duration_s:g} s reached")
                     break
-                for spec, proc in children:
-                    rc = proc.poll()
-                    if rc is not None:
-                        say(f"{spec.name} exited with code {rc}; stopping everything")
-                        code = rc or 1
-                        stop.set()
+                for spec, rc in children.exited():
+                    children.say(f"{spec.name} exited with code {rc}; stopping everything")
+                    code = rc or 1
+                    stop.set()
                 stop.wait(0.2)
-            say("stopping")
-            _stop_children(children, say)
+            children.say("stopping")
     finally:
-        _stop_children(children, say)
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code
-
-
-def _stop_children(children, say) -> None:
-    alive = [(s, p) for s, p in children if p.poll() is None]
-    for _, proc in alive:
-        proc.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + GRACE_S
-    for spec, proc in alive:
-        try:
-            proc.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            say(f"{spec.name} ignored SIGTERM for {GRACE_S:g} s: killing it")
-            proc.kill()
-            proc.wait()

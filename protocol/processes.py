@@ -1,4 +1,4 @@
-"""The process table (DESIGN.md, "Processes"): one source for `handover up` and compose.
+"""The process table (DESIGN.md, "Processes"): one source for `handover up`, eval and compose.
 
 ``docker-compose.yml`` is generated from this table by ``handover compose`` and a test checks
 that the committed file matches it, so the local launcher and compose always run the same
@@ -8,6 +8,8 @@ processes with the same commands.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from .keys import ROBOTS
 
 
 @dataclass(frozen=True)
@@ -20,9 +22,27 @@ class ProcessSpec:
     """Arguments after ``handover``."""
     gui: bool = False
     """True for processes `handover up --headless` leaves out."""
+    robot: str | None = None
+    service: str | None = None
+    """For robot services: the liveliness key is ``alive/<robot>/<service>``."""
+
+    @property
+    def lockstep_responder(self) -> str | None:
+        """``robot/service`` if the sim awaits this process's ack in lockstep."""
+        if self.robot and self.service in ("servo", "arm"):
+            return f"{self.robot}/{self.service}"
+        return None
+
+
+def _robot_services() -> tuple[ProcessSpec, ...]:
+    return tuple(
+        ProcessSpec(f"{service}-{robot}", (service, "--robot", robot), robot=robot,
+                    service=service)
+        for robot in ROBOTS for service in ("perception", "servo", "arm"))
 
 
 PROCESS_TABLE: tuple[ProcessSpec, ...] = (
-    ProcessSpec("sim", ("sim",)),
+    ProcessSpec("sim", ("sim",), robot="sim", service="sim"),
+    *_robot_services(),
 )
 """Every process but the router, in start order."""

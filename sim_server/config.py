@@ -37,6 +37,7 @@ class SimConfig(BaseModel):
     realtime_factor: float = Field(1.0, gt=0.0, le=100.0,
                                    description="realtime mode: target sim s per wall s")
     max_sim_time_s: float | None = Field(None, gt=0.0, description="stop after this sim time")
+    start_paused: bool = Field(False, description="start paused (resume on coop/sim/control)")
 
     @model_validator(mode="after")
     def _rates_fit(self) -> SimConfig:
@@ -90,6 +91,8 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
                    help="realtime mode: sim seconds per wall second (default %(default)s)")
     p.add_argument("--max-sim-time", type=float, default=None, metavar="S",
                    help="exit after S seconds of sim time")
+    p.add_argument("--start-paused", action="store_true",
+                   help="start paused; resume (or reset) on coop/sim/control")
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -106,6 +109,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
             laser_hz=args.laser_hz, renderer=args.renderer, odom_noise=args.odom_noise,
             deadman_s=args.deadman, lockstep_responders=tuple(args.lockstep_responder),
             realtime_factor=args.realtime_factor, max_sim_time_s=args.max_sim_time,
+            start_paused=args.start_paused,
         )
     except ValueError as exc:
         raise SystemExit(f"handover sim: invalid settings: {exc}") from None

@@ -79,7 +79,7 @@ class SimServer:
         self.config = config
         self.inbox: queue.Queue[Inbound] = queue.Queue()
         self.invalid = InvalidLog()
-        self.paused = False
+        self.paused = config.start_paused
         self.acked: dict[str, tuple[int, int]] = {}  # responder -> (episode, tick)
         self._cmd_routes: dict[str, tuple[str, str]] = {}
         for robot in ROBOTS:
