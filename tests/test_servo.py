@@ -11,7 +11,7 @@ from protocol import messages as m
 from protocol.robot import Q_TUCKED, ik_closest, mounts, twist_from_wheels
 from services.servo.agent import FRONT_X_M, Agent
 from services.servo.config import ServoConfig
-from services.servo.geometry import T_base_camera, object_on_floor, ray_plane_z
+from services.servo.geometry import T_base_camera, ray_plane_z
 from services.servo.pd import PdChannel, PdGains, TwistLimiter, TwistLimits
 from services.servo.service import wheel_command
 
