@@ -22,7 +22,7 @@ import pathlib
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -33,6 +33,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from protocol.robot import QR_BOARD_SIDE_M, T_BASE_ARM0, ik_closest, mounts  # noqa: E402
 from protocol.robot.arm import Q_TUCKED  # noqa: E402
 from services.perception import decoders  # noqa: E402
+from services.perception.config import PerceptionConfig  # noqa: E402
+from services.perception.markers import decode_gray  # noqa: E402
 from sim_server import qr, render  # noqa: E402
 from sim_server.config import SimConfig  # noqa: E402
 from sim_server.simulation import Simulation  # noqa: E402
@@ -80,10 +82,14 @@ def true_corners(sim: Simulation, robot: str, text: str, board_pos: np.ndarray,
                  board_R: np.ndarray, side_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Pinhole projection of a board's code corners into ``robot``'s camera: (uv px, Z m)."""
     cam, R = sim.robots[robot].camera_pose()
-    spec = sim._camera_specs[robot]
-    K = render.intrinsics(spec.width_px, spec.height_px, spec.vfov_deg)
     pts_w = board_pos + code_corners_local(text, side_m) @ board_R.T
-    return render.project(pts_w, cam, R, K)
+    return render.project(pts_w, cam, R, intrinsics(sim, robot))
+
+
+def intrinsics(sim: Simulation, robot: str) -> render.Intrinsics:
+    """The pinhole intrinsics ``robot``'s camera publishes (camera/info)."""
+    info = sim.camera_info(robot)
+    return render.Intrinsics(info.fx_px, info.fy_px, info.cx_px, info.cy_px)
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -151,36 +157,40 @@ def render_set(renderer: str, width: int, height: int) -> tuple[str, list[Frame]
 
 @dataclass
 class Score:
+    """One decoder on one set of frames."""
+
     detected: int = 0
     frames: int = 0
     wrong_text: int = 0
-    times_ms: list[float] | None = None
-    corner_err_px: list[float] | None = None
-
-    def __post_init__(self) -> None:
-        self.times_ms, self.corner_err_px = [], []
+    times_ms: list[float] = field(default_factory=list)
+    corner_err_px: list[float] = field(default_factory=list)
 
 
-def score(decode, frames: list[Frame], repeat: int) -> tuple[Score, dict[float, list[int]]]:
+KNOWN_TEXTS = ("youbot2", "place")
+"""Both boards may be in one view (the place board behind youbot2): either text is right."""
+
+
+def score(config: PerceptionConfig, frames: list[Frame],
+          repeat: int) -> tuple[Score, dict[float, list[int]]]:
+    """Detection, time and corner error of the perception's decode step over ``frames``."""
     s = Score()
     by_distance: dict[float, list[int]] = {}
     for f in frames:
         best = math.inf
         for _ in range(repeat):
             t0 = time.perf_counter()
-            found = decode(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY))
+            found = decode_gray(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), config)
             best = min(best, time.perf_counter() - t0)
         s.times_ms.append(1000.0 * best)
         s.frames += 1
-        hit = [d for d in found if d.text == f.text]
-        s.wrong_text += sum(d.text != f.text for d in found)
+        hit = [corners for text, corners in found if text == f.text]
+        s.wrong_text += sum(text not in KNOWN_TEXTS for text, _ in found)
         row = by_distance.setdefault(f.distance_m, [0, 0])
         row[1] += 1
         if hit:
             s.detected += 1
             row[0] += 1
-            s.corner_err_px.append(float(np.linalg.norm(hit[0].corners_px - f.corners_px,
-                                                        axis=1).max()))
+            s.corner_err_px.append(float(np.linalg.norm(hit[0] - f.corners_px, axis=1).max()))
     return s, by_distance
 
 
@@ -189,10 +199,11 @@ def main() -> int:
     ap.add_argument("--renderer", choices=["both", "egl", "tiny"], default="both")
     ap.add_argument("--repeat", type=int, default=3,
                     help="decode each frame this many times and keep the fastest (default 3)")
+    ap.add_argument("--upscale", type=int, nargs="+", default=[1, 2],
+                    help="image upscale factors to try (config qr_upscale; default 1 2)")
     args = ap.parse_args()
 
     avail = decoders.available()
-    usable = [n for n, why in avail.items() if why is None]
     print("decoders:")
     for name, why in avail.items():
         print(f"  {name:13s} {'installed' if why is None else 'NOT INSTALLED: ' + why}")
@@ -210,36 +221,44 @@ def main() -> int:
           f"{len(ANGLES_DEG)} angles; time = fastest of {args.repeat}, median [p90] ms; "
           f"corner error = median [max] px of the worst corner per frame\n")
 
-    results = {name: [score(decoders.decoder(name), fr, args.repeat) for _, fr in sets]
-               for name in usable}
-    head = f"{'decoder':13s}" + "".join(f" | {label:^30s}" for label, _ in sets)
+    variants = [(n, up) for up in args.upscale for n in decoders.DECODERS]
+    results = {}
+    for name, up in variants:
+        if avail[name] is None:
+            cfg = PerceptionConfig(decoder=name, qr_upscale=up)
+            results[name, up] = [score(cfg, fr, args.repeat) for _, fr in sets]
+    head = f"{'decoder':16s}" + "".join(f" | {label:^30s}" for label, _ in sets)
     print(head)
-    print(f"{'':13s}" + " | {:>7s} {:>12s} {:>9s}".format("rate", "ms", "corner") * len(sets))
+    print(f"{'':16s}" + " | {:>7s} {:>12s} {:>9s}".format("rate", "ms", "corner") * len(sets))
     print("-" * len(head))
-    for name in avail:
+    for name, up in variants:
+        label = f"{name} x{up}"
         if avail[name] is not None:
-            print(f"{name:13s} | not installed")
+            print(f"{label:16s} | not installed")
             continue
         cells = []
-        for s, _ in results[name]:
+        for s, _ in results[name, up]:
             t = np.array(s.times_ms)
             e = np.array(s.corner_err_px) if s.corner_err_px else np.array([math.nan])
             cells.append(f"{s.detected:3d}/{s.frames:<3d} {np.median(t):5.1f} "
                          f"[{np.percentile(t, 90):4.1f}] {np.median(e):4.1f} [{np.max(e):4.1f}]")
-        print(f"{name:13s} | " + " | ".join(f"{c:30s}" for c in cells))
-    wrong = {n: sum(s.wrong_text for s, _ in results[n]) for n in usable}
+        print(f"{label:16s} | " + " | ".join(f"{c:30s}" for c in cells))
+    wrong = {v: sum(s.wrong_text for s, _ in r) for v, r in results.items()}
     if any(wrong.values()):
-        print("wrong texts:", wrong)
+        print("texts that are on no board:", wrong)
 
     print("\ndetections by distance (all sets together):")
-    print(f"{'decoder':13s}" + "".join(f" {d:>7.1f} m" for d in DISTANCES_M))
-    for name in usable:
+    print(f"{'decoder':16s}" + "".join(f" {d:>7.1f} m" for d in DISTANCES_M) + "     total")
+    for (name, up), res in results.items():
         tot = {d: [0, 0] for d in DISTANCES_M}
-        for _, by_d in results[name]:
+        for _, by_d in res:
             for d, (k, m) in by_d.items():
                 tot[d][0] += k
                 tot[d][1] += m
-        print(f"{name:13s}" + "".join(f" {tot[d][0]:4d}/{tot[d][1]:<4d}" for d in DISTANCES_M))
+        k, m = (sum(t[i] for t in tot.values()) for i in (0, 1))
+        print(f"{name + ' x' + str(up):16s}"
+              + "".join(f" {tot[d][0]:4d}/{tot[d][1]:<4d}" for d in DISTANCES_M)
+              + f" {k:4d}/{m:<4d}")
     return 0
 
 

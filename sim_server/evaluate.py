@@ -247,7 +247,8 @@ def _episode(session, control, inbox, keys: Keys, seed: int, index: int, total: 
         try:
             if key == keys.clock:
                 c = codec.decode_sample(m.Clock, s)
-                if episode is None and c.seed == seed and c.tick == 0:
+                # The sim starts in episode 0 (paused); reset number i opens episode i + 1.
+                if episode is None and c.episode == index + 1 and c.seed == seed:
                     episode = c.episode
                     judge = Judge(seed, episode, max_sim_time_s)
             elif judge is None:

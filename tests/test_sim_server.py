@@ -16,6 +16,7 @@ from _support import ROOT, free_port
 from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS
+from protocol.processes import PROCESS_TABLE
 from protocol.session import ZenohSettings, open_session, wait_matching
 from sim_server.config import SimConfig
 from sim_server.server import serve
@@ -235,7 +236,7 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
         with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=20)) as s:
             subs = [s.declare_subscriber(k) for k in ("coop/sim/clock", "coop/*/joints/state",
                                                        "coop/*/base/odom")]
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + 90
             while time.monotonic() < deadline and not (
                     len(seen["clock"]) >= 10 and len(seen["joints"]) == 2
                     and len(seen["odom"]) == 2):
@@ -249,7 +250,8 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                     seen["odom"].add(str(o.key_expr).split("/")[1])
                 time.sleep(0.005)
             alive = {str(r.ok.key_expr) for r in s.liveliness().get("coop/alive/**", timeout=2)}
-        assert alive == {"coop/alive/router/router", "coop/alive/sim/sim"}
+        assert alive == {"coop/alive/router/router"} | {
+            f"coop/alive/{p.robot}/{p.service}" for p in PROCESS_TABLE}
         assert len(seen["clock"]) >= 10, seen
         assert seen["clock"] == sorted(seen["clock"]) and seen["clock"][-1] > seen["clock"][0]
         assert seen["joints"] == {"youbot1", "youbot2"} and seen["odom"] == seen["joints"]

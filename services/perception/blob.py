@@ -52,24 +52,29 @@ def blue_mask(rgb: np.ndarray, config: PerceptionConfig) -> np.ndarray:
     return mask
 
 
-def window_depth_m(depth_mm: np.ndarray, u: float, v: float, side_px: int,
-                   mask: np.ndarray | None = None) -> float | None:
-    """Median of the valid (non-zero) depth pixels in a ``side_px`` window centred on (u, v),
-    restricted to ``mask`` pixels when given; metres, None when there are none."""
-    h, w = depth_mm.shape
+def window(shape: tuple[int, ...], u: float, v: float, side_px: int
+           ) -> tuple[slice, slice] | None:
+    """Row and column slices of the ``side_px`` window centred on pixel (u, v), clipped to the
+    image; None when it lies wholly outside."""
+    h, w = shape[:2]
     half = side_px // 2
     ui, vi = int(round(u)), int(round(v))
     u0, u1 = max(0, ui - half), min(w, ui + half + 1)
     v0, v1 = max(0, vi - half), min(h, vi + half + 1)
     if u0 >= u1 or v0 >= v1:
         return None
-    win = depth_mm[v0:v1, u0:u1]
-    valid = win > 0
-    if mask is not None:
-        valid &= mask[v0:v1, u0:u1]
+    return slice(v0, v1), slice(u0, u1)
+
+
+def median_depth_m(depth_mm: np.ndarray, keep: np.ndarray | None = None) -> float | None:
+    """Median of the valid (non-zero) pixels of a depth patch (mm), among ``keep`` when given;
+    metres, None when there are none."""
+    valid = depth_mm > 0
+    if keep is not None:
+        valid &= keep
     if not valid.any():
         return None
-    return float(np.median(win[valid])) / MM_PER_M
+    return float(np.median(depth_mm[valid])) / MM_PER_M
 
 
 def detect_blob(rgb: np.ndarray, depth_mm: np.ndarray | None,
@@ -91,6 +96,7 @@ def detect_blob(rgb: np.ndarray, depth_mm: np.ndarray | None,
     x0, y0, bw, bh = (int(stats[best, k]) for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
                                                       cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
     depth = None
-    if depth_mm is not None:
-        depth = window_depth_m(depth_mm, u, v, config.depth_window_px, labels == best)
+    win = window(mask.shape, u, v, config.depth_window_px) if depth_mm is not None else None
+    if win is not None:
+        depth = median_depth_m(depth_mm[win], labels[win] == best)
     return Blob((u, v), area, (x0, y0, bw, bh), depth)

@@ -10,9 +10,13 @@ DecoderName = Literal["zxing", "opencv", "opencv_aruco", "zbar"]
 """QR decoder back ends (see :mod:`services.perception.decoders`)."""
 
 DEFAULT_DECODER: DecoderName = "zxing"
-"""Chosen by measurement on frames rendered by our sim (``bench/bench_qr_decoders.py``): zxing-cpp
-decodes the most poses (1.0-3.0 m, +-30 deg, both renderers, 320x240 and 640x480) and is the
-fastest of the four; its corners are the most accurate too. README has the figures."""
+"""Chosen by measurement on frames rendered by our sim (``bench/bench_qr_decoders.py``, 200
+frames: both boards, 1.0-3.0 m, +-30 deg, EGL and TinyRenderer, 320 x 240 and 640 x 480):
+zxing-cpp decodes the most (177/200; zbar 167, OpenCV's Aruco detector 133, OpenCV's
+QRCodeDetector 100) and is the fastest (0.2 ms at 320 x 240; zbar 1.2-1.9 ms, OpenCV 3-11 ms)."""
+DEFAULT_QR_UPSCALE = 2
+"""zxing-cpp on the image enlarged 2x decodes 185/200 of the same frames, in 0.5-0.7 ms at
+320 x 240 (2.4 ms at 640 x 480), with smaller corner errors (median 0.8-1.5 px)."""
 
 
 class PerceptionConfig(BaseModel):
@@ -45,6 +49,9 @@ class PerceptionConfig(BaseModel):
     """Side of the window around the blob centroid whose valid blob pixels give its depth."""
 
     decoder: DecoderName = DEFAULT_DECODER
+    qr_upscale: int = Field(DEFAULT_QR_UPSCALE, ge=1, le=4)
+    """Enlarge the grey image by this factor (bicubic) before decoding: more pixels per module
+    for small, distant codes, at the cost of decoding time."""
     corner_inset: float = Field(0.15, ge=0.0, lt=1.0)
     """Corner depth sample point: this fraction of the way from the corner to the code centre
     (inside the code, clear of the board edge)."""

@@ -64,7 +64,8 @@ def _zxing() -> DecodeFn:
 
     def decode(gray: np.ndarray) -> list[Decoded]:
         out = []
-        for r in zxingcpp.read_barcodes(gray, formats=formats):
+        # Our boards are black on white (contract): no inverted-code pass.
+        for r in zxingcpp.read_barcodes(gray, formats=formats, try_invert=False):
             if not r.valid or not r.text:
                 continue
             pos = r.position

@@ -46,8 +46,8 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           "blob seen in 2 frames", c.search_timeout_s, "failed"),
         P("approach_far", "blob seen (search pose)", "v_t = PD(e_x), v_l = PD(e_y)",
           "object within handover range of the approach pose", c.approach_timeout_s, "failed"),
-        P("look_down", "arm goal 'approach'", "base still", "arm goal done", c.arm_timeout_s,
-          "failed"),
+        P("look_down", "arm goal 'approach'", "base still, then creep ahead (odometry)",
+          "arm goal done and the blob in view", c.arm_timeout_s, "failed"),
         P("approach_near", "approach pose", "v_t = PD(e_x), v_l = PD(e_y)",
           f"|e_x| < {c.stop_ex_px} px and |e_y| < {c.stop_ey_px} px (object {c.stop_gap_m} m "
           "ahead of the front)", c.approach_timeout_s, "failed"),
@@ -153,8 +153,7 @@ class Agent:
         self._odom_start = self.odom.pose if self.odom else None
         for ch in (self.ch_x, self.ch_y, self.ch_d, self.ch_dp, self.ch_xp, self.ch_zp):
             ch.reset()
-        entry = {"init": "search", "look_down": "approach", "present": "present",
-                 "wait_view": "search"}
+        entry = {"init": "search", "look_down": "approach", "present": "present"}
         if phase in entry:
             self._send_goal(entry[phase], None, now)
 
@@ -321,7 +320,34 @@ class Agent:
         return self._approach(now, c.far_handover_x_m, "look_down", (c.far_tol_px, c.far_tol_px))
 
     def _run_look_down(self, now):
-        return self._arm_wait(now, "approach_near")
+        """Arm to the approach pose; then creep straight on (odometry) until the blob shows.
+
+        The search pose sees the floor from about 1 m ahead, the approach pose up to about
+        0.8 m: approach_far leaves the object centred (|e_x| small) at the handover distance,
+        and the creep covers the gap in between, open loop but short.
+        """
+        c = self.c
+        if self._stage == 0:
+            state, reason = self._goal_state()
+            if state == "failed":
+                self._fail(f"arm goal approach failed: {reason}", now)
+            elif state == "done":
+                self._stage = 1
+                self._odom_start = self.odom.pose if self.odom else None
+            return (0.0, 0.0, 0.0), {}
+        blob = self._blob()
+        self._seen_update(blob is not None and blob.area_px >= c.min_blob_area_px, now)
+        if self._seen >= 2:
+            self._enter("approach_near", now)
+            return (0.0, 0.0, 0.0), {}
+        if self.odom is not None and self._odom_start is not None:
+            crept = math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
+                               self.odom.pose.y_m - self._odom_start.y_m)
+            if crept > c.creep_max_m:
+                self._send_goal("search", None, now)
+                self._enter("search_object", now)
+                return (0.0, 0.0, 0.0), {}
+        return (c.creep_speed_mps, 0.0, 0.0), {}
 
     def _run_approach_near(self, now):
         c = self.c
@@ -397,9 +423,10 @@ class Agent:
                 self._enter("search_partner", now)
             return (0.0, 0.0, 0.0), {"e_x_px": None, "e_d_m": None}
         t = self.markers.stamp
-        order = sorted(range(4), key=lambda i: mk.corners_px[i][0])
-        left = [mk.corner_depth_m[i] for i in order[:2]]
-        right = [mk.corner_depth_m[i] for i in order[2:]]
+        # Corners TL, TR, BR, BL of the code: the top edge's two are the decoder's most precise
+        # (finder patterns); p1 = TL (left), p2 = TR (right) as in eq. 4.
+        left = [mk.corner_depth_m[0]]
+        right = [mk.corner_depth_m[1]]
         e_x = (self.info.width / 2.0 - 0.5 if self.info else 159.5) - mk.centroid_px[0]
         v_t = self.ch_xp.update(e_x, t)
         depths = [d for d in left + right if d is not None]

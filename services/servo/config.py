@@ -40,8 +40,12 @@ class ServoConfig(BaseModel):
     min_blob_area_px: float = 6.0
     lost_s: float = 1.5
     """A target unseen this long is lost: back to the search."""
-    far_handover_x_m: float = 0.85
-    """approach_far drives until the object is this far ahead of the base centre (m)."""
+    far_handover_x_m: float = 1.10
+    """approach_far drives until the object is this far ahead of the base centre (m): near
+    the bottom of the search pose's view."""
+    creep_speed_mps: float = 0.08
+    creep_max_m: float = 0.6
+    """look_down creeps straight ahead at most this far for the blob to enter the near view."""
     far_tol_px: float = 10.0
     stop_gap_m: float = 0.10
     """The paper's stop: the object 0.1 m ahead of the front bumper."""
