@@ -40,7 +40,8 @@ from protocol.session import ZenohSettings, open_session, wait_matching
 REST_HEIGHT_M = 0.045
 """The cylinder's centre height standing on the floor (half its 90 mm)."""
 LIFT_MIN_M = 0.02
-FINGER_LINKS = ("gripper_finger_l", "gripper_finger_r")
+FINGER_LINKS = ("gripper_finger_link_l", "gripper_finger_link_r")
+"""The finger links of the generated URDF (tests/test_eval.py checks them against it)."""
 MILESTONES = ("grasped_by_youbot1", "view_sent")
 
 
