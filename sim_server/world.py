@@ -100,6 +100,9 @@ CYLINDER_WALL_CLEARANCE_M = 0.5
 PLACE_SPOT_CLEARANCE_M = 0.6
 """Robots and cylinder start at least this far from the set-down spot (the task is not done
 at the start and nothing stands on the stand's approach)."""
+PARTNER_FACING_MAX_RAD = math.radians(60.0)
+"""youBot_2 starts facing youBot_1 within this angle: its one QR board is on the front of its
+pedestal, and youBot_1 finds its partner only by that code (paper, section 4)."""
 _MAX_LAYOUT_TRIES = 10_000
 
 
@@ -350,7 +353,8 @@ def sample_layout(seed: int) -> Layout:
 
     Bounds (world frame): robot base centres in |x|, |y| <= 2 - 0.6 m, any yaw in [-pi, pi);
     cylinder in |x|, |y| <= 2 - 0.5 m. Robots are >= ROBOT_ROBOT_MIN_DISTANCE_M apart and
-    >= 0.6 m from the cylinder; robots and cylinder are >= 0.6 m from the set-down spot.
+    >= 0.6 m from the cylinder; robots and cylinder are >= 0.6 m from the set-down spot;
+    youbot2 faces youbot1 within PARTNER_FACING_MAX_RAD (60 deg).
     """
     rng = np.random.default_rng(seed)
     robot_lim = ROOM_HALF_SIZE_M - ROBOT_WALL_CLEARANCE_M
@@ -365,6 +369,8 @@ def sample_layout(seed: int) -> Layout:
             and min(np.linalg.norm(r1 - cyl), np.linalg.norm(r2 - cyl))
             >= ROBOT_CYLINDER_MIN_DISTANCE_M
             and min(np.linalg.norm(v - spot) for v in (r1, r2, cyl)) >= PLACE_SPOT_CLEARANCE_M
+            and abs(math.remainder(math.atan2(r1[1] - r2[1], r1[0] - r2[0]) - yaws[1],
+                                   2 * math.pi)) <= PARTNER_FACING_MAX_RAD
         ):
             return Layout(
                 seed=seed,

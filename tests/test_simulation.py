@@ -114,3 +114,13 @@ def test_workpiece_starts_upright_on_the_floor_touching_only_the_floor():
         assert math.hypot(qx, qy) < 1e-3  # upright
     finally:
         s.close()
+
+
+def test_layouts_put_youbot2_facing_youbot1():
+    from sim_server.world import PARTNER_FACING_MAX_RAD, sample_layout
+
+    for seed in range(60):
+        lay = sample_layout(seed)
+        a, b = lay.youbot1, lay.youbot2
+        bearing = math.atan2(a.y_m - b.y_m, a.x_m - b.x_m)
+        assert abs(math.remainder(bearing - b.yaw_rad, 2 * math.pi)) <= PARTNER_FACING_MAX_RAD
