@@ -20,6 +20,7 @@ import json
 import os
 import queue
 import re
+import signal
 import socket
 import statistics
 import sys
@@ -149,6 +150,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"handover eval: {exc}") from None
     if args.max_sim_time <= 0:
         raise SystemExit("handover eval: --max-sim-time must be > 0")
+    def interrupted(signum, _frame):  # unwind, so the children are stopped on the way out
+        raise SystemExit(128 + signum)
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, interrupted)
     episodes = evaluate(seeds, max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
                         log_path=args.log, root=args.root)
     if args.json_path:

@@ -1,0 +1,192 @@
+"""The arm service's one typed config: every pose parameter, speed, force, tolerance and timeout.
+
+Frames: ``base_link`` (on the floor under the chassis centre, x forward, y left, z up). A camera
+pose is the optical centre of youbot1's wrist camera in base_link and the pitch of its optical
+axis (= the gripper's approach axis) below the horizontal, straight ahead. Joint angles are DH
+angles of :mod:`protocol.robot.arm`. Times are sim seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import typing
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from protocol.robot import (
+    CLOSED_GAP_M,
+    GRIP_FORCE_MAX_N,
+    OPEN_GAP_M,
+    Q_TUCKED,
+    limit_violations,
+)
+
+Q5 = tuple[float, float, float, float, float]
+
+Q_SEARCH_YOUBOT2_RAD: Q5 = (
+    math.radians(120.0), math.radians(6.0), math.radians(-70.0), math.radians(90.0), 0.0)
+"""youbot2's search pose: the arm swung 120 deg to the left (back over its left side) and laid
+low, the gripper pointing up and out. Its pedestal camera (0.45 m high, 0.31 m behind joint 1)
+sees none of it, with 3-5 deg to spare on every joint: the upper arm stays under the image's
+lower edge, everything further out is beyond the 29 deg half field of view. (Q_TUCKED puts the
+upper arm, at shoulder height in front of the camera, into the bottom rows.) Everything stays
+below 0.33 m, under youbot2's QR board (0.49 m up), and 18 mm clear of the chassis."""
+
+
+class ArmConfig(BaseModel):
+    """Settings of one arm service. Defaults were chosen by measurement in the sim (README)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    # -- youbot1 camera poses ---------------------------------------------------------------
+    search_camera_x_m: float = Field(0.30, ge=0.1, le=0.6)
+    """search: optical centre x in base_link (right above the front bumper)."""
+    search_camera_height_m: float = Field(0.50, ge=0.3, le=0.7)
+    search_camera_pitch_rad: float = Field(math.radians(20.0), ge=0.0, le=math.radians(60.0))
+    """search: optical axis below the horizontal (the floor from 0.74 m ahead of the camera to
+    the horizon lies above the gripper in the image)."""
+    approach_camera_x_m: float = Field(0.26, ge=0.1, le=0.6)
+    approach_camera_height_m: float = Field(0.415, ge=0.25, le=0.7)
+    approach_camera_pitch_rad: float = Field(math.radians(60.0), ge=math.radians(20.0),
+                                             le=math.radians(80.0))
+    """approach: looking down at the floor ahead. The centre column sees the floor at x = 0.37
+    to 0.79 m (base_link); the cylinder at the grasp point (x = 0.405 m, 0.10 m ahead of the
+    bumper) shows whole, its foot 12 deg below the image centre, above the gripper (whose palm
+    fills the image from 14 deg below the centre). Joint 4's limit (102.5 deg) bounds the pitch
+    for a camera this high: looking further ahead costs the view of the grasp point's foot."""
+
+    # -- joint-space poses -------------------------------------------------------------------
+    search_q_youbot2_rad: Q5 = Q_SEARCH_YOUBOT2_RAD
+    """youbot2's search pose (DH angles): out of its own camera's view."""
+    stow_q_youbot1_rad: Q5 = tuple(float(v) for v in Q_TUCKED)
+    """youbot1's travel pose: Q_TUCKED (low in front, above the laser plane)."""
+    stow_q_youbot2_rad: Q5 = Q_SEARCH_YOUBOT2_RAD
+    """youbot2's travel pose: its search pose (out of its camera's view)."""
+    transit_q234_rad: tuple[float, float, float] = (math.pi / 2, 0.0, 0.0)
+    """Joints 2-4 of the raised pose a joint-space move passes through when its direct path is
+    not clear (the arm straight up: e.g. swinging youbot2's arm round over its chassis)."""
+
+    # -- grasp geometry, relative to the target (the object's centre, base_link) ------------
+    grasp_pitch_rad: float = Field(math.pi / 2, ge=0.0, le=math.pi / 2)
+    """Approach axis below the horizontal for pre_grasp, grasp and lift: pi/2 = from above."""
+    pre_grasp_tcp_above_target_m: float = Field(0.115, ge=0.05, le=0.4)
+    """tcp above the target's centre at pre_grasp: for the 0.09 m cylinder (centre 0.045 m up)
+    the tcp is 0.16 m up and the fingertips (1 cm beyond it) 6 cm above its top."""
+    grasp_tcp_above_target_m: float = Field(0.015, ge=-0.05, le=0.1)
+    """tcp above the target's centre at grasp: 0.06 m up for the cylinder, so the palm (4 cm
+    above the tcp) clears its top by 1 cm and the pads hold its upper 4 cm."""
+    min_tcp_height_m: float = Field(0.03, ge=0.0, le=0.3)
+    """No grasp tcp below this height (fingertips 2 cm above the floor)."""
+    lift_height_m: float = Field(0.10, ge=0.0, le=0.4)
+    """lift: tcp rise, straight up, keeping the pitch."""
+    present_tcp_x_m: float = Field(0.45, ge=0.2, le=0.6)
+    present_tcp_height_m: float = Field(0.45, ge=0.2, le=0.7)
+    present_pitch_rad: float = Field(0.0, ge=-math.radians(30.0), le=math.radians(30.0))
+    """present: tcp ahead of the base centre and height, approach axis pitch (0 = horizontal):
+    an object gripped from above then points forward, and youbot1's wrist camera, 5 cm above
+    the approach axis, looks level ahead over it from 0.50 m (it reads youbot2's QR board,
+    0.49-0.94 m up, from 1 m on; with the tcp at 0.40 m the board's top is cut off at 1 m).
+    The tcp at (0.40, 0.40) m is beyond joint 2's limit at pitch 0."""
+
+    # -- motion ------------------------------------------------------------------------------
+    cartesian_step_m: float = Field(0.01, gt=0.0, le=0.05)
+    """Spacing of the IK waypoints of straight moves (grasp descent, lift)."""
+    cartesian_speed_mps: float = Field(0.10, gt=0.0, le=1.0)
+    """Straight moves send a waypoint at most every cartesian_step_m / cartesian_speed_mps."""
+    joint_step_rad: float = Field(0.15, gt=0.0, le=1.0)
+    """Largest joint change between two waypoints of a joint-space move."""
+    max_joint_jump_rad: float = Field(0.35, gt=0.0, le=2.0)
+    """A straight move whose IK changes a joint by more than this between two waypoints needs a
+    configuration change on the way: refused as unreachable."""
+    waypoint_tolerance_rad: float = Field(0.05, gt=0.0, le=0.5)
+    """An intermediate waypoint counts as reached when every joint is this close."""
+    goal_tolerance_rad: float = Field(0.01, gt=0.0, le=0.2)
+    """The last waypoint counts as reached when every joint is this close ..."""
+    settled_speed_radps: float = Field(0.05, gt=0.0, le=1.0)
+    """... and every joint moves slower than this."""
+    clearance_m: float = Field(0.005, ge=0.0, le=0.05)
+    """Least distance a planned arm path keeps from the chassis, the sensors and the floor."""
+
+    # -- gripper -----------------------------------------------------------------------------
+    grip_force_n: float = Field(GRIP_FORCE_MAX_N, gt=0.0, le=GRIP_FORCE_MAX_N)
+    """Force limit per finger when closing on the object."""
+    open_force_n: float = Field(GRIP_FORCE_MAX_N, gt=0.0, le=GRIP_FORCE_MAX_N)
+    open_tolerance_m: float = Field(0.001, gt=0.0, le=0.01)
+    """The gripper counts as open within this of OPEN_GAP_M."""
+    grasp_settle_s: float = Field(0.6, ge=0.0, le=5.0)
+    """Time from the close command to the grasp judgement (a full close takes 0.46 s)."""
+    grasp_min_force_n: float = Field(3.0, gt=0.0, le=GRIP_FORCE_MAX_N)
+    """Held: each finger's contact force at least this ..."""
+    grasp_min_opening_m: float = Field(CLOSED_GAP_M + 0.005, gt=CLOSED_GAP_M, lt=OPEN_GAP_M)
+    """... and the opening at least this (the fingers stopped on something, not on each other;
+    the 0.03 m cylinder holds them at 0.030 m, an empty grip closes to 0.020 m)."""
+    lost_after_s: float = Field(0.2, ge=0.0, le=5.0)
+    """The grip counts as lost when the held test fails for this long."""
+
+    # -- timeouts (sim s, from acceptance) ------------------------------------------------------
+    search_timeout_s: float = Field(8.0, gt=0.0)
+    approach_timeout_s: float = Field(8.0, gt=0.0)
+    pre_grasp_timeout_s: float = Field(8.0, gt=0.0)
+    grasp_timeout_s: float = Field(12.0, gt=0.0)
+    lift_timeout_s: float = Field(6.0, gt=0.0)
+    present_timeout_s: float = Field(8.0, gt=0.0)
+    release_timeout_s: float = Field(3.0, gt=0.0)
+    stow_timeout_s: float = Field(8.0, gt=0.0)
+
+    status_period_s: float = Field(1.0, gt=0.0)
+    """The current goal's status is repeated this often (sim time) besides every change."""
+
+    @field_validator("search_q_youbot2_rad", "stow_q_youbot1_rad", "stow_q_youbot2_rad",
+                     "transit_q234_rad")
+    @classmethod
+    def _within_limits(cls, q: tuple[float, ...]) -> tuple[float, ...]:
+        full = q if len(q) == 5 else (0.0, *q, 0.0)
+        bad = limit_violations(np.asarray(full, dtype=float))
+        if bad:
+            raise ValueError("; ".join(bad))
+        return q
+
+    def timeout_s(self, goal_name: str) -> float:
+        """The timeout of a named goal (sim s)."""
+        return float(getattr(self, f"{goal_name}_timeout_s"))
+
+
+def _is_q5(annotation: object) -> bool:
+    return typing.get_origin(annotation) is tuple
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """One flag per :class:`ArmConfig` field (``--present-tcp-height-m 0.45``; joint poses as
+    five comma-separated radians) and ``--arm-config FILE`` (JSON object of fields, applied
+    first)."""
+    g = p.add_argument_group("arm")
+    g.add_argument("--arm-config", type=Path, default=None, metavar="FILE",
+                   help="JSON object of ArmConfig fields, applied before the flags")
+    for name, field in ArmConfig.model_fields.items():
+        flag = "--" + name.replace("_", "-")
+        if _is_q5(field.annotation):
+            g.add_argument(flag, dest=f"arm_{name}", default=None, metavar="Q,..",
+                           help=f"rad (default {','.join(f'{v:.4f}' for v in field.default)})")
+        else:
+            g.add_argument(flag, dest=f"arm_{name}", type=float, default=None, metavar="X",
+                           help=f"(default {field.default:.6g})")
+
+
+def config_from_args(args: argparse.Namespace) -> ArmConfig:
+    """The :class:`ArmConfig` the flags describe (flags > --arm-config file > defaults)."""
+    values: dict[str, object] = {}
+    if getattr(args, "arm_config", None) is not None:
+        values.update(json.loads(Path(args.arm_config).read_text()))
+    for name, field in ArmConfig.model_fields.items():
+        raw = getattr(args, f"arm_{name}", None)
+        if raw is None:
+            continue
+        if _is_q5(field.annotation):
+            values[name] = tuple(float(v) for v in str(raw).split(","))
+        else:
+            values[name] = raw
+    return ArmConfig(**values)
