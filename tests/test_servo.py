@@ -284,3 +284,36 @@ def test_align_partner_sends_view_once_aligned():
         words = agent.step(t, 1 / 30).words
     assert words == ["view"] and agent.phase == "view_sent"
     assert agent.step(t + 0.1, 1 / 30).words == []  # said once
+
+
+def test_search_partner_steps_to_a_new_vantage_point_after_a_full_turn():
+    c = ServoConfig()
+    agent = agent_in("search_partner")
+    free = m.LaserScan(stamp=0.0, seq=1, tick=0, frame="youbot1/laser_link",
+                       angle_min_rad=-math.radians(120), angle_max_rad=math.radians(120),
+                       angle_increment_rad=math.radians(240) / 682, range_min_m=0.02,
+                       range_max_m=5.6, ranges_m=[3.0] * 683)
+    agent.on_laser(free)
+
+    def odom(x):
+        return m.Odometry(stamp=0.0, tick=0, pose=m.Pose2D(x_m=x, y_m=0.0, yaw_rad=0.0),
+                          v_long_mps=0.0, v_trans_mps=0.0, omega_radps=0.0,
+                          wheel_speeds_radps=(0.0,) * 4)
+
+    agent.on_odom(odom(0.0))
+    turn_s = 2 * math.pi / c.search_omega_radps
+    t = 0.0
+    while t < turn_s:
+        out = agent.step(t, 1 / 30)
+        t += 1 / 30
+    assert out.twist[2] > 0  # turned a full turn
+    for _ in range(60):  # then steps ahead (the twist limiter ramps the speeds)
+        out = agent.step(t, 1 / 30)
+        t += 1 / 30
+    assert out.twist[0] > 0 and abs(out.twist[2]) < 1e-9
+    agent.on_odom(odom(c.explore_step_m + 0.01))
+    for _ in range(60):
+        out = agent.step(t, 1 / 30)
+        t += 1 / 30
+    assert out.twist[2] > 0 and abs(out.twist[0]) < 1e-9  # and turns again
+    assert agent.phase == "search_partner"

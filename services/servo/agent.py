@@ -57,8 +57,9 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           c.back_off_timeout_s, "failed"),
         P("present", "arm goal 'present'", "base still", "arm goal done", c.arm_timeout_s,
           "failed"),
-        P("search_partner", "present pose", "rotate about z", "'youbot2' marker in 2 frames",
-          c.search_timeout_s, "failed"),
+        P("search_partner", "present pose",
+          "rotate about z; after each full turn step ahead where the laser sees free space",
+          "'youbot2' marker in 2 frames", c.search_partner_timeout_s, "failed"),
         P("align_partner", "marker seen", "v_a = PD(e_d) of two QR corner depths, v_t = PD(e_x)",
           "|e_d| < tol and |e_x| < tol for hold_s", c.align_partner_timeout_s, "failed"),
         P("view_sent", "word 'view' sent", "base still", "(terminal here)", None, "-"),
@@ -150,6 +151,7 @@ class Agent:
         self._last_seen_t = now
         self._goal: m.ArmGoal | None = None
         self._stage = 0
+        self._turn_start = None
         self._odom_start = self.odom.pose if self.odom else None
         for ch in (self.ch_x, self.ch_y, self.ch_d, self.ch_dp, self.ch_xp, self.ch_zp):
             ch.reset()
@@ -400,13 +402,42 @@ class Agent:
         return next((mk for mk in self.markers.markers if mk.text == self.c.partner_marker), None)
 
     def _run_search_partner(self, now):
+        """Turn about z; after each full turn without the code, move to a new vantage point:
+        ahead by ``explore_step_m`` (odometry) if the laser shows free space there."""
         c = self.c
         self._check_holding(now)
         self._seen_update(self._partner_marker() is not None, now)
         if self._seen >= 2:
             self._enter("align_partner", now)
             return (0.0, 0.0, 0.0), {}
+        if self._stage == 0:  # turning
+            if self._turn_start is None:
+                self._turn_start = now
+            if now - self._turn_start < 2.0 * math.pi / c.search_omega_radps:
+                return (0.0, 0.0, c.search_omega_radps), {}
+            self._stage = 1
+            self._odom_start = self.odom.pose if self.odom else None
+        if self._stage == 1:  # stepping ahead, where the laser says it is free
+            ahead = self._laser_ahead_m()
+            moved = 0.0
+            if self.odom is not None and self._odom_start is not None:
+                moved = math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
+                                   self.odom.pose.y_m - self._odom_start.y_m)
+            if moved < c.explore_step_m and ahead is not None and ahead > c.explore_free_m:
+                return (c.back_off_speed_mps, 0.0, 0.0), {}
+            self._stage = 0
+            self._turn_start = now
         return (0.0, 0.0, c.search_omega_radps), {}
+
+    def _laser_ahead_m(self) -> float | None:
+        """Nearest laser return within +-15 deg of straight ahead (m), None without a scan."""
+        scan = self.laser
+        if scan is None:
+            return None
+        r = np.asarray(scan.ranges_m)
+        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+        sel = r[(np.abs(ang) < math.radians(15.0)) & (r > self.c.laser_self_m)]
+        return float(sel.min()) if sel.size else scan.range_max_m
 
     def _check_holding(self, now) -> None:
         state, reason = self._goal_state()

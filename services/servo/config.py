@@ -61,6 +61,10 @@ class ServoConfig(BaseModel):
     laser_search_max_m: float = 3.0
     back_off_m: float = 0.35
     back_off_speed_mps: float = 0.12
+    explore_step_m: float = 0.5
+    """search_partner: step ahead this far after a full turn without the code."""
+    explore_free_m: float = 0.8
+    """... only while the laser sees at least this much free space ahead (m)."""
     partner_marker: str = "youbot2"
     partner_distance_m: float = 1.4
     """Distance kept from the partner's QR board while aligning (m, within the depth range)."""
@@ -71,6 +75,7 @@ class ServoConfig(BaseModel):
     arm_timeout_s: float = 20.0
     align_wall_timeout_s: float = 25.0
     search_timeout_s: float = 35.0
+    search_partner_timeout_s: float = 70.0
     approach_timeout_s: float = 45.0
     grasp_timeout_s: float = 40.0
     back_off_timeout_s: float = 10.0

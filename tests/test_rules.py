@@ -1,0 +1,91 @@
+"""Rules of the world for the services: sensors only, no simulator, validated input."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+
+import pytest
+from _support import ROOT
+
+from protocol import codec
+from protocol.keys import ROBOTS, Keys
+from services.runtime import Node
+
+SERVICES = ROOT / "services"
+
+
+def test_nothing_in_services_imports_the_simulator_or_reads_truth():
+    for path in SERVICES.rglob("*.py"):
+        tree = ast.parse(path.read_text(), str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                assert not name.startswith("sim_server"), f"{path}: imports {name}"
+        text = path.read_text()
+        assert "truth" not in text.replace("ground truth", ""), f"{path} mentions truth keys"
+
+
+def _args(service: str, robot: str) -> argparse.Namespace:
+    from protocol.cli import build_parser
+
+    parser = build_parser([service])
+    return parser.parse_args([service, "--robot", robot])
+
+
+def _allowed(key: str, robot: str) -> bool:
+    partner = next(r for r in ROBOTS if r != robot)
+    return (key.startswith(f"coop/{robot}/") or key == "coop/sim/clock"
+            or key == f"coop/link/{partner}/{robot}" or key == f"coop/sim/ack/{robot}/servo")
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("service", ["perception", "servo", "arm"])
+def test_each_service_subscribes_only_to_its_robots_sensors_and_words(session, service, robot):
+    import importlib
+
+    module = importlib.import_module(f"services.{service}.service")
+    # Someone listens to everything, so lockstep's wait for subscribers returns at once.
+    session.declare_subscriber("coop/**", lambda _s: None)
+    node = Node(session, Keys(), robot, service)
+    args = _args(service, robot)
+    if service == "perception":
+        from services.perception.config import PerceptionConfig
+
+        module.build(node, PerceptionConfig(), lockstep=True)
+    else:
+        args.lockstep = True
+        module.build(node, args)
+    keys = list(node._handlers) + [p for p, _, _ in node._prefix_handlers]
+    assert keys, "a service that listens to nothing"
+    for key in keys:
+        assert "truth" not in key and _allowed(key, robot), f"{service}/{robot} listens to {key}"
+
+
+def test_invalid_messages_are_counted_and_never_handled(session, client_settings):
+    import time
+
+    from protocol import messages as m
+    from protocol.session import open_session
+
+    node = Node(session, Keys(), "youbot1", "test")
+    got = []
+    node.on("coop/youbot1/joints/state", m.JointState, got.append)
+    node.declare()
+    with open_session(client_settings) as other:
+        time.sleep(0.3)
+        other.put("coop/youbot1/joints/state", b"{broken", encoding=codec.JSON)
+        other.put("coop/youbot1/joints/state", b'{"stamp": -1}', encoding=codec.JSON)
+        good = m.JointState(stamp=1.0, tick=30, arm_q_rad=(0.0,) * 5, arm_dq_radps=(0.0,) * 5,
+                            finger_position_m=(0.0, 0.0), finger_force_n=(0.0, 0.0))
+        codec.put_json(other, "coop/youbot1/joints/state", good)
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            node.poll(0.1)
+    assert got == [good]
+    assert node.invalid == {"coop/youbot1/joints/state": 2}
