@@ -601,14 +601,14 @@ def test_realtime_service_acts_on_every_joint_state(session, client_settings):
 
 
 # -- physics: grasp, lift and present in the sim -------------------------------------------
-SEED = 49  # its layout has the cylinder at (-0.89, 0.16), room for youbot1 behind it
+SEED = 49
 
 
 def test_grasp_lift_present_in_the_sim_holds_by_friction():
     sim = Simulation(SimConfig(seed=SEED, camera_hz=0.0, laser_hz=0.0))
     try:
-        cx, cy = sim.layout.cylinder_xy_m
-        assert -1.0 < cx < -0.8 and abs(cy) < 0.3  # the layout this test was made for
+        cx, cy = -0.89, 0.16  # room for youbot1 behind it
+        world.place_cylinder(sim.client, sim.world.cylinder_id, (cx, cy))
         bot1, bot2 = sim.robots["youbot1"], sim.robots["youbot2"]
         q_app = camera_pose_q("approach", C, Q_TUCKED)
         bot1.reset((cx - TARGET[0], cy, 0.0), q_arm_rad=q_app)  # cylinder 0.405 m ahead
