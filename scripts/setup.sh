@@ -27,4 +27,4 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install -q -e '.[test]'
-echo "setup: done ($(.venv/bin/python -c 'import zenoh, pybullet; print("zenoh", zenoh.__version__)'))"
+echo "setup: done ($(.venv/bin/python -c 'from importlib.metadata import version as v; print("eclipse-zenoh", v("eclipse-zenoh"), "pybullet", v("pybullet"))'))"
