@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Set up everything the project needs on a fresh Debian/Ubuntu machine:
-# the EGL/Mesa libraries for pybullet's headless renderer, and a virtual environment in .venv
+# the EGL/Mesa libraries for pybullet's headless renderer, zbar (compared with zxing-cpp), and a virtual environment in .venv
 # with the project installed (editable) and its test extra.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-SYSTEM_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri)
+SYSTEM_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libzbar0)
 if command -v apt-get >/dev/null; then
   missing=()
   for p in "${SYSTEM_PACKAGES[@]}"; do
