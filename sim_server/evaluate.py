@@ -102,7 +102,9 @@ class Judge:
         if self._view_stamp is not None and t.stamp >= self._view_stamp:
             r.success = held
             if not held:
-                r.failure = "view_sent: 'view' sent while youbot1 was not holding the cylinder"
+                r.failure = ("view_sent: 'view' sent while youbot1 was not holding the cylinder "
+                             f"(centre {t.workpiece.position_m[2]:.3f} m up, touching "
+                             f"{', '.join(t.workpiece_contacts) or 'nothing'})")
             self.done = True
         elif t.stamp >= self.max_sim_time_s:
             who = ", ".join(f"{k} in {v}" for k, v in sorted(self.phase.items()))

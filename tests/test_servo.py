@@ -317,3 +317,20 @@ def test_search_partner_steps_to_a_new_vantage_point_after_a_full_turn():
         t += 1 / 30
     assert out.twist[2] > 0 and abs(out.twist[0]) < 1e-9  # and turns again
     assert agent.phase == "search_partner"
+
+
+def test_losing_the_object_after_present_fails_the_later_phases():
+    agent = agent_in("present")
+    out = agent.step(0.0, 1 / 30)
+    assert out.arm_goal.name == "present"
+    present_id = out.arm_goal.goal_id
+    agent.on_arm_status(m.ArmStatus(stamp=0.1, goal_id=present_id, name="present",
+                                    state="done"))
+    agent.step(0.1, 1 / 30)
+    assert agent.phase == "search_partner"
+    agent.step(0.2, 1 / 30)
+    agent.on_arm_status(m.ArmStatus(stamp=0.3, goal_id=present_id, name="present",
+                                    state="failed", reason="object lost: grip gone"))
+    agent.step(0.3, 1 / 30)
+    assert agent.phase == "failed" and "object lost" in agent.failure
+    assert agent.failure.startswith("search_partner:")

@@ -105,6 +105,7 @@ class Agent:
         self.arm_status: dict[int, m.ArmStatus] = {}
         self.words_in: list[str] = []
         self._goal_id = 0
+        self._last_goal_id = 0
         self._pending_goal: m.ArmGoal | None = None
         self.failure: str | None = None
         self.phase = ""
@@ -165,6 +166,7 @@ class Agent:
 
     def _send_goal(self, name: str, target, now: float) -> None:
         self._goal_id += 1
+        self._last_goal_id = self._goal_id
         self._goal = m.ArmGoal(stamp=now, goal_id=self._goal_id, name=name,
                                target_base_m=None if target is None else tuple(
                                    float(v) for v in target))
@@ -440,9 +442,11 @@ class Agent:
         return float(sel.min()) if sel.size else scan.range_max_m
 
     def _check_holding(self, now) -> None:
-        state, reason = self._goal_state()
-        if state == "failed":
-            self._fail(f"arm: {reason}", now)
+        """Fail when the arm reports the held object lost: the arm fails the latest goal
+        (here `present`, sent in an earlier phase) when the grip goes."""
+        st = self.arm_status.get(self._last_goal_id)
+        if st is not None and st.state == "failed":
+            self._fail(f"arm: {st.reason}", now)
 
     def _run_align_partner(self, now):
         c = self.c
