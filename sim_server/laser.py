@@ -8,49 +8,14 @@ A scan lies in the horizontal plane through the laser origin: beam i points at a
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 import pybullet as p
 
-URG_04LX_BEAMS = 683
-"""Beams per scan (data sheet: 240 deg at 0.352 deg steps)."""
-URG_04LX_FOV_DEG = 240.0
-"""Scanned sector, symmetric about the heading."""
-URG_04LX_RANGE_MIN_M = 0.02
-"""Shortest measurable range; closer returns read 0."""
-URG_04LX_RANGE_MAX_M = 5.6
-"""Longest range (data sheet: 5.6 m guaranteed on white paper)."""
-URG_04LX_RATE_HZ = 10.0
-"""Scan rate (100 ms per scan)."""
+# The device figures have one source, the robot description (Hokuyo URG-04LX data sheet).
+from protocol.robot.sensors import URG_04LX, LaserSpec
 
 MAX_HITS_PER_BEAM = 16
 """Surfaces collected per beam when the carrier is ignored (its links, then the room)."""
-
-
-@dataclass(frozen=True)
-class LaserSpec:
-    """Geometry of a planar scanner."""
-
-    num_beams: int = URG_04LX_BEAMS
-    angle_min_rad: float = -math.radians(URG_04LX_FOV_DEG / 2)
-    angle_max_rad: float = math.radians(URG_04LX_FOV_DEG / 2)
-    range_min_m: float = URG_04LX_RANGE_MIN_M
-    range_max_m: float = URG_04LX_RANGE_MAX_M
-    rate_hz: float = URG_04LX_RATE_HZ
-
-    @property
-    def angle_increment_rad(self) -> float:
-        """Angle between neighbouring beams (0.3519 deg for the URG-04LX)."""
-        return (self.angle_max_rad - self.angle_min_rad) / (self.num_beams - 1)
-
-    def angles_rad(self) -> np.ndarray:
-        """Beam angles relative to the heading, CCW positive: float64 (num_beams,)."""
-        return np.linspace(self.angle_min_rad, self.angle_max_rad, self.num_beams)
-
-
-URG_04LX = LaserSpec()
 
 
 def scan(
@@ -63,7 +28,7 @@ def scan(
 ) -> np.ndarray:
     """One scan from `position_w` (m) with heading `yaw_w` (rad about world z).
 
-    Returns float32 (num_beams,) ranges in metres, 0.0 where nothing is hit within
+    Returns float32 (beams,) ranges in metres, 0.0 where nothing is hit within
     [range_min, range_max]. Surfaces of `ignore_body_id` (the robot carrying the scanner) are
     seen through; by default the carrier blocks beams like any body (as on the real robot).
     """

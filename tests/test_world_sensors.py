@@ -343,7 +343,7 @@ def _room_ranges(origin_xy: np.ndarray, angles_w: np.ndarray) -> np.ndarray:
 def test_laser_ranges_to_the_walls(sim):
     client, _, _ = sim
     spec = laser.URG_04LX
-    assert spec.num_beams == 683
+    assert spec.beams == 683
     assert math.degrees(spec.angle_max_rad - spec.angle_min_rad) == pytest.approx(240.0)
     # Facing the -x,-y corner: the cylinder (centre) and the place stand (+x wall) lie in the
     # unscanned rear sector, so every beam ends on a wall. Off the diagonal, so CW vs CCW matter.
