@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from protocol import messages as m
-from protocol.robot import Q_TUCKED, ik_closest, mounts, twist_from_wheels
+from protocol.robot import Q_TUCKED, T_base_camera, ik_closest, mounts, twist_from_wheels
 from services.servo.agent import FRONT_X_M, Agent
 from services.servo.config import ServoConfig
-from services.servo.geometry import T_base_camera, ray_plane_z
+from services.servo.geometry import ray_plane_z
 from services.servo.pd import PdChannel, PdGains, TwistLimiter, TwistLimits
 from services.servo.service import wheel_command
 

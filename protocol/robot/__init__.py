@@ -58,6 +58,7 @@ from .sensors import (
     Intrinsics,
     LaserSpec,
     Mounts,
+    T_base_camera,
     mounts,
 )
 from .urdf import urdf_xml, write_urdf
@@ -94,6 +95,7 @@ __all__ = [
     "Intrinsics",
     "LaserSpec",
     "Mounts",
+    "T_base_camera",
     "UnreachableError",
     "closest_solution",
     "finger_positions_to_opening_m",

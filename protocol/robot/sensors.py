@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .arm import T_BASE_ARM0, fk
 from .base import CHASSIS_SIZE_M
 
 ROBOT_NAMES = ("youbot1", "youbot2")
@@ -165,3 +166,16 @@ def mounts(robot: str) -> Mounts:
     if robot == "youbot2":
         return Mounts("pedestal", T_PEDESTAL_CAMERA2, None, T_BASE_PEDESTAL, T_PEDESTAL_QR_BOARD)
     raise ValueError(f"unknown robot {robot!r}, expected one of {ROBOT_NAMES}")
+
+
+def T_base_camera(robot: str, arm_q_rad) -> np.ndarray:
+    """4x4 pose of ``camera_optical`` (z forward, x right, y down) in base_link.
+
+    youbot1: on the wrist, ``T_BASE_ARM0 @ fk(q) @ T_TCP_CAMERA1``, from the DH joint angles
+    ``arm_q_rad`` (5,); youbot2: fixed on the pedestal (``arm_q_rad`` unused).
+    """
+    mnt = mounts(robot)
+    if mnt.camera_parent == "tcp":
+        return T_BASE_ARM0 @ fk(arm_q_rad) @ mnt.T_parent_camera
+    assert mnt.T_base_pedestal is not None
+    return mnt.T_base_pedestal @ mnt.T_parent_camera

@@ -10,9 +10,11 @@ Public API (the rest is private to the package):
 - ``services.arm.service``: the ``handover arm`` process (``add_arguments``, ``run``).
 """
 
+from protocol.robot import T_base_camera  # the robot description's, part of this API
+
 from .config import ArmConfig
 from .executor import ArmExecutor, Output
-from .geometry import T_base_camera, T_base_tcp, clearance, tcp_for_camera
+from .geometry import T_base_tcp, clearance, tcp_for_camera
 from .goals import GoalRefused, Plan, camera_pose_q, plan_goal
 
 __all__ = [

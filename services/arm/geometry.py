@@ -13,7 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.robot import CHASSIS_SIZE_M, T_BASE_ARM0, fk, fk_frames, mounts, sensors, tool_pose
+from protocol.robot import (
+    CHASSIS_SIZE_M,
+    T_BASE_ARM0,
+    fk,
+    fk_frames,
+    mounts,
+    sensors,
+    tool_pose,
+)
 from protocol.robot import gripper as grip
 
 _T_TCP_CAMERA1 = mounts("youbot1").T_parent_camera
@@ -22,19 +30,6 @@ _T_TCP_CAMERA1 = mounts("youbot1").T_parent_camera
 def T_base_tcp(q_rad) -> np.ndarray:
     """4x4 pose of the tcp (DH frame 5) in base_link for DH joint angles ``q_rad`` (5,)."""
     return T_BASE_ARM0 @ fk(q_rad)
-
-
-def T_base_camera(robot: str, q_rad) -> np.ndarray:
-    """4x4 pose of ``camera_optical`` (z forward, x right, y down) in base_link.
-
-    youbot1: on the wrist, ``T_BASE_ARM0 @ fk(q) @ T_TCP_CAMERA1``; youbot2: fixed on the
-    pedestal (``q_rad`` unused).
-    """
-    mnt = mounts(robot)
-    if mnt.camera_parent == "tcp":
-        return T_base_tcp(q_rad) @ mnt.T_parent_camera
-    assert mnt.T_base_pedestal is not None
-    return mnt.T_base_pedestal @ mnt.T_parent_camera
 
 
 def tcp_for_camera(camera_x_m: float, camera_height_m: float, pitch_rad: float) -> np.ndarray:

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol import messages as m
-from protocol.robot import CHASSIS_SIZE_M
+from protocol.robot import CHASSIS_SIZE_M, T_base_camera
 
 from .config import ServoConfig
-from .geometry import T_base_camera, object_on_floor, pixel_ray_base
+from .geometry import object_on_floor, pixel_ray_base
 from .pd import PdChannel, TwistLimiter
 
 FRONT_X_M = float(CHASSIS_SIZE_M[0]) / 2.0

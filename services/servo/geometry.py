@@ -9,16 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 from protocol import messages as m
-from protocol.robot import T_BASE_ARM0, fk, mounts
-
-
-def T_base_camera(robot: str, arm_q_rad) -> np.ndarray:
-    """4x4 pose of ``camera_optical`` in ``base_link`` (z forward, x right, y down)."""
-    mnt = mounts(robot)
-    if mnt.camera_parent == "tcp":
-        return T_BASE_ARM0 @ fk(arm_q_rad) @ mnt.T_parent_camera
-    assert mnt.T_base_pedestal is not None
-    return mnt.T_base_pedestal @ mnt.T_parent_camera
 
 
 def pixel_ray_base(T_base_cam: np.ndarray, info: m.CameraInfo, u_px: float,
