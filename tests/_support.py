@@ -6,6 +6,9 @@ import pathlib
 import socket
 import sys
 
+import cv2
+import numpy as np
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -16,3 +19,13 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def decode_qr(rgb: np.ndarray) -> str:
+    """The text of a QR code in ``rgb`` by OpenCV's two detectors (an independent check of
+    the sim's boards, apart from the perception service's decoder); "" if none decodes."""
+    for detector in (cv2.QRCodeDetector(), cv2.QRCodeDetectorAruco()):
+        text, _, _ = detector.detectAndDecode(rgb)
+        if text:
+            return text
+    return ""

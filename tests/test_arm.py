@@ -8,10 +8,10 @@ import math
 import queue
 import time
 
-import cv2
 import numpy as np
 import pybullet as p
 import pytest
+from _support import decode_qr
 
 from protocol import codec
 from protocol import messages as m
@@ -672,14 +672,6 @@ def test_grasp_lift_present_in_the_sim_holds_by_friction():
             assert rows.size and rows.min() > 0.6 * rgb.pixels.shape[0]
     finally:
         sim.close()
-
-
-def decode_qr(rgb: np.ndarray) -> str:
-    for detector in (cv2.QRCodeDetector(), cv2.QRCodeDetectorAruco()):
-        text, _, _ = detector.detectAndDecode(rgb)
-        if text:
-            return text
-    return ""
 
 
 def test_camera_pose_matches_the_sim(sim, y1_poses):

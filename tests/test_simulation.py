@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
+from _support import decode_qr
 
 from protocol.robot import T_BASE_ARM0, ik_closest, mounts
 from protocol.robot.arm import Q_TUCKED
@@ -21,14 +21,6 @@ def sim():
     s = Simulation(SimConfig(seed=11, mode="lockstep", camera_hz=15.0))
     yield s
     s.close()
-
-
-def decode_qr(rgb: np.ndarray) -> str:
-    for detector in (cv2.QRCodeDetector(), cv2.QRCodeDetectorAruco()):
-        text, _, _ = detector.detectAndDecode(rgb)
-        if text:
-            return text
-    return ""
 
 
 def level_camera_q(height_m: float) -> np.ndarray:
