@@ -189,6 +189,13 @@ class Agent:
         else:
             self._seen = 0
 
+    def _moved_m(self) -> float | None:
+        """Distance driven since ``_odom_start`` by odometry (None before both are known)."""
+        if self.odom is None or self._odom_start is None:
+            return None
+        return math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
+                          self.odom.pose.y_m - self._odom_start.y_m)
+
     def _project_base(self, p_base: np.ndarray) -> tuple[float, float] | None:
         """Pixel (u, v) of a base-frame point in the current camera pose."""
         if self.joints is None or self.info is None:
@@ -208,13 +215,17 @@ class Agent:
         return object_on_floor(T, self.info, blob, self.c.object_radius_m,
                                self.c.object_centre_height_m)
 
+    def _scan_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest scan's ranges (m) and beam angles (rad, CCW from ahead)."""
+        scan = self.laser
+        r = np.asarray(scan.ranges_m)
+        return r, scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+
     def _laser_turn_sign(self) -> float:
         """+1 (CCW) or -1: towards the nearest narrow laser return, CCW if there is none."""
-        scan = self.laser
-        if scan is None:
+        if self.laser is None:
             return 1.0
-        r = np.asarray(scan.ranges_m)
-        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+        r, ang = self._scan_arrays()
         valid = (r > self.c.laser_self_m) & (r < self.c.laser_search_max_m)
         best = None
         for i in np.flatnonzero(valid):
@@ -344,13 +355,11 @@ class Agent:
         if self._seen >= 2:
             self._enter("approach_near", now)
             return (0.0, 0.0, 0.0), {}
-        if self.odom is not None and self._odom_start is not None:
-            crept = math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
-                               self.odom.pose.y_m - self._odom_start.y_m)
-            if crept > c.creep_max_m:
-                self._send_goal("search", None, now)
-                self._enter("search_object", now)
-                return (0.0, 0.0, 0.0), {}
+        crept = self._moved_m()
+        if crept is not None and crept > c.creep_max_m:
+            self._send_goal("search", None, now)
+            self._enter("search_object", now)
+            return (0.0, 0.0, 0.0), {}
         return (c.creep_speed_mps, 0.0, 0.0), {}
 
     def _run_approach_near(self, now):
@@ -387,12 +396,10 @@ class Agent:
         c = self.c
         if self.odom is not None and self._odom_start is None:
             self._odom_start = self.odom.pose
-        if self.odom is not None and self._odom_start is not None:
-            d = math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
-                           self.odom.pose.y_m - self._odom_start.y_m)
-            if d >= c.back_off_m:
-                self._enter("present", now)
-                return (0.0, 0.0, 0.0), {}
+        d = self._moved_m()
+        if d is not None and d >= c.back_off_m:
+            self._enter("present", now)
+            return (0.0, 0.0, 0.0), {}
         return (-c.back_off_speed_mps, 0.0, 0.0), {}
 
     def _run_present(self, now):
@@ -421,10 +428,7 @@ class Agent:
             self._odom_start = self.odom.pose if self.odom else None
         if self._stage == 1:  # stepping ahead, where the laser says it is free
             ahead = self._laser_ahead_m()
-            moved = 0.0
-            if self.odom is not None and self._odom_start is not None:
-                moved = math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
-                                   self.odom.pose.y_m - self._odom_start.y_m)
+            moved = self._moved_m() or 0.0
             if moved < c.explore_step_m and ahead is not None and ahead > c.explore_free_m:
                 return (c.back_off_speed_mps, 0.0, 0.0), {}
             self._stage = 0
@@ -433,13 +437,11 @@ class Agent:
 
     def _laser_ahead_m(self) -> float | None:
         """Nearest laser return within +-15 deg of straight ahead (m), None without a scan."""
-        scan = self.laser
-        if scan is None:
+        if self.laser is None:
             return None
-        r = np.asarray(scan.ranges_m)
-        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+        r, ang = self._scan_arrays()
         sel = r[(np.abs(ang) < math.radians(15.0)) & (r > self.c.laser_self_m)]
-        return float(sel.min()) if sel.size else scan.range_max_m
+        return float(sel.min()) if sel.size else self.laser.range_max_m
 
     def _check_holding(self, now) -> None:
         """Fail when the arm reports the held object lost: the arm fails the latest goal
