@@ -14,7 +14,6 @@ import argparse
 import pathlib
 import queue
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -24,6 +23,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from protocol import codec  # noqa: E402
 from protocol import messages as m  # noqa: E402
+from protocol.router import free_loopback_endpoint  # noqa: E402
 from protocol.session import ZenohSettings, open_session  # noqa: E402
 
 
@@ -36,9 +36,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=40.0, help="wall seconds to measure")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    endpoint = free_loopback_endpoint()
     root = pathlib.Path(__file__).resolve().parents[1]
     up = subprocess.Popen([sys.executable, "-m", "protocol", "up", "--headless", "--listen",
                            endpoint, "--seed", str(args.seed)], cwd=root,

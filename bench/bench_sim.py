@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import argparse
 import pathlib
-import socket
 import sys
 import threading
 import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from protocol.router import open_router  # noqa: E402
+from protocol.router import free_loopback_endpoint, open_router  # noqa: E402
 from protocol.session import ZenohSettings, open_session  # noqa: E402
 from sim_server.config import SimConfig  # noqa: E402
 from sim_server.server import serve  # noqa: E402
@@ -49,9 +48,7 @@ def run_direct(config: SimConfig, sim_s: float) -> tuple[float, str]:
 
 def run_served(config: SimConfig, sim_s: float) -> tuple[float, int]:
     """Wall seconds for `handover sim`'s loop to publish ``sim_s``; samples received."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    endpoint = free_loopback_endpoint()
     settings = ZenohSettings(connect=(endpoint,), connect_timeout_s=5)
     received = [0]
     with open_router([endpoint]), open_session(settings) as sub_session:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import socket
 
 import zenoh
 
@@ -33,3 +34,10 @@ def open_router(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
         return zenoh.open(router_config(listen, config_file=config_file))
     except zenoh.ZError as exc:
         raise RouterError(f"cannot start the Zenoh router on {', '.join(listen)}: {exc}") from None
+
+
+def free_loopback_endpoint() -> str:
+    """``tcp/127.0.0.1:PORT`` with a port nothing listens on right now (for a private router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"

@@ -21,7 +21,6 @@ import os
 import queue
 import re
 import signal
-import socket
 import statistics
 import sys
 import tempfile
@@ -35,7 +34,7 @@ from protocol import messages as m
 from protocol.keys import Keys
 from protocol.launcher import Children, child_env
 from protocol.processes import PROCESS_TABLE
-from protocol.router import open_router
+from protocol.router import free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
 REST_HEIGHT_M = 0.045
@@ -128,12 +127,6 @@ class Judge:
             self.done = True
 
 
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", required=True, help="seeds to run: A-B, N, or a comma list")
     p.add_argument("--json", dest="json_path", metavar="FILE", help="write the episodes here")
@@ -179,7 +172,7 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = 150.0, camera_size: st
              log_path: str | None = None, root: str = "coop", progress=sys.stderr) -> list[Episode]:
     """Run one lockstep episode per seed; return the judged episodes."""
     keys = Keys(root)
-    endpoint = _free_endpoint()
+    endpoint = free_loopback_endpoint()
     responders = [p.lockstep_responder for p in PROCESS_TABLE if p.lockstep_responder]
     if log_path is None:
         fd, log_path = tempfile.mkstemp(prefix="handover-eval-", suffix=".log")
