@@ -42,8 +42,14 @@ def selected(config: UpConfig, table: Sequence[ProcessSpec] = PROCESS_TABLE) -> 
     return [p for p in table if not (config.headless and p.gui)]
 
 
+def handover_command(argv: Sequence[str]) -> list[str]:
+    """``handover ARGV...`` as this interpreter runs it (no need for the script on PATH)."""
+    return [sys.executable, "-m", "protocol", *argv]
+
+
 def child_command(spec: ProcessSpec, config: UpConfig) -> list[str]:
-    return [sys.executable, "-m", "protocol", *spec.argv, *config.child_args.get(spec.name, ())]
+    """The command `up` runs for ``spec``."""
+    return handover_command([*spec.argv, *config.child_args.get(spec.name, ())])
 
 
 def _pump(name: str, stream, width: int, lock: threading.Lock, sink) -> None:
@@ -82,7 +88,7 @@ class Children:
             self.sink.flush()
 
     def start(self, spec: ProcessSpec, extra: Sequence[str] = ()) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "protocol", *spec.argv, *extra]
+        cmd = handover_command([*spec.argv, *extra])
         proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
