@@ -64,10 +64,15 @@ def check_json_encoding(encoding: str) -> None:
         raise DecodeError(f"encoding {encoding!r} is not {JSON}")
 
 
+def decode_json(model: type[M], payload: bytes, encoding: str) -> M:
+    """Check that ``encoding`` may carry JSON, then parse and validate ``payload``."""
+    check_json_encoding(encoding)
+    return decode(model, payload)
+
+
 def decode_sample(model: type[M], sample: zenoh.Sample) -> M:
     """Decode a JSON sample, checking its encoding too."""
-    check_json_encoding(str(sample.encoding))
-    return decode(model, sample.payload.to_bytes())
+    return decode_json(model, sample.payload.to_bytes(), str(sample.encoding))
 
 
 def put_json(session: zenoh.Session | zenoh.Publisher, key: str | None, msg: BaseModel) -> None:

@@ -129,8 +129,7 @@ class Node:
             if model == IMAGE:
                 msg = codec.decode_image(s.payload, s.attachment)
             else:
-                codec.check_json_encoding(s.encoding)
-                msg = codec.decode(model, s.payload)
+                msg = codec.decode_json(model, s.payload, s.encoding)
         except codec.DecodeError as exc:
             self._count_invalid(s.key, exc.reason)
             return

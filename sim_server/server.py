@@ -120,17 +120,13 @@ class SimServer:
         self._subs.append(s.declare_subscriber(k.everything, self._on_sample,
                                                allowed_origin=zenoh.Locality.REMOTE))
 
-    def _decode(self, item: Inbound, model):
-        codec.check_json_encoding(item.encoding)
-        return codec.decode(model, item.payload)
-
     def handle(self, item: Inbound) -> None:
         """Validate and apply one inbound message; invalid ones are counted, never applied."""
         try:
             if item.kind == "control":
-                self._control(self._decode(item, m.SimControl))
+                self._control(codec.decode_json(m.SimControl, item.payload, item.encoding))
             elif item.kind == "ack":
-                ack = self._decode(item, m.LockstepAck)
+                ack = codec.decode_json(m.LockstepAck, item.payload, item.encoding)
                 parts = item.key.split("/")
                 responder = "/".join(parts[-2:])
                 self.acked[responder] = max(self.acked.get(responder, (-1, -1)),
@@ -139,7 +135,7 @@ class SimServer:
                 robot, what = self._cmd_routes[item.key]
                 model = {"base": m.BaseCommand, "arm": m.ArmCommand,
                          "gripper": m.GripperCommand}[what]
-                self.sim.apply_command(robot, self._decode(item, model))
+                self.sim.apply_command(robot, codec.decode_json(model, item.payload, item.encoding))
         except (codec.DecodeError, ValueError) as exc:
             self.invalid.add(item.key, getattr(exc, "reason", str(exc)))
 
