@@ -42,8 +42,8 @@ from sim_server.simulation import Simulation  # noqa: E402
 DISTANCES_M = (1.0, 1.5, 2.0, 2.5, 3.0)
 ANGLES_DEG = (-30.0, -15.0, 0.0, 15.0, 30.0)
 SIZES = ((320, 240), (640, 480))
-YOUBOT1_CAMERA_HEIGHT_M = 0.60
-"""Level wrist camera height for the youbot2 scene: the board (0.49-0.94 m) is in view from 1 m."""
+YOUBOT1_CAMERA_HEIGHT_M = 0.62
+"""Level wrist camera height for the youbot2 scene: the board (0.59-1.04 m) is in view from 1 m."""
 
 
 @dataclass(frozen=True)

@@ -67,6 +67,9 @@ def _up_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="episode seed passed to the sim")
     p.add_argument("--sim-mode", choices=["lockstep", "realtime"], default="realtime",
                    help="sim clock mode (default %(default)s)")
+    from .launcher import add_link_arguments
+
+    add_link_arguments(p)
 
 
 def _up_run(args: argparse.Namespace) -> int:
@@ -77,9 +80,13 @@ def _up_run(args: argparse.Namespace) -> int:
     sim_args: tuple[str, ...] = ("--mode", args.sim_mode)
     if args.seed is not None:
         sim_args += ("--seed", str(args.seed))
-    cfg = UpConfig(listen=tuple(args.listen or (DEFAULT_ENDPOINT,)), config_file=args.config,
-                   root=args.root, duration_s=args.duration, headless=args.headless,
-                   child_args={"sim": sim_args})
+    try:
+        cfg = UpConfig(listen=tuple(args.listen or (DEFAULT_ENDPOINT,)),
+                       config_file=args.config, root=args.root, duration_s=args.duration,
+                       headless=args.headless, child_args={"sim": sim_args},
+                       link_loss=args.link_loss, link_delay_s=args.link_delay)
+    except ValueError as exc:
+        raise SystemExit(f"handover up: {exc}") from None
     return run_up(cfg)
 
 

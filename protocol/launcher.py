@@ -3,10 +3,16 @@
 Each child's output is prefixed with its name. Everything stops on Ctrl-C (SIGINT), SIGTERM,
 after ``--duration`` seconds, or when a child exits with an error: the children get SIGTERM,
 then SIGKILL after a grace period, and the router closes last.
+
+``--link-loss P`` and ``--link-delay S`` (:func:`add_link_arguments`; also taken by
+``handover eval``) make the link between the robots lossy and slow: they go to the two servo
+processes only, as ``--link-loss P --link-delay S``, and only when one of them is not zero.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 import os
 import signal
 import subprocess
@@ -35,6 +41,40 @@ class UpConfig:
     headless: bool = False
     child_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
     """Extra arguments per process name, e.g. {"sim": ("--seed", "3")}."""
+    link_loss: float = 0.0
+    """Probability that a message on the robots' link is lost, 0 <= P < 1 (to the servos)."""
+    link_delay_s: float = 0.0
+    """Delay of every message on the robots' link, s >= 0 (to the servos)."""
+
+    def __post_init__(self) -> None:
+        link_fault_args(self.link_loss, self.link_delay_s)  # ValueError when out of range
+
+
+LINK_SERVICE = "servo"
+"""The service that owns the link between the robots and takes the link-fault flags."""
+
+
+def link_fault_args(loss: float, delay_s: float) -> tuple[str, ...]:
+    """``("--link-loss", P, "--link-delay", S)`` for a servo, ``()`` when both are zero.
+
+    Raises ``ValueError`` unless ``0 <= loss < 1`` and ``delay_s >= 0`` (finite)."""
+    if not 0.0 <= loss < 1.0:
+        raise ValueError(f"--link-loss must be a probability in [0, 1), got {loss!r}")
+    if not (math.isfinite(delay_s) and delay_s >= 0.0):
+        raise ValueError(f"--link-delay must be a finite number of seconds >= 0, got {delay_s!r}")
+    if loss == 0.0 and delay_s == 0.0:
+        return ()
+    return ("--link-loss", repr(float(loss)), "--link-delay", repr(float(delay_s)))
+
+
+def add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """``--link-loss P`` and ``--link-delay S``, passed on to the servos."""
+    p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
+                   help="probability that a message on the link between the robots is lost, "
+                        "0 <= P < 1; passed to the servos (default %(default)s)")
+    p.add_argument("--link-delay", type=float, default=0.0, metavar="S",
+                   help="delay of every message on the link between the robots, s >= 0; passed "
+                        "to the servos (default %(default)s)")
 
 
 def selected(config: UpConfig, table: Sequence[ProcessSpec] = PROCESS_TABLE) -> list[ProcessSpec]:
@@ -47,9 +87,17 @@ def handover_command(argv: Sequence[str]) -> list[str]:
     return [sys.executable, "-m", "protocol", *argv]
 
 
+def child_extra_args(spec: ProcessSpec, config: UpConfig) -> tuple[str, ...]:
+    """The arguments `up` adds to ``spec.argv``: its ``child_args``, the servos' link faults."""
+    extra = tuple(config.child_args.get(spec.name, ()))
+    if spec.service == LINK_SERVICE:
+        extra += link_fault_args(config.link_loss, config.link_delay_s)
+    return extra
+
+
 def child_command(spec: ProcessSpec, config: UpConfig) -> list[str]:
     """The command `up` runs for ``spec``."""
-    return handover_command([*spec.argv, *config.child_args.get(spec.name, ())])
+    return handover_command([*spec.argv, *child_extra_args(spec, config)])
 
 
 def _pump(name: str, stream, width: int, lock: threading.Lock, sink) -> None:
@@ -139,7 +187,7 @@ def run_up(config: UpConfig) -> int:
                 Children(child_env(config.listen, config.root), width=width) as children:
             children.say(f"router listening on {', '.join(config.listen)}")
             for spec in specs:
-                children.start(spec, config.child_args.get(spec.name, ()))
+                children.start(spec, child_extra_args(spec, config))
             deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
             while not stop.is_set():
                 if deadline is not None and time.monotonic() >= deadline:

@@ -52,8 +52,19 @@ class InvalidCounter(BaseModel):
     last_reason: str
 
 
+class AgentSummary(BaseModel):
+    """One robot's latest ``AgentState`` as the sim reports it in :class:`SimStatus`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    robot: RobotField
+    phase: str
+    failure: str | None = Field(default=None, description="phase and reason, when failed")
+
+
 class SimStatus(Message):
-    """Sim status, published at about 1 Hz of wall time and on every state change."""
+    """Sim status, published at about 1 Hz of wall time and on every state change (control,
+    a robot's new phase or failure)."""
 
     mode: Literal["lockstep", "realtime"]
     seed: int
@@ -72,6 +83,8 @@ class SimStatus(Message):
         default_factory=list, description="lockstep responders not yet heard for this tick"
     )
     invalid_messages: list[InvalidCounter] = Field(default_factory=list)
+    agents: list[AgentSummary] = Field(
+        default_factory=list, description="each robot's latest phase this episode, by robot")
 
 
 class SimControl(BaseModel):
@@ -269,8 +282,13 @@ class GripperCommand(Message):
 
 # -- services ---------------------------------------------------------------------------------
 ArmGoalName = Literal[
-    "search", "approach", "pre_grasp", "grasp", "lift", "present", "release", "stow"
+    "search", "approach", "pre_grasp", "grasp", "lift", "present", "release", "stow",
+    "take", "carry", "place",
 ]
+"""youbot1: search, approach (camera poses), pre_grasp, grasp (target: the object's centre on
+the floor), lift, present, release, stow. youbot2: search, take (target: the centre of the end
+face of the object held out by youbot1), carry, place (target: the floor point to set the object
+down on), release, stow."""
 
 
 class ArmGoal(Message):
@@ -341,6 +359,8 @@ class ServoError(Message):
     e_y_px: Finite | None
     e_z_px2: Finite | None = Field(description="area_d - area, px^2")
     e_d_m: Finite | None = Field(description="depth difference p2 - p1, m")
+    e_z_m: Finite | None = Field(default=None,
+                                 description="distance error from a QR code's depth, m")
 
 
 class AgentState(Message):
@@ -352,9 +372,36 @@ class AgentState(Message):
     failure: str | None = Field(default=None, description="phase and reason, when failed")
 
 
+Word = Literal["view", "grasped", "left"]
+
+
 class LinkWord(Message):
-    """A handover word or the acknowledgement of one (``kind == "ack"`` echoes ``seq``)."""
+    """A handover word or the acknowledgement of one (``kind == "ack"`` echoes ``seq`` and
+    ``word``). ``stamp`` is the sender's sim time of this transmission (a resend has a later
+    one); ``said_s`` the sim time the word was first said."""
 
     kind: Literal["word", "ack"]
-    seq: Annotated[int, Field(ge=0)]
-    word: Literal["view", "grasped", "left"]
+    seq: Annotated[int, Field(ge=1)]
+    word: Word
+    said_s: Stamp
+
+
+class SaidWord(BaseModel):
+    """One word of a :class:`LinkLog`: its sequence number, the word, when it was first said."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    seq: Annotated[int, Field(ge=1)]
+    word: Word
+    said_s: Stamp
+
+
+class LinkLog(Message):
+    """A servo's answer to a query on its link key: what it said and what it heard, so a
+    restarted partner learns the current state of the handover."""
+
+    robot: RobotField
+    said: list[SaidWord]
+    """Every word this robot said on the link, in order (acknowledged or not)."""
+    heard: list[SaidWord]
+    """Every word it heard from the partner and delivered, in order."""

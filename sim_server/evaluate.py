@@ -1,22 +1,58 @@
 """``handover eval --seeds A-B --json FILE``: headless lockstep episodes, judged from truth.
 
 Starts an embedded router, the sim (lockstep, paused) and the six robot services as child
-processes, then for each seed resets the sim and watches the episode. Milestones are judged by
-this evaluator from ground truth (``coop/sim/truth/world``) and from the words on the link, never
-from what the services claim about themselves:
+processes, then for each seed resets the sim and watches the episode. :class:`Judge` decides
+from ground truth (``coop/sim/truth/world``) and from the words on the two link keys
+(``coop/link/youbot1/youbot2``, ``coop/link/youbot2/youbot1``), never from what the services
+claim about themselves. Milestones, in order (each the sim time it was first reached):
 
-- ``grasped_by_youbot1``: the cylinder is off the floor (its centre more than
-  ``LIFT_MIN_M`` above its resting height) and touched by youBot_1's fingers and nothing else;
-- ``view_sent``: the word "view" passed on ``coop/link/youbot1/youbot2``.
+- ``grasped_by_youbot1``: the cylinder is off the floor (its centre more than ``LIFT_MIN_M``
+  above its resting height) and touched by youBot_1's fingers and nothing else;
+- ``view_sent``: "view" said on ``coop/link/youbot1/youbot2`` (its ``said_s``);
+- ``grasped_by_youbot2``: the cylinder is off the floor (lifted, not touching it) and touched by
+  both of youBot_2's finger links (youBot_1's fingers may touch it too);
+- ``grasped_sent``: "grasped" said on ``coop/link/youbot2/youbot1``;
+- ``left_sent``: "left" said on ``coop/link/youbot1/youbot2``;
+- ``placed``: after the set-down (below), the cylinder touches only the floor (or the place
+  mark), no robot, standing on its end (tilt at most ``STANDING_MAX_DEG``, 18.4 deg, beyond
+  which it cannot stand), for ``PLACED_HOLD_S`` (1 s) of sim time; the milestone is the start
+  of that second, the episode's outcome comes at its end.
 
-An episode succeeds when "view" is sent while youBot_1 holds the cylinder. It fails when a
-service reports a failure (its phase and reason are recorded), or at ``--max-sim-time``.
+Only a word's first occurrence counts (words are resent until acknowledged); acknowledgements
+(``kind == "ack"``) are ignored, and so are words and agent states stamped more than
+``STALE_S`` past the newest truth (a previous episode's, arriving after the reset). The
+*set-down* is the first truth after ``grasped_by_youbot2`` in which youBot_2's fingers touch
+the cylinder while it touches the floor or the place mark.
+
+An episode succeeds when the cylinder is placed upright (axis within ``UPRIGHT_TOLERANCE_DEG``
+of vertical) with its centre within ``PLACE_TOLERANCE_M`` (horizontal) of the place spot, all
+three words were said before it, in the order view, grasped, left, and "view" was said while
+youBot_1 held the cylinder (judged at the first truth at or after its ``said_s``). It fails,
+and the episode ends, when:
+
+- a service reports a failure in its ``AgentState`` ("<robot> <phase>: <reason>");
+- from ``grasped_by_youbot1`` until the set-down the cylinder touches anything but a robot
+  ("object touched <what> at <t> s"), or the floor while no robot grips it with both fingers
+  ("object dropped at <t> s"); after the set-down anything but a robot, the floor or the mark;
+- "view" was said while youBot_1 did not hold the cylinder;
+- a word comes out of order, or on the wrong link;
+- the cylinder lies on the floor for ``PLACED_HOLD_S`` after the set-down ("object fell over
+  ..."), or is placed tilted, too far from the spot or before a word ("placed at <t> s but
+  ...");
+- ``--max-sim-time`` (default 300 s) passes ("timeout: ..." with the robots' phases).
+
+``--link-loss P`` and ``--link-delay S`` go to both servos, when not zero (a lossy, slow link
+between the robots). Each episode records ``seed``, ``success``, ``sim_time_s``, ``wall_time_s``,
+``failure``, ``milestones``, ``words`` (each word and its first ``said_s``, in order) and
+``final_distance_m`` / ``final_tilt_deg`` (once placed). A progress line shows each episode's
+phases as it runs; the children's output goes to ``--log FILE``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import queue
 import re
@@ -25,24 +61,56 @@ import statistics
 import sys
 import tempfile
 import time
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import zenoh
 
 from protocol import codec
 from protocol import messages as m
-from protocol.keys import Keys
-from protocol.launcher import Children, child_env
-from protocol.processes import PROCESS_TABLE
+from protocol.keys import ROBOTS, Keys
+from protocol.launcher import Children, add_link_arguments, child_env, link_fault_args
+from protocol.processes import PROCESS_TABLE, ProcessSpec
 from protocol.router import free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
-REST_HEIGHT_M = 0.045
-"""The cylinder's centre height standing on the floor (half its 90 mm)."""
+CYLINDER_RADIUS_M = 0.015
+CYLINDER_HEIGHT_M = 0.09
+"""The workpiece's size, as in :mod:`sim_server.world` (tests/test_eval.py checks them against
+it); copied so that the evaluator does not load pybullet."""
+REST_HEIGHT_M = CYLINDER_HEIGHT_M / 2
+"""The cylinder's centre height standing on the floor."""
 LIFT_MIN_M = 0.02
+"""Lifted: the centre this much above its resting height."""
 FINGER_LINKS = ("gripper_finger_link_l", "gripper_finger_link_r")
 """The finger links of the generated URDF (tests/test_eval.py checks them against it)."""
-MILESTONES = ("grasped_by_youbot1", "view_sent")
+FLOOR_CONTACTS = ("floor", "place_mark")
+"""What the cylinder may stand on once set down."""
+PLACE_TOLERANCE_M = 0.10
+"""Success: the cylinder's centre at most this far (horizontally) from the place spot."""
+UPRIGHT_TOLERANCE_DEG = 10.0
+"""Success: the cylinder's axis at most this far from vertical."""
+STANDING_MAX_DEG = math.degrees(math.atan2(CYLINDER_RADIUS_M, CYLINDER_HEIGHT_M / 2))
+"""18.4 deg: beyond this tilt a free cylinder's centre of mass leaves its base and it tips; a
+resting cylinder tilted more lies on the floor."""
+PLACED_HOLD_S = 1.0
+"""Placed: resting on the floor, no robot touching it, for this long (sim s)."""
+STALE_S = 1.0
+"""A word or agent state stamped this far past the newest truth is from a previous episode."""
+HISTORY_LEN = 3000
+"""Truths remembered (100 s at 30 Hz) to judge a late-arriving word at the time it was said."""
+DEFAULT_MAX_SIM_TIME_S = 300.0
+
+MILESTONES = ("grasped_by_youbot1", "view_sent", "grasped_by_youbot2", "grasped_sent",
+              "left_sent", "placed")
+WORDS = ("view", "grasped", "left")
+"""The handover words, in the order they must run."""
+WORD_LINKS: dict[str, tuple[str, str]] = {
+    "view": ("youbot1", "youbot2"), "grasped": ("youbot2", "youbot1"),
+    "left": ("youbot1", "youbot2")}
+"""Each word's (sender, receiver)."""
+WORD_MILESTONES = {"view": "view_sent", "grasped": "grasped_sent", "left": "left_sent"}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -60,16 +128,57 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def lifted(truth: m.TruthWorld) -> bool:
+    """The cylinder's centre is above its standing height by more than ``LIFT_MIN_M``."""
+    return truth.workpiece.position_m[2] > REST_HEIGHT_M + LIFT_MIN_M
+
+
+def is_robot_contact(contact: str) -> bool:
+    """``contact`` is a link of a robot ('<robot>/<link>')."""
+    robot, sep, _ = contact.partition("/")
+    return bool(sep) and robot in ROBOTS
+
+
+def finger_contacts(truth: m.TruthWorld, robot: str) -> set[str]:
+    """The finger links of ``robot`` that touch the cylinder."""
+    out = set()
+    for c in truth.workpiece_contacts:
+        who, _, link = c.partition("/")
+        if who == robot and link in FINGER_LINKS:
+            out.add(link)
+    return out
+
+
+def grips(truth: m.TruthWorld, robot: str) -> bool:
+    """Both of ``robot``'s fingers touch the cylinder (others may touch it too)."""
+    return finger_contacts(truth, robot) == set(FINGER_LINKS)
+
+
 def held_by(truth: m.TruthWorld, robot: str) -> bool:
     """The cylinder is lifted and touched only by ``robot``'s fingers."""
     contacts = truth.workpiece_contacts
-    lifted = truth.workpiece.position_m[2] > REST_HEIGHT_M + LIFT_MIN_M
-    return lifted and bool(contacts) and all(
+    return lifted(truth) and bool(contacts) and all(
         c.startswith(f"{robot}/") and c.split("/", 1)[1] in FINGER_LINKS for c in contacts)
+
+
+def tilt_deg(orientation_xyzw: Sequence[float]) -> float:
+    """Angle between the body's z axis (the cylinder's axis) and the world's vertical, deg."""
+    x, y, z, w = orientation_xyzw
+    n2 = x * x + y * y + z * z + w * w
+    cos_tilt = 1.0 - 2.0 * (x * x + y * y) / n2  # z component of R @ (0, 0, 1)
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
+
+
+def distance_to_spot_m(truth: m.TruthWorld) -> float:
+    """Horizontal distance of the cylinder's centre from the place spot, m."""
+    x, y, _ = truth.workpiece.position_m
+    return math.hypot(x - truth.place_spot_m[0], y - truth.place_spot_m[1])
 
 
 @dataclass
 class Episode:
+    """The judged outcome of one episode (written to ``--json`` as is)."""
+
     seed: int
     success: bool = False
     sim_time_s: float = 0.0
@@ -77,10 +186,29 @@ class Episode:
     failure: str | None = None
     milestones: dict[str, float | None] = field(
         default_factory=lambda: {k: None for k in MILESTONES})
+    words: list[tuple[str, float]] = field(default_factory=list)
+    """Each word's first occurrence and its ``said_s``, in the order they came."""
+    final_distance_m: float | None = None
+    """Once placed: the centre's horizontal distance from the place spot, m."""
+    final_tilt_deg: float | None = None
+    """Once placed: the axis's angle from vertical, deg."""
+
+
+@dataclass(frozen=True)
+class _Seen:
+    stamp: float
+    held_by_youbot1: bool
+    z_m: float
+    contacts: tuple[str, ...]
 
 
 class Judge:
-    """Follows one episode from the bus and decides its milestones and outcome (pure)."""
+    """Follows one episode from the bus and decides its milestones and outcome (pure).
+
+    Feed it every :class:`~protocol.messages.TruthWorld`, every ``LinkWord`` with the link it
+    came on, and every ``AgentState``, in the order they arrive; ``done`` turns true at the
+    outcome, and ``result`` holds it.
+    """
 
     def __init__(self, seed: int, episode: int, max_sim_time_s: float) -> None:
         self.result = Episode(seed)
@@ -88,89 +216,246 @@ class Judge:
         self.max_sim_time_s = max_sim_time_s
         self.phase: dict[str, str] = {}
         self.done = False
-        self._view_stamp: float | None = None
+        self._latest_s = 0.0
+        self._history: deque[_Seen] = deque(maxlen=HISTORY_LEN)
+        self._view_unchecked: float | None = None  # said_s of "view" until judged
+        self._set_down_s: float | None = None
+        self._rest: tuple[float, bool] | None = None  # (since, standing) while resting
 
+    # -- inputs ---------------------------------------------------------------------------
     def on_truth(self, t: m.TruthWorld) -> None:
         if t.episode != self.episode or self.done:
             return
-        r = self.result
-        r.sim_time_s = t.stamp
-        held = held_by(t, "youbot1")
-        if held and r.milestones["grasped_by_youbot1"] is None:
-            r.milestones["grasped_by_youbot1"] = t.stamp
-        if self._view_stamp is not None and t.stamp >= self._view_stamp:
-            r.success = held
-            if not held:
-                r.failure = ("view_sent: 'view' sent while youbot1 was not holding the cylinder "
-                             f"(centre {t.workpiece.position_m[2]:.3f} m up, touching "
-                             f"{', '.join(t.workpiece_contacts) or 'nothing'})")
-            self.done = True
-        elif t.stamp >= self.max_sim_time_s:
-            who = ", ".join(f"{k} in {v}" for k, v in sorted(self.phase.items()))
-            r.failure = f"timeout: {self.max_sim_time_s:g} s of sim time ({who})"
-            self.done = True
+        r, ms = self.result, self.result.milestones
+        r.sim_time_s = self._latest_s = t.stamp
+        held1 = held_by(t, "youbot1")
+        self._history.append(_Seen(t.stamp, held1, t.workpiece.position_m[2],
+                                   tuple(t.workpiece_contacts)))
+        if held1 and ms["grasped_by_youbot1"] is None:
+            ms["grasped_by_youbot1"] = t.stamp
+        self._check_view()
+        if not self.done and ms["grasped_by_youbot1"] is not None:
+            self._watch_object(t)
+        if not self.done and t.stamp >= self.max_sim_time_s:
+            waiting = next((k for k in MILESTONES if ms[k] is None), "the outcome")
+            self._fail(f"timeout: {self.max_sim_time_s:g} s of sim time, waiting for {waiting} "
+                       f"({self._phases()})", t.stamp)
 
-    def on_word(self, w: m.LinkWord, episode: int) -> None:
-        if episode != self.episode or self.done or w.kind != "word" or w.word != "view":
+    def on_word(self, w: m.LinkWord, episode: int, *, sender: str, receiver: str) -> None:
+        """A message on ``coop/link/<sender>/<receiver>``."""
+        if episode != self.episode or self.done or w.kind != "word" or self._stale(w.said_s):
             return
-        if self.result.milestones["view_sent"] is None:
-            self.result.milestones["view_sent"] = w.stamp
-            self._view_stamp = w.stamp
+        r = self.result
+        if any(word == w.word for word, _ in r.words):
+            return  # a resend, or the word said again: only the first occurrence counts
+        if (sender, receiver) != WORD_LINKS[w.word]:
+            want = " -> ".join(WORD_LINKS[w.word])
+            self._fail(f"{w.word!r} said by {sender} to {receiver} at {w.said_s:.2f} s "
+                       f"(it goes {want})", self._latest_s)
+            return
+        r.words.append((w.word, w.said_s))
+        r.milestones[WORD_MILESTONES[w.word]] = w.said_s
+        said = [word for word, _ in r.words]
+        if said != list(WORDS[:len(said)]):
+            self._fail(f"words out of order: {' -> '.join(said)} (expected "
+                       f"{' -> '.join(WORDS)}), {w.word!r} at {w.said_s:.2f} s", self._latest_s)
+            return
+        if w.word == "view":
+            self._view_unchecked = w.said_s
+            self._check_view()
 
     def on_agent(self, a: m.AgentState, episode: int) -> None:
-        if episode != self.episode or self.done:
+        if episode != self.episode or self.done or self._stale(a.stamp):
             return
         self.phase[a.robot] = a.phase
         if a.failure:
-            self.result.failure = f"{a.robot} {a.failure}"
-            self.result.sim_time_s = a.stamp
-            self.done = True
+            self._fail(f"{a.robot} {a.failure}", a.stamp)
+
+    # -- rules ----------------------------------------------------------------------------
+    def _stale(self, stamp: float) -> bool:
+        # The sim owns the clock: nothing of this episode is stamped ahead of its newest truth
+        # (beyond transit); later stamps are a previous episode's resends.
+        return stamp > self._latest_s + STALE_S
+
+    def _check_view(self) -> None:
+        """Judge "view" at the first truth at or after the time it was said."""
+        said_s = self._view_unchecked
+        if said_s is None:
+            return
+        seen = next((h for h in self._history if h.stamp >= said_s - 1e-9), None)
+        if seen is None:
+            return  # said after the newest truth: judge it when that tick's truth comes
+        self._view_unchecked = None
+        if not seen.held_by_youbot1:
+            self._fail("view_sent: 'view' sent while youbot1 was not holding the cylinder "
+                       f"(centre {seen.z_m:.3f} m up, touching "
+                       f"{', '.join(seen.contacts) or 'nothing'})", self._latest_s)
+
+    def _watch_object(self, t: m.TruthWorld) -> None:
+        """From youBot_1's grasp on: the handover, the set-down and the placing."""
+        ms = self.result.milestones
+        contacts = t.workpiece_contacts
+        on_floor = any(c in FLOOR_CONTACTS for c in contacts)
+        if ms["grasped_by_youbot2"] is None and lifted(t) and not on_floor and grips(t, "youbot2"):
+            ms["grasped_by_youbot2"] = t.stamp
+        if (self._set_down_s is None and ms["grasped_by_youbot2"] is not None and on_floor
+                and finger_contacts(t, "youbot2")):
+            self._set_down_s = t.stamp
+        if self._set_down_s is None:
+            if on_floor and not any(grips(t, robot) for robot in ROBOTS):
+                self._fail(f"object dropped at {t.stamp:.2f} s ({self._phases()})", t.stamp)
+                return
+            allowed: tuple[str, ...] = ()
+        else:
+            allowed = FLOOR_CONTACTS
+        foreign = [c for c in contacts if not is_robot_contact(c) and c not in allowed]
+        if foreign:
+            self._fail(f"object touched {', '.join(foreign)} at {t.stamp:.2f} s "
+                       f"({self._phases()})", t.stamp)
+            return
+        if self._set_down_s is not None:
+            self._watch_rest(t)
+
+    def _watch_rest(self, t: m.TruthWorld) -> None:
+        """After the set-down: placed once it rests for ``PLACED_HOLD_S``, standing or not."""
+        contacts = t.workpiece_contacts
+        if not contacts or not all(c in FLOOR_CONTACTS for c in contacts):
+            self._rest = None  # held, touched by a robot, or in the air
+            return
+        tilt = tilt_deg(t.workpiece.orientation_xyzw)
+        standing = tilt <= STANDING_MAX_DEG
+        if self._rest is None or self._rest[1] != standing:
+            self._rest = (t.stamp, standing)
+        since = self._rest[0]
+        if t.stamp - since < PLACED_HOLD_S - 1e-6:
+            return
+        if not standing:
+            self._fail(f"object fell over after the set-down at {self._set_down_s:.2f} s: "
+                       f"lying on the floor since {since:.2f} s, axis {tilt:.0f} deg from "
+                       f"vertical ({self._phases()})", t.stamp)
+            return
+        r = self.result
+        r.milestones["placed"] = since
+        r.final_tilt_deg = tilt
+        r.final_distance_m = distance = distance_to_spot_m(t)
+        problems = []
+        if tilt > UPRIGHT_TOLERANCE_DEG:
+            problems.append(f"tilted {tilt:.1f} deg from vertical "
+                            f"(limit {UPRIGHT_TOLERANCE_DEG:g} deg)")
+        if distance > PLACE_TOLERANCE_M:
+            problems.append(f"{distance:.3f} m from the place spot "
+                            f"(limit {PLACE_TOLERANCE_M:.2f} m)")
+        missing = [w for w in WORDS if r.milestones[WORD_MILESTONES[w]] is None]
+        if missing:
+            problems.append(f"before {', '.join(repr(w) for w in missing)} was said")
+        if self._view_unchecked is not None:
+            problems.append("'view' not yet judged")
+        if problems:
+            self._fail(f"placed at {since:.2f} s but {'; '.join(problems)}", t.stamp)
+            return
+        r.success = True
+        self.done = True
+
+    def _fail(self, reason: str, stamp: float) -> None:
+        self.result.failure = reason
+        self.result.sim_time_s = stamp
+        self.done = True
+
+    def _phases(self) -> str:
+        return ", ".join(f"{k} in {v}" for k, v in sorted(self.phase.items())) or "no phases"
 
 
+# -- command line -------------------------------------------------------------------------------
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", required=True, help="seeds to run: A-B, N, or a comma list")
     p.add_argument("--json", dest="json_path", metavar="FILE", help="write the episodes here")
-    p.add_argument("--max-sim-time", type=float, default=150.0, metavar="S",
+    p.add_argument("--max-sim-time", type=float, default=DEFAULT_MAX_SIM_TIME_S, metavar="S",
                    help="give an episode up after S of sim time (default %(default)s)")
     p.add_argument("--camera-size", default="320x240", metavar="WxH")
     p.add_argument("--log", metavar="FILE",
                    help="children's output (default: a temporary file, named at the start)")
     p.add_argument("--root", default="coop")
+    add_link_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         seeds = parse_seeds(args.seeds)
+        link_fault_args(args.link_loss, args.link_delay)
     except ValueError as exc:
         raise SystemExit(f"handover eval: {exc}") from None
-    if args.max_sim_time <= 0:
+    if not args.max_sim_time > 0:
         raise SystemExit("handover eval: --max-sim-time must be > 0")
+
     def interrupted(signum, _frame):  # unwind, so the children are stopped on the way out
         raise SystemExit(128 + signum)
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, interrupted)
     episodes = evaluate(seeds, max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
-                        log_path=args.log, root=args.root)
+                        log_path=args.log, root=args.root, link_loss=args.link_loss,
+                        link_delay_s=args.link_delay)
     if args.json_path:
         with open(args.json_path, "w") as f:
             json.dump([asdict(e) for e in episodes], f, indent=2)
-    print(summary(episodes))
+    print(report(episodes))
     return 0
 
 
 def summary(episodes: list[Episode]) -> str:
+    """One line: successes, sim time of the successes, wall time, real-time factor."""
     ok = [e for e in episodes if e.success]
-    sims = [e.sim_time_s for e in ok] or [float("nan")]
-    walls = [e.wall_time_s for e in episodes] or [float("nan")]
-    return (f"{len(ok)}/{len(episodes)} succeeded; sim time of successes: median "
-            f"{statistics.median(sims):.1f} s, worst {max(sims):.1f} s; wall time median "
-            f"{statistics.median(walls):.1f} s")
+    parts = [f"{len(ok)}/{len(episodes)} succeeded"]
+    if ok:
+        sims = [e.sim_time_s for e in ok]
+        parts.append(f"sim time of successes: median {statistics.median(sims):.1f} s, "
+                     f"worst {max(sims):.1f} s")
+    else:
+        parts.append("sim time of successes: none")
+    walls = [e.wall_time_s for e in episodes]
+    parts.append(f"wall time: median {statistics.median(walls):.1f} s" if walls
+                 else "wall time: none")
+    wall_total = sum(walls)
+    rtf = (f"{sum(e.sim_time_s for e in episodes) / wall_total:.2f}" if wall_total > 0
+           else "n/a")
+    parts.append(f"real-time factor {rtf}")
+    return "; ".join(parts)
 
 
-def evaluate(seeds: list[int], *, max_sim_time_s: float = 150.0, camera_size: str = "320x240",
-             log_path: str | None = None, root: str = "coop", progress=sys.stderr) -> list[Episode]:
-    """Run one lockstep episode per seed; return the judged episodes."""
+def report(episodes: list[Episode]) -> str:
+    """The summary line, then one line per failed episode with its reason."""
+    lines = [summary(episodes)]
+    lines += [f"  seed {e.seed}: {e.failure}" for e in episodes if not e.success]
+    return "\n".join(lines)
+
+
+# -- the run ------------------------------------------------------------------------------------
+def child_args(spec: ProcessSpec, *, seed: int, camera_size: str, responders: Sequence[str],
+               link_loss: float = 0.0, link_delay_s: float = 0.0) -> list[str]:
+    """The arguments after ``spec.argv`` that eval gives the child ``spec``: the sim in
+    lockstep, paused, awaiting ``responders``; every service in lockstep; the servos also the
+    link faults."""
+    if spec.name == "sim":
+        extra = ["--mode", "lockstep", "--start-paused", "--seed", str(seed),
+                 "--camera-size", camera_size]
+        for r in responders:
+            extra += ["--lockstep-responder", r]
+        return extra
+    extra = ["--lockstep"]
+    if spec.service == "servo":
+        extra += link_fault_args(link_loss, link_delay_s)
+    return extra
+
+
+def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S,
+             camera_size: str = "320x240", log_path: str | None = None, root: str = "coop",
+             link_loss: float = 0.0, link_delay_s: float = 0.0,
+             progress=sys.stderr) -> list[Episode]:
+    """Run one lockstep episode per seed; return the judged episodes.
+
+    ``link_loss`` and ``link_delay_s`` are given to both servos (``--link-loss``,
+    ``--link-delay``); ``ValueError`` when out of range."""
+    link_fault_args(link_loss, link_delay_s)
     keys = Keys(root)
     endpoint = free_loopback_endpoint()
     responders = [p.lockstep_responder for p in PROCESS_TABLE if p.lockstep_responder]
@@ -182,22 +467,16 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = 150.0, camera_size: st
     with open(log_path, "w") as log, open_router([endpoint]), \
             Children(child_env([endpoint], root), sink=log) as children:
         for spec in PROCESS_TABLE:
-            if spec.name == "sim":
-                extra = ["--mode", "lockstep", "--start-paused", "--seed", str(seeds[0]),
-                         "--camera-size", camera_size]
-                for r in responders:
-                    extra += ["--lockstep-responder", r]
-            else:
-                extra = ["--lockstep"]
-            children.start(spec, extra)
+            children.start(spec, child_args(spec, seed=seeds[0], camera_size=camera_size,
+                                            responders=responders, link_loss=link_loss,
+                                            link_delay_s=link_delay_s))
         settings = ZenohSettings(connect=(endpoint,), root=root, connect_timeout_s=30)
         with open_session(settings) as session:
             inbox: queue.Queue[zenoh.Sample] = queue.Queue()
-            wanted = (keys.clock, keys.truth_world, keys.link("youbot1", "youbot2"))
+            wanted = {keys.clock, keys.truth_world, *_links(keys), *_agent_keys(keys)}
 
             def keep(sample: zenoh.Sample) -> None:  # one ordered subscriber, filtered
-                key = str(sample.key_expr)
-                if key in wanted or key.endswith("/agent/state"):
+                if str(sample.key_expr) in wanted:
                     inbox.put(sample)
 
             session.declare_subscriber(keys.everything, keep)
@@ -205,10 +484,20 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = 150.0, camera_size: st
             _wait_alive(session, keys, children, progress)
             wait_matching([control], 30)
             for i, seed in enumerate(seeds):
-                results.append(_episode(session, control, inbox, keys, seed, i, len(seeds),
+                results.append(_episode(control, inbox, keys, seed, i, len(seeds),
                                         max_sim_time_s, children, progress))
     progress.write("\n")
     return results
+
+
+def _links(keys: Keys) -> dict[str, tuple[str, str]]:
+    """Both link keys -> (sender, receiver)."""
+    a, b = ROBOTS
+    return {keys.link(a, b): (a, b), keys.link(b, a): (b, a)}
+
+
+def _agent_keys(keys: Keys) -> dict[str, str]:
+    return {keys.agent_state(r): r for r in ROBOTS}
 
 
 def _wait_alive(session, keys: Keys, children: Children, progress, timeout_s: float = 90.0):
@@ -228,7 +517,7 @@ def _wait_alive(session, keys: Keys, children: Children, progress, timeout_s: fl
         time.sleep(0.5)
 
 
-def _episode(session, control, inbox, keys: Keys, seed: int, index: int, total: int,
+def _episode(control, inbox, keys: Keys, seed: int, index: int, total: int,
              max_sim_time_s: float, children: Children, progress) -> Episode:
     codec.put_json(control, None, m.SimControl(command="reset", seed=seed))
     codec.put_json(control, None, m.SimControl(command="resume"))
@@ -236,8 +525,7 @@ def _episode(session, control, inbox, keys: Keys, seed: int, index: int, total: 
     episode: int | None = None
     judge: Judge | None = None
     last_print = 0.0
-    link_key = keys.link("youbot1", "youbot2")
-    agent_prefix = keys.agent_state("youbot1").rsplit("/", 3)[0]
+    links, agents = _links(keys), _agent_keys(keys)
     while judge is None or not judge.done:
         try:
             s = inbox.get(timeout=1.0)
@@ -253,13 +541,15 @@ def _episode(session, control, inbox, keys: Keys, seed: int, index: int, total: 
                 if episode is None and c.episode == index + 1 and c.seed == seed:
                     episode = c.episode
                     judge = Judge(seed, episode, max_sim_time_s)
-            elif judge is None:
+            elif judge is None or episode is None:
                 continue
             elif key == keys.truth_world:
                 judge.on_truth(codec.decode_sample(m.TruthWorld, s))
-            elif key == link_key:
-                judge.on_word(codec.decode_sample(m.LinkWord, s), episode)
-            elif key.endswith("/agent/state") and key.startswith(agent_prefix):
+            elif key in links:
+                sender, receiver = links[key]
+                judge.on_word(codec.decode_sample(m.LinkWord, s), episode, sender=sender,
+                              receiver=receiver)
+            elif key in agents:
                 judge.on_agent(codec.decode_sample(m.AgentState, s), episode)
         except codec.DecodeError:
             continue

@@ -8,6 +8,11 @@ Lockstep: after publishing tick ``k`` the sim waits until every configured respo
 :class:`~protocol.messages.LockstepAck` for tick ``k`` of this episode; a responder publishes
 its commands before its ack on the same session, so they arrive first. Realtime: ticks are paced
 to the wall clock and commands apply when they arrive.
+
+The status (``coop/sim/status``) also reports each robot's latest phase and failure from its
+``coop/<robot>/agent/state``; a failure is logged once ("youbot2 failed in take: ..."). A reset
+forgets them, and a state stamped later than the sim's clock (a previous episode's, arriving
+after the reset) is dropped.
 """
 
 from __future__ import annotations
@@ -38,11 +43,15 @@ from .config import SimConfig, add_sim_arguments, config_from_args
 
 log = logging.getLogger("sim")
 
+AGENT_STALE_S = 1e-6
+"""An agent state stamped later than the sim's time by more than this (s) predates a reset: the
+servos stamp with the sim's clock, so a current one is never ahead of it."""
+
 
 @dataclass(frozen=True)
 class Inbound:
     kind: str
-    """'control', 'ack' or 'cmd'."""
+    """'control', 'ack', 'cmd' or 'agent'."""
     key: str
     payload: bytes
     encoding: str
@@ -86,6 +95,9 @@ class SimServer:
             self._cmd_routes[keys.base_cmd(robot)] = (robot, "base")
             self._cmd_routes[keys.arm_cmd(robot)] = (robot, "arm")
             self._cmd_routes[keys.gripper_cmd(robot)] = (robot, "gripper")
+        self._agent_routes = {keys.agent_state(robot): robot for robot in ROBOTS}
+        self.agents: dict[str, m.AgentState] = {}
+        """Each robot's latest agent state this episode."""
         self._wall_window: deque[tuple[float, float]] = deque(maxlen=120)
         self._last_status_wall = 0.0
         self._subs: list = []
@@ -102,6 +114,8 @@ class SimServer:
             kind = "control"
         elif key.startswith(self._ack_prefix):
             kind = "ack"
+        elif key in self._agent_routes:
+            kind = "agent"
         else:
             return  # other processes' traffic: not for the sim
         self.inbox.put(Inbound(kind, key, sample.payload.to_bytes(), str(sample.encoding)))
@@ -131,6 +145,9 @@ class SimServer:
                 responder = "/".join(parts[-2:])
                 self.acked[responder] = max(self.acked.get(responder, (-1, -1)),
                                             (ack.episode, ack.tick))
+            elif item.kind == "agent":
+                self._agent(self._agent_routes[item.key],
+                            codec.decode_json(m.AgentState, item.payload, item.encoding))
             else:
                 robot, what = self._cmd_routes[item.key]
                 model = {"base": m.BaseCommand, "arm": m.ArmCommand,
@@ -138,6 +155,24 @@ class SimServer:
                 self.sim.apply_command(robot, codec.decode_json(model, item.payload, item.encoding))
         except (codec.DecodeError, ValueError) as exc:
             self.invalid.add(item.key, getattr(exc, "reason", str(exc)))
+
+    def _agent(self, robot: str, state: m.AgentState) -> None:
+        if state.robot != robot:
+            raise ValueError(f"state of {state.robot} on {robot}'s key")
+        if state.stamp > self.sim.time_s + AGENT_STALE_S:
+            return  # stamped ahead of the clock: sent in an episode before the last reset
+        last = self.agents.get(robot)
+        self.agents[robot] = state
+        if last is not None and (last.phase, last.failure) == (state.phase, state.failure):
+            return
+        if state.failure and (last is None or last.failure != state.failure):
+            log.warning("%s failed in %s", robot, state.failure)
+        self.publish_status(force=True)
+
+    def agent_summaries(self) -> list[m.AgentSummary]:
+        """The latest phase and failure of each robot heard from this episode, by robot."""
+        return [m.AgentSummary(robot=a.robot, phase=a.phase, failure=a.failure)
+                for _, a in sorted(self.agents.items())]
 
     def _control(self, ctl: m.SimControl) -> None:
         if ctl.command == "pause":
@@ -148,6 +183,7 @@ class SimServer:
             assert ctl.seed is not None
             log.info("reset to seed %d", ctl.seed)
             self.sim.reset(ctl.seed)
+            self.agents.clear()
             self._wall_window.clear()
             self.publish_tick()
         log.info("control: %s", ctl.command)
@@ -231,7 +267,7 @@ class SimServer:
             tick_hz=1.0 / c.dt_tick_s, camera_hz=sim.camera_hz, camera_width_px=c.camera_width_px,
             camera_height_px=c.camera_height_px, laser_hz=sim.laser_hz,
             waiting_for=self.waiting_for() if c.mode == "lockstep" else [],
-            invalid_messages=self.invalid.report(),
+            invalid_messages=self.invalid.report(), agents=self.agent_summaries(),
         )
         codec.put_json(self.session, self.keys.status, status)
 

@@ -61,13 +61,14 @@ PLACE_WALL_X_M = ROOM_HALF_SIZE_M
 """The place board stands against the +x wall."""
 PLACE_BOARD_Y_M = 0.0
 """Board centre, lateral position along the wall."""
-PLACE_BOARD_SIDE_M = 0.45
+PLACE_BOARD_SIDE_M = 0.80
 """Edge of the square board, quiet zone included. OpenCV's detectors decode a 29-module code
 reliably from about 3 px per module, i.e. board side >= 0.30 m per metre of distance at
 320 x 240 (fy = 290 px), 0.15 m per metre at 640 x 480: 0.45 m decodes at 1.5 m at 320 x 240
-(0.40 m fails in ~10 % of the poses there, 0.30 m in 25-70 %)."""
-PLACE_BOARD_CENTRE_Z_M = 0.45
-"""Board centre height: youBot_2's pedestal camera height (0.45 m in protocol.robot.sensors),
+(0.40 m fails in ~10 % of the poses there, 0.30 m in 25-70 %). The place board is 0.80 m: it
+decodes from about 2.7 m, so youBot_2 finds it from most of the room while it spins."""
+PLACE_BOARD_CENTRE_Z_M = 0.55
+"""Board centre height: youBot_2's pedestal camera height (0.55 m in protocol.robot.sensors),
 so it sees the board level when it turns to search for it."""
 PLACE_BOARD_THICKNESS_M = 0.02
 """Board thickness; its back touches the wall."""

@@ -21,6 +21,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def qr_texts(rgb: np.ndarray) -> set[str]:
+    """Every QR text in ``rgb`` by the perception's decoder (several codes in view)."""
+    from services.perception.config import PerceptionConfig
+    from services.perception.markers import detect_markers
+
+    return {mk.text for mk in detect_markers(rgb, None, PerceptionConfig())}
+
+
 def decode_qr(rgb: np.ndarray) -> str:
     """The text of a QR code in ``rgb`` by OpenCV's two detectors (an independent check of
     the sim's boards, apart from the perception service's decoder); "" if none decodes."""

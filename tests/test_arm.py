@@ -50,6 +50,7 @@ from sim_server.simulation import Simulation, camera_spec
 C = ArmConfig()
 DT_S = 1.0 / 30.0  # the sim's default tick
 TARGET = (0.405, 0.0, 0.045)  # the cylinder 0.10 m ahead of the bumper, centre 0.045 m up
+HANDOVER_END = (0.45, 0.0, 0.45)  # the end face of the object youbot1 holds out, for youbot2
 K = XTION.intrinsics()
 
 
@@ -149,7 +150,7 @@ def test_an_unreachable_or_invalid_goal_is_refused_with_its_reason(y1_poses):
         plan("youbot1", "grasp", q)
     with pytest.raises(GoalRefused, match=r"^invalid: search takes no target_base_m"):
         plan("youbot1", "search", q, TARGET)
-    with pytest.raises(GoalRefused, match=r"^invalid: approach"):
+    with pytest.raises(GoalRefused, match=r"^invalid: youbot2 has no goal 'approach'"):
         plan("youbot2", "approach", Q_TUCKED)
     # Right in front of the bumper the fingers would hit the laser: refused by the clearance.
     with pytest.raises(GoalRefused, match=r"^unreachable: the path brings the gripper - laser"):
@@ -168,9 +169,12 @@ def test_youbot2_poses_and_the_transit_round_its_chassis():
     moves = [s for s in plan("youbot2", "search", Q_TUCKED).steps if isinstance(s, Move)]
     assert len(moves) == 1 and "transit" in moves[0].label
     assert path_clearance("youbot2", [Q_TUCKED, *moves[0].waypoints])[0] >= 0.0
-    for name, target in (("stow", None), ("pre_grasp", TARGET), ("grasp", TARGET),
-                         ("present", None), ("release", None)):
+    for name, target in (("stow", None), ("take", HANDOVER_END), ("carry", None),
+                         ("release", None)):
         assert within_limits(plan("youbot2", name, q_search, target).final_q_rad)
+    for name in ("pre_grasp", "grasp", "lift", "present", "approach"):  # youbot1's goals
+        with pytest.raises(GoalRefused, match=rf"^invalid: youbot2 has no goal '{name}'"):
+            plan("youbot2", name, q_search, TARGET if "grasp" in name else None)
 
 
 # -- rendered views --------------------------------------------------------------------------
@@ -199,8 +203,10 @@ def test_youbot2s_search_pose_keeps_the_arm_out_of_its_camera_view(sim):
     bot2 = sim.robots["youbot2"]
     sim.robots["youbot1"].reset((1.4, 1.4, 0.0), q_arm_rad=Q_TUCKED)
     bot2.reset((-0.5, 0.0, 0.0), q_arm_rad=Q_TUCKED)
+    q_take = plan("youbot2", "take", C.search_q_youbot2_rad, HANDOVER_END).final_q_rad
+    bot2.reset((-0.5, 0.0, 0.0), q_arm_rad=q_take)
     own, _ = own_pixels(sim, "youbot2")
-    assert own[200:].sum() > 500  # Q_TUCKED: the upper arm fills the bottom rows
+    assert own[120:].sum() > 500  # reaching out ahead, the arm fills the lower half
     bot2.reset((-0.5, 0.0, 0.0), q_arm_rad=C.search_q_youbot2_rad)
     own, _ = own_pixels(sim, "youbot2")
     assert own.sum() == 0
@@ -656,11 +662,11 @@ def test_grasp_lift_present_in_the_sim_holds_by_friction():
         assert p.getNumConstraints(physicsClientId=sim.client) == 0
         assert ex.holding
 
-        # With the cylinder in hand, the wrist camera reads youbot2's QR board at 1 and 2 m;
+        # With the cylinder in hand, the wrist camera reads youbot2's QR board at 1.4 and 2 m;
         # the cylinder shows at the bottom of the image only.
         cam, R = bot1.camera_pose()
         assert R[:, 2] == pytest.approx((1.0, 0.0, 0.0), abs=1e-2)
-        for distance_m in (1.0, 2.0):
+        for distance_m in (1.4, 2.0):
             bot2.reset((0.0, 0.0, math.pi), q_arm_rad=C.search_q_youbot2_rad)
             board = bot2.link_pose("qr_board")[0]
             bot2.reset((cam[0] + distance_m - board[0], cam[1], math.pi),

@@ -1,27 +1,55 @@
-"""The evaluator: seed parsing, milestone judging from truth, and the integration run."""
+"""The evaluator: seed parsing, milestone judging from truth, the summary, the flags, and the
+integration run."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
 import re
+from dataclasses import asdict
 
 import pytest
 
 from protocol import messages as m
+from protocol.processes import PROCESS_TABLE
 from protocol.robot import urdf_xml
-from sim_server.evaluate import FINGER_LINKS, Judge, evaluate, held_by, parse_seeds, summary
+from sim_server.evaluate import (
+    FINGER_LINKS,
+    MILESTONES,
+    PLACED_HOLD_S,
+    Episode,
+    Judge,
+    add_arguments,
+    child_args,
+    evaluate,
+    held_by,
+    parse_seeds,
+    report,
+    run,
+    summary,
+    tilt_deg,
+)
+
+SPOT = (1.4, 0.0)
 
 
-def truth(stamp: float, z: float, contacts: list[str], episode: int = 1) -> m.TruthWorld:
+def truth(stamp: float, z: float, contacts: list[str], episode: int = 1, *,
+          xy: tuple[float, float] = (0.0, 0.0), tilt: float = 0.0) -> m.TruthWorld:
+    """A truth with the cylinder's centre at (xy, z), its axis ``tilt`` deg from vertical."""
     robot = m.RobotTruth(base=m.Pose2D(x_m=0, y_m=0, yaw_rad=0), arm_q_rad=(0.0,) * 5,
                          finger_position_m=(0.005, 0.005))
+    half = math.radians(tilt) / 2
     return m.TruthWorld(stamp=stamp, tick=int(stamp * 30), episode=episode,
                         robots={"youbot1": robot, "youbot2": robot},
-                        workpiece=m.BodyPose(position_m=(0.0, 0.0, z),
-                                             orientation_xyzw=(0, 0, 0, 1)),
-                        workpiece_contacts=contacts, place_spot_m=(1.4, 0.0))
+                        workpiece=m.BodyPose(position_m=(*xy, z),
+                                             orientation_xyzw=(math.sin(half), 0, 0,
+                                                               math.cos(half))),
+                        workpiece_contacts=contacts, place_spot_m=SPOT)
 
 
 FINGERS = [f"youbot1/{link}" for link in FINGER_LINKS]
+FINGERS2 = [f"youbot2/{link}" for link in FINGER_LINKS]
 
 
 def test_seed_ranges():
@@ -39,6 +67,14 @@ def test_finger_links_are_the_urdfs():
         assert set(FINGER_LINKS) <= links
 
 
+def test_workpiece_size_is_the_worlds():
+    from sim_server import evaluate, world
+
+    assert (evaluate.CYLINDER_RADIUS_M, evaluate.CYLINDER_HEIGHT_M) == (
+        world.CYLINDER_RADIUS_M, world.CYLINDER_HEIGHT_M)
+    assert evaluate.STANDING_MAX_DEG == pytest.approx(18.43, abs=0.01)
+
+
 def test_held_by_needs_lifted_and_only_that_robots_fingers():
     assert held_by(truth(1.0, 0.10, FINGERS), "youbot1")
     assert not held_by(truth(1.0, 0.045, FINGERS), "youbot1")  # still on the floor
@@ -48,47 +84,320 @@ def test_held_by_needs_lifted_and_only_that_robots_fingers():
     assert not held_by(truth(1.0, 0.10, FINGERS), "youbot2")
 
 
-def test_judge_milestones_success_and_failures():
-    j = Judge(seed=3, episode=1, max_sim_time_s=100.0)
-    j.on_truth(truth(1.0, 0.045, ["floor"]))
-    j.on_truth(truth(40.0, 0.07, FINGERS))
-    j.on_truth(truth(40.0, 0.07, FINGERS, episode=0))  # another episode: ignored
-    j.on_word(m.LinkWord(stamp=55.0, kind="word", seq=1, word="view"), episode=1)
-    j.on_truth(truth(55.0, 0.3, FINGERS))
-    assert j.done and j.result.success and j.result.failure is None
-    assert j.result.milestones == {"grasped_by_youbot1": 40.0, "view_sent": 55.0}
+PLACE_XY = (1.38, 0.03)
+"""A set-down 0.036 m from the spot."""
+UP, DOWN = ("youbot1", "youbot2"), ("youbot2", "youbot1")
 
+
+def word(w: str, said_s: float, *, stamp: float | None = None, seq: int = 1,
+         kind: str = "word") -> m.LinkWord:
+    return m.LinkWord(stamp=said_s if stamp is None else stamp, kind=kind, seq=seq, word=w,
+                      said_s=said_s)
+
+
+def agent(stamp: float, robot: str, phase: str, failure: str | None = None) -> m.AgentState:
+    return m.AgentState(stamp=stamp, robot=robot, phase=phase, phase_since=stamp,
+                        failure=failure)
+
+
+def handover(*, place_xy=PLACE_XY, place_tilt: float = 0.0) -> list[tuple]:
+    """A whole successful episode as the evaluator sees it, in arrival order: events
+    ("truth", TruthWorld), ("word", LinkWord, (sender, receiver)), ("agent", AgentState)."""
+    hold = dict(xy=(0.5, 0.0))
+    return [
+        ("agent", agent(0.0, "youbot1", "init")),
+        ("truth", truth(1.0, 0.045, ["floor"])),
+        ("truth", truth(39.0, 0.05, [*FINGERS, "floor"])),  # closing on it, before the lift
+        ("truth", truth(40.0, 0.07, FINGERS)),  # grasped_by_youbot1
+        ("truth", truth(55.0, 0.30, FINGERS, **hold)),
+        ("word", word("view", 55.0), UP),
+        ("truth", truth(56.0, 0.30, FINGERS, **hold)),
+        ("word", word("view", 55.0, stamp=56.0), UP),  # a resend: not a new word
+        ("word", word("view", 55.0, stamp=56.1, kind="ack"), DOWN),  # the ack: ignored
+        ("truth", truth(69.0, 0.30, [*FINGERS, FINGERS2[0]], **hold)),  # one finger: not yet
+        ("truth", truth(70.0, 0.30, [*FINGERS, *FINGERS2], **hold)),  # grasped_by_youbot2
+        ("truth", truth(71.0, 0.30, [*FINGERS, *FINGERS2], **hold)),
+        ("word", word("grasped", 71.0), DOWN),
+        ("truth", truth(72.0, 0.30, FINGERS2, **hold)),
+        ("word", word("left", 72.0), UP),
+        ("word", word("grasped", 71.0, stamp=72.0, kind="ack"), UP),
+        ("word", word("view", 73.0, seq=3), UP),  # said again later: only the first counts
+        ("truth", truth(79.0, 0.10, FINGERS2, xy=place_xy, tilt=place_tilt)),
+        ("agent", agent(79.0, "youbot2", "place")),
+        ("truth", truth(80.0, 0.045, [*FINGERS2, "floor"], xy=place_xy, tilt=place_tilt)),
+        ("truth", truth(80.5, 0.045, [FINGERS2[1], "floor"], xy=place_xy, tilt=place_tilt)),
+        ("truth", truth(81.0, 0.045, ["floor", "place_mark"], xy=place_xy, tilt=place_tilt)),
+        ("truth", truth(81.5, 0.045, ["floor"], xy=place_xy, tilt=place_tilt)),
+        ("truth", truth(82.0, 0.045, ["floor"], xy=place_xy, tilt=place_tilt)),
+        ("truth", truth(83.0, 0.045, ["floor"], xy=place_xy, tilt=place_tilt)),
+    ]
+
+
+def play(events: list[tuple], *, max_sim_time_s: float = 300.0, episode: int = 1) -> Judge:
+    j = Judge(seed=3, episode=episode, max_sim_time_s=max_sim_time_s)
+    for kind, msg, *link in events:
+        if kind == "truth":
+            j.on_truth(msg)
+        elif kind == "word":
+            j.on_word(msg, episode, sender=link[0][0], receiver=link[0][1])
+        else:
+            j.on_agent(msg, episode)
+    return j
+
+
+def replace(events: list[tuple], stamp: float, *new: tuple) -> list[tuple]:
+    """``events`` with the truth at ``stamp`` replaced by ``new``."""
+    i = next(i for i, e in enumerate(events) if e[0] == "truth" and e[1].stamp == stamp)
+    return [*events[:i], *new, *events[i + 1:]]
+
+
+def test_tilt_from_quaternion():
+    assert tilt_deg((0, 0, 0, 1)) == pytest.approx(0.0)
+    assert tilt_deg((0, 0, math.sin(0.6), math.cos(0.6))) == pytest.approx(0.0, abs=1e-6)  # yaw
+    assert tilt_deg(truth(0, 0, [], tilt=30).workpiece.orientation_xyzw) == pytest.approx(30)
+    assert tilt_deg((0, 2 * math.sin(math.pi / 4), 0, 2 * math.cos(math.pi / 4))) == \
+        pytest.approx(90)  # not normalised
+
+
+def test_judge_whole_handover_succeeds():
+    j = play(handover())
+    r = j.result
+    assert j.done and r.success and r.failure is None, r.failure
+    assert r.milestones == {"grasped_by_youbot1": 40.0, "view_sent": 55.0,
+                            "grasped_by_youbot2": 70.0, "grasped_sent": 71.0,
+                            "left_sent": 72.0, "placed": 81.0}
+    assert list(r.milestones) == list(MILESTONES)
+    # Resends, acks and the later "view" did not count as words.
+    assert r.words == [("view", 55.0), ("grasped", 71.0), ("left", 72.0)]
+    # The outcome comes PLACED_HOLD_S after the placing began; the truth after it is ignored.
+    assert r.sim_time_s == 81.0 + PLACED_HOLD_S
+    assert r.final_distance_m == pytest.approx(math.hypot(0.02, 0.03))
+    assert r.final_tilt_deg == pytest.approx(0.0, abs=1e-9)
+    assert j.phase == {"youbot1": "init", "youbot2": "place"}
+    json.dumps(asdict(r))  # what --json writes
+
+
+def test_placed_needs_a_full_second_of_rest():
+    events = handover()
+    # youbot2's finger brushes it again at 81.5: the second starts anew at 82.0.
+    events = replace(events, 81.5, ("truth", truth(81.5, 0.045, [FINGERS2[0], "floor"],
+                                                   xy=PLACE_XY)))
+    j = play(events[:-1])
+    assert not j.done and j.result.milestones["placed"] is None
+    j.on_truth(events[-1][1])
+    assert j.done and j.result.success and j.result.milestones["placed"] == 82.0
+    assert j.result.sim_time_s == 83.0
+
+
+def test_fails_when_the_object_touches_the_floor_while_youbot1_holds_it():
+    events = replace(handover(), 55.0, ("truth", truth(55.0, 0.045, [*FINGERS, "floor"])))
+    j = play(events)
+    assert j.done and not j.result.success
+    assert j.result.failure.startswith("object touched floor at 55.00 s"), j.result.failure
+    assert j.result.sim_time_s == 55.0
+
+
+def test_fails_when_the_object_touches_a_wall_or_the_place_stand_in_the_handover():
+    for what in ("wall", "place_stand", "body12"):
+        events = replace(handover(), 71.0, ("truth", truth(71.0, 0.3, [*FINGERS2, what])))
+        j = play(events)
+        assert j.done and not j.result.success
+        assert j.result.failure.startswith(f"object touched {what} at 71.00 s"), j.result.failure
+    # Robot links other than the fingers are fine: youbot2's palm brushing it.
+    events = replace(handover(), 71.0, ("truth", truth(71.0, 0.3, [
+        *FINGERS2, "youbot2/gripper_palm_link"])))
+    assert play(events).result.success
+
+
+def test_fails_when_the_object_is_dropped():
+    # youbot2 has it (grasped_by_youbot2 at 70), then it falls before the set-down.
+    events = replace(handover(), 79.0, ("truth", truth(78.0, 0.2, [FINGERS2[0]])),
+                     ("truth", truth(79.0, 0.045, ["floor"], xy=PLACE_XY)))
+    j = play(events)
+    assert j.done and not j.result.success
+    assert j.result.failure.startswith("object dropped at 79.00 s"), j.result.failure
+    assert j.result.failure.endswith("(youbot1 in init)")  # the phases, as known then
+    # youbot1 drops it before youbot2 ever held it.
+    events = replace(handover(), 56.0, ("truth", truth(56.0, 0.045, ["floor"])))
+    assert play(events).result.failure.startswith("object dropped at 56.00 s")
+
+
+def test_fails_when_placed_too_far_or_tilted_or_lying():
+    j = play(handover(place_xy=(1.2, 0.1)))
+    assert j.done and not j.result.success
+    assert "0.224 m from the place spot (limit 0.10 m)" in j.result.failure, j.result.failure
+    assert j.result.milestones["placed"] == 81.0
+    assert j.result.final_distance_m == pytest.approx(math.hypot(0.2, 0.1))
+
+    j = play(handover(place_tilt=14.0))
+    assert j.done and not j.result.success
+    assert "tilted 14.0 deg from vertical (limit 10 deg)" in j.result.failure, j.result.failure
+    assert j.result.final_tilt_deg == pytest.approx(14.0)
+
+    j = play(handover(place_tilt=9.0))
+    assert j.result.success, j.result.failure
+
+    j = play(handover(place_tilt=90.0))  # knocked over on release: lying on its side
+    assert j.done and not j.result.success and j.result.milestones["placed"] is None
+    assert j.result.failure.startswith("object fell over after the set-down at 80.00 s")
+    assert j.result.final_tilt_deg is None and j.result.final_distance_m is None
+
+
+def test_fails_when_words_are_out_of_order_or_on_the_wrong_link():
+    # "grasped" before "view".
+    events = [e for e in handover() if not (e[0] == "word" and e[1].word == "view")]
+    events.insert(5, ("word", word("grasped", 55.0), DOWN))
+    j = play(events)
+    assert j.done and not j.result.success
+    assert j.result.failure.startswith("words out of order: grasped (expected view -> grasped "
+                                       "-> left)"), j.result.failure
+    # "left" before "grasped".
+    events = handover()
+    i = next(i for i, e in enumerate(events) if e[0] == "word" and e[1].word == "grasped")
+    events.insert(i, ("word", word("left", 70.5), UP))
+    j = play(events)
+    assert "words out of order: view -> left" in j.result.failure, j.result.failure
+    assert j.result.words == [("view", 55.0), ("left", 70.5)]
+    # "view" from youbot2.
+    events = [(k, msg, DOWN) if k == "word" and msg.word == "view" and msg.kind == "word"
+              else (k, msg, *rest) for k, msg, *rest in handover()]
+    j = play(events)
+    assert j.result.failure == "'view' said by youbot2 to youbot1 at 55.00 s (it goes " \
+        "youbot1 -> youbot2)"
+
+
+def test_fails_when_view_is_said_while_youbot1_does_not_hold_it():
     j = Judge(seed=4, episode=2, max_sim_time_s=100.0)
-    j.on_word(m.LinkWord(stamp=10.0, kind="word", seq=1, word="view"), episode=2)
+    j.on_truth(truth(9.9, 0.045, ["floor"], episode=2))
+    j.on_word(word("view", 10.0), episode=2, sender="youbot1", receiver="youbot2")
+    assert not j.done  # judged at the truth of that time
     j.on_truth(truth(10.0, 0.045, ["floor"], episode=2))
     assert j.done and not j.result.success and "not holding" in j.result.failure
+    assert "touching floor" in j.result.failure
 
+
+def test_a_late_word_is_judged_at_the_time_it_was_said():
+    # Said at 55 (held), heard at 60 after a slow link, when youbot1 no longer... still holds.
+    events = handover()
+    view = next(e for e in events if e[0] == "word" and e[1].word == "view")
+    events.remove(view)
+    events.insert(events.index(next(e for e in events if e[0] == "truth"
+                                    and e[1].stamp == 69.0)), view)
+    assert play(events).result.success
+    # Said at 39.0 (not yet lifted), heard later while it is held: fails.
+    events.remove(view)
+    events.insert(events.index(next(e for e in events if e[0] == "truth"
+                                    and e[1].stamp == 55.0)), ("word", word("view", 39.0), UP))
+    j = play(events)
+    assert j.done and "not holding" in j.result.failure, j.result.failure
+
+
+def test_a_previous_episodes_resend_is_ignored():
+    j = Judge(seed=3, episode=2, max_sim_time_s=300.0)
+    j.on_truth(truth(0.0, 0.045, ["floor"], episode=2))
+    j.on_word(word("left", 90.0, stamp=91.0), 2, sender="youbot1", receiver="youbot2")
+    j.on_agent(agent(91.0, "youbot2", "failed", "take: lost the object"), 2)
+    assert not j.done and j.result.words == [] and j.phase == {}
+    j.on_truth(truth(40.0, 0.045, ["floor"], episode=1))  # another episode's truth
+    assert j.result.sim_time_s == 0.0
+
+
+def test_fails_on_an_agent_failure():
     j = Judge(seed=5, episode=1, max_sim_time_s=100.0)
-    j.on_agent(m.AgentState(stamp=20.0, robot="youbot1", phase="failed", phase_since=20.0,
-                            failure="search_object: timeout after 35 s"), episode=1)
+    j.on_truth(truth(20.0, 0.045, ["floor"]))
+    j.on_agent(agent(20.0, "youbot1", "failed", "search_object: timeout after 35 s"),
+               episode=1)
     assert j.done and j.result.failure == "youbot1 search_object: timeout after 35 s"
+    assert j.result.sim_time_s == 20.0
+    # A failure in youbot2's part, mid-handover.
+    events = [*handover()[:14], ("agent", agent(72.0, "youbot2", "failed",
+                                                "take: no grip after 3 tries"))]
+    j = play(events)
+    assert j.done and j.result.failure == "youbot2 take: no grip after 3 tries"
+    assert j.result.milestones["grasped_by_youbot2"] == 70.0
 
+
+def test_timeout_names_the_phases_and_the_next_milestone():
     j = Judge(seed=6, episode=1, max_sim_time_s=100.0)
-    j.on_agent(m.AgentState(stamp=20.0, robot="youbot1", phase="approach_far",
-                            phase_since=2.0), episode=1)
+    j.on_truth(truth(1.0, 0.045, ["floor"]))
+    j.on_truth(truth(20.0, 0.045, ["floor"]))
+    j.on_agent(agent(20.0, "youbot1", "approach_far"), episode=1)
     j.on_truth(truth(100.0, 0.045, ["floor"]))
-    assert j.done and j.result.failure.startswith("timeout") and "approach_far" in j.result.failure
-    assert "0/1 succeeded" in summary([j.result])
+    assert j.done and j.result.failure == ("timeout: 100 s of sim time, waiting for "
+                                           "grasped_by_youbot1 (youbot1 in approach_far)")
+    j = play(handover(), max_sim_time_s=80.5)  # set down at 80, not yet at rest
+    assert j.done and j.result.failure == ("timeout: 80.5 s of sim time, waiting for placed "
+                                           "(youbot1 in init, youbot2 in place)")
+
+
+def test_summary_line_and_report():
+    eps = [Episode(seed=1, success=True, sim_time_s=100.0, wall_time_s=50.0),
+           Episode(seed=2, success=True, sim_time_s=120.0, wall_time_s=70.0),
+           Episode(seed=3, sim_time_s=30.0, wall_time_s=30.0, failure="object dropped at 30 s")]
+    line = summary(eps)
+    assert "\n" not in line
+    assert line == ("2/3 succeeded; sim time of successes: median 110.0 s, worst 120.0 s; "
+                    "wall time: median 50.0 s; real-time factor 1.67")  # 250 / 150
+    assert report(eps).splitlines() == [line, "  seed 3: object dropped at 30 s"]
+    assert summary([eps[2]]).startswith("0/1 succeeded; sim time of successes: none;")
+
+
+def eval_args(*argv: str) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(["--seeds", "1", *argv])
+
+
+def test_eval_flags_are_validated():
+    a = eval_args()
+    assert (a.max_sim_time, a.link_loss, a.link_delay) == (300.0, 0.0, 0.0)
+    for argv, msg in [(("--link-loss", "1"), "--link-loss must be a probability in [0, 1)"),
+                      (("--link-loss", "-0.1"), "--link-loss"),
+                      (("--link-loss", "nan"), "--link-loss"),
+                      (("--link-delay", "-1"), "--link-delay must be a finite number"),
+                      (("--link-delay", "inf"), "--link-delay"),
+                      (("--max-sim-time", "0"), "--max-sim-time must be > 0")]:
+        with pytest.raises(SystemExit, match=re.escape(f"handover eval: {msg}")):
+            run(eval_args(*argv))  # refused before anything starts
+    with pytest.raises(ValueError, match="--link-loss"):
+        evaluate([1], link_loss=1.5)
+
+
+def test_eval_passes_the_link_faults_to_the_servos_only():
+    responders = [p.lockstep_responder for p in PROCESS_TABLE if p.lockstep_responder]
+    for loss, delay, faults in [(0.2, 0.05, ["--link-loss", "0.2", "--link-delay", "0.05"]),
+                                (0.0, 0.5, ["--link-loss", "0.0", "--link-delay", "0.5"]),
+                                (0.0, 0.0, [])]:
+        for spec in PROCESS_TABLE:
+            args = child_args(spec, seed=4, camera_size="320x240", responders=responders,
+                              link_loss=loss, link_delay_s=delay)
+            if spec.name == "sim":
+                assert args[:7] == ["--mode", "lockstep", "--start-paused", "--seed", "4",
+                                    "--camera-size", "320x240"]
+                assert args[7:] == [x for r in responders for x in ("--lockstep-responder", r)]
+            elif spec.service == "servo":
+                assert args == ["--lockstep", *faults]
+            else:
+                assert args == ["--lockstep"]
+    assert sum(p.service == "servo" for p in PROCESS_TABLE) == 2
 
 
 INTEGRATION_SEEDS = [1, 6, 7]
 """Seeds whose episodes succeed (bench: `handover eval --seeds 1-10`); lockstep runs are
-the same run for the same seed, so these stay a fixed, honest check."""
+the same run for the same seed, so these stay a fixed, honest check. (Chosen for youBot_1's
+part; to be checked again against the bench once youBot_2's part runs.)"""
 
 
 @pytest.mark.slow
-def test_youbot1_grasps_and_sends_view_while_holding(tmp_path):
-    """The six services and the sim as processes, lockstep: youBot_1's part on 3 seeds."""
-    episodes = evaluate(INTEGRATION_SEEDS, max_sim_time_s=120.0,
-                        log_path=str(tmp_path / "children.log"))
-    report = "\n".join(f"seed {e.seed}: {e.failure}" for e in episodes if not e.success)
-    assert all(e.success for e in episodes), report + "\n" + (tmp_path / "children.log"
-                                                                ).read_text()[-3000:]
+def test_the_whole_handover_succeeds(tmp_path):
+    """The six services and the sim as processes, lockstep: the whole handover on 3 seeds."""
+    episodes = evaluate(INTEGRATION_SEEDS, log_path=str(tmp_path / "children.log"))
+    failures = report(episodes)
+    assert all(e.success for e in episodes), failures + "\n" + (tmp_path / "children.log"
+                                                                 ).read_text()[-3000:]
     for e in episodes:
-        grasped, view = e.milestones["grasped_by_youbot1"], e.milestones["view_sent"]
-        assert grasped is not None and view is not None and grasped < view <= e.sim_time_s
+        times = [e.milestones[k] for k in MILESTONES]
+        assert None not in times and times == sorted(times), e.milestones
+        assert times[-1] < e.sim_time_s
+        assert [w for w, _ in e.words] == ["view", "grasped", "left"]
+        assert e.final_distance_m <= 0.10 and e.final_tilt_deg <= 10.0

@@ -282,7 +282,7 @@ def test_align_partner_sends_view_once_aligned():
         t += 1 / 30
         agent.on_markers(markers(t, 1.40, 1.401))
         words = agent.step(t, 1 / 30).words
-    assert words == ["view"] and agent.phase == "view_sent"
+    assert words == ["view"] and agent.phase == "wait_grasped"
     assert agent.step(t + 0.1, 1 / 30).words == []  # said once
 
 

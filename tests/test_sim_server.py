@@ -1,7 +1,9 @@
-"""The sim server on Zenoh: lockstep determinism, bad input, control, and `handover up`."""
+"""The sim server on Zenoh: lockstep determinism, bad input, control, the robots' phases in
+the status, and `handover up`."""
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import queue
@@ -10,12 +12,14 @@ import sys
 import threading
 import time
 
+import pytest
 import zenoh
 from _support import ROOT, free_port
 
 from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS
+from protocol.launcher import UpConfig, child_command, child_extra_args
 from protocol.processes import PROCESS_TABLE
 from protocol.session import ZenohSettings, open_session, wait_matching
 from sim_server.config import SimConfig
@@ -221,6 +225,70 @@ def test_control_pause_resume_reset(client_settings):
             assert t.tick == 0 and t.robots["youbot1"].base != first.robots["youbot1"].base
             st = d.status_where(lambda st: st.episode == t.episode)
             assert st.seed == 99 and not st.paused
+
+
+def test_status_reports_the_robots_phases_and_failures(client_settings, caplog):
+    caplog.set_level(logging.WARNING, logger="sim")
+    keys = client_settings.keys
+    cfg = lockstep_config(seed=2)  # nobody acks: the sim stays at tick 0, time 0
+    with open_session(client_settings) as s:
+        d = Driver(s, keys)
+        agents = {r: s.declare_publisher(keys.agent_state(r), encoding=codec.JSON)
+                  for r in ROBOTS}
+
+        def state(robot, phase, failure=None, stamp=0.0, key_robot=None):
+            codec.put_json(agents[key_robot or robot], None, m.AgentState(
+                stamp=stamp, robot=robot, phase=phase, phase_since=stamp, failure=failure))
+
+        time.sleep(0.3)
+        with SimThread(client_settings, cfg):
+            d.ready()
+            assert wait_matching(list(agents.values()), 10.0)
+            first = d.status_where(lambda st: True)
+            assert first.agents == []
+            state("youbot1", "wait_grasped")
+            for _ in range(3):  # published every tick: logged once
+                state("youbot2", "failed", "take: no grip after 3 tries")
+            state("youbot1", "present", key_robot="youbot2")  # on the other robot's key
+            st = d.status_where(lambda st: len(st.agents) == 2 and st.invalid_messages)
+            assert st.agents == [
+                m.AgentSummary(robot="youbot1", phase="wait_grasped"),
+                m.AgentSummary(robot="youbot2", phase="failed",
+                               failure="take: no grip after 3 tries")]
+            assert {c.key: c.count for c in st.invalid_messages} == {keys.agent_state("youbot2"): 1}
+            # A reset forgets them; a state stamped after the new clock predates the reset.
+            d.send(keys.control, m.SimControl(command="reset", seed=3))
+            st = d.status_where(lambda st: st.episode == first.episode + 1)
+            assert st.agents == []
+            state("youbot2", "failed", "take: no grip after 3 tries", stamp=42.0)
+            state("youbot1", "init")
+            st = d.status_where(lambda st: st.episode == first.episode + 1 and st.agents)
+            assert st.agents == [m.AgentSummary(robot="youbot1", phase="init")]
+    logged = [r.getMessage() for r in caplog.records if r.name == "sim" and "failed" in
+              r.getMessage()]
+    assert logged == ["youbot2 failed in take: no grip after 3 tries"]
+
+
+def test_up_passes_the_link_faults_to_the_servos_only():
+    cfg = UpConfig(listen=(), child_args={"sim": ("--seed", "3")}, link_loss=0.25,
+                   link_delay_s=0.1)
+    servos = [p for p in PROCESS_TABLE if p.service == "servo"]
+    assert [p.robot for p in servos] == ["youbot1", "youbot2"]
+    for spec in PROCESS_TABLE:
+        cmd = child_command(spec, cfg)[3:]  # after `python -m protocol`
+        if spec in servos:
+            assert cmd == [*spec.argv, "--link-loss", "0.25", "--link-delay", "0.1"]
+        elif spec.name == "sim":
+            assert cmd == ["sim", "--seed", "3"]
+        else:
+            assert cmd == list(spec.argv)
+    # A perfect link (the default) adds nothing.
+    assert all(child_extra_args(p, UpConfig(listen=())) == () for p in PROCESS_TABLE)
+    for loss, delay, what in [(1.0, 0.0, "--link-loss"), (-0.5, 0.0, "--link-loss"),
+                              (math.nan, 0.0, "--link-loss"), (0.0, -1.0, "--link-delay"),
+                              (0.0, math.inf, "--link-delay")]:
+        with pytest.raises(ValueError, match=what):
+            UpConfig(listen=(), link_loss=loss, link_delay_s=delay)
 
 
 def test_handover_up_headless_runs_the_sim(tmp_path):

@@ -6,14 +6,14 @@ import math
 
 import numpy as np
 import pytest
-from _support import decode_qr
+from _support import decode_qr, qr_texts
 
 from protocol.robot import T_BASE_ARM0, ik_closest, mounts
 from protocol.robot.arm import Q_TUCKED
 from sim_server.config import SimConfig
 from sim_server.simulation import Simulation
 
-CAMERA_HEIGHT_M = 0.55
+CAMERA_HEIGHT_M = 0.62
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,7 @@ def test_youbot1_sees_youbot2s_qr_board_at_1_5_m(sim):
     board, _ = sim.robots["youbot2"].link_pose("qr_board")
     assert board[0] - cam[0] == pytest.approx(1.5, abs=0.02)
     rgb, depth = sim.render_camera("youbot1")
-    assert decode_qr(rgb.pixels) == "youbot2"
+    assert "youbot2" in qr_texts(rgb.pixels)  # (the big place board shows behind it)
     # Depth at the image centre is the board: 1.5 m away along the optical axis.
     h, w = depth.pixels.shape
     centre_mm = np.median(depth.pixels[h // 2 - 2:h // 2 + 3, w // 2 - 2:w // 2 + 3])

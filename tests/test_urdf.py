@@ -155,8 +155,8 @@ def test_pybullet_frames_match_fk_and_mounts(robot, tmp_path, client):
     else:
         cam = _link_T(body, links["camera_optical"], client)
         np.testing.assert_allclose(cam, T_world_base @ sensors.T_BASE_CAMERA2, atol=1e-6)
-        # 0.45 m up, looking along the base's +x.
-        assert math.isclose(cam[2, 3], 0.45, abs_tol=1e-6)
+        # 0.55 m up, looking along the base's +x.
+        assert math.isclose(cam[2, 3], 0.55, abs_tol=1e-6)
         np.testing.assert_allclose(cam[:3, 2], T_world_base[:3, 0], atol=1e-6)
         board = _link_T(body, links["qr_board"], client)
         np.testing.assert_allclose(board, T_world_base @ sensors.T_BASE_QR_BOARD, atol=1e-6)

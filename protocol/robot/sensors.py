@@ -10,7 +10,7 @@ Hokuyo URG-04LX on the front of the base, its scan plane 6 cm above the floor (b
 workpiece's top, so the scan sees it); beams beyond about +/-90 deg hit the chassis front, as on
 the real robot.
 
-youbot2: Asus Xtion on a pedestal at the rear of the base, 0.45 m above the floor, looking forward
+youbot2: Asus Xtion on a pedestal at the rear of the base, 0.55 m above the floor, looking forward
 (+x). The QR board reading "youbot2" is on the same pedestal above the camera, facing +x, high
 enough that youbot2's own arm does not hide it (see ``Q_TUCKED`` in :mod:`protocol.robot.arm`).
 """
@@ -123,9 +123,9 @@ QR_BOARD_SIDE_M = 0.45  # square panel, incl. the 4-module quiet zone
 QR_BOARD_THICKNESS_M = 0.005
 PEDESTAL_SECTION_M = 0.06  # square column
 PEDESTAL_X_M = -0.20  # column axis in base_link: at the rear, clear of the folded arm
-CAMERA2_HEIGHT_M = 0.45  # optical centre above the floor
+CAMERA2_HEIGHT_M = 0.55  # optical centre above the floor, 0.10 m over the handover height
 CAMERA_BODY_SIZE_M = np.array([0.12, 0.03, 0.035])  # Xtion-like box (across, deep, high), visual
-QR_BOARD_BOTTOM_M = 0.49  # lower edge above the floor, just over the camera body
+QR_BOARD_BOTTOM_M = 0.59  # lower edge above the floor, just over the camera body
 PEDESTAL_TOP_M = QR_BOARD_BOTTOM_M + QR_BOARD_SIDE_M + 0.01
 # Pedestal link frame: at the column's foot on the chassis top, axes of base_link.
 T_BASE_PEDESTAL = _transform((PEDESTAL_X_M, 0.0, CHASSIS_TOP_M))

@@ -30,11 +30,11 @@ Q5 = tuple[float, float, float, float, float]
 Q_SEARCH_YOUBOT2_RAD: Q5 = (
     math.radians(120.0), math.radians(6.0), math.radians(-70.0), math.radians(90.0), 0.0)
 """youbot2's search pose: the arm swung 120 deg to the left (back over its left side) and laid
-low, the gripper pointing up and out. Its pedestal camera (0.45 m high, 0.31 m behind joint 1)
+low, the gripper pointing up and out. Its pedestal camera (0.55 m high, 0.31 m behind joint 1)
 sees none of it, with 3-5 deg to spare on every joint: the upper arm stays under the image's
 lower edge, everything further out is beyond the 29 deg half field of view. (Q_TUCKED puts the
 upper arm, at shoulder height in front of the camera, into the bottom rows.) Everything stays
-below 0.33 m, under youbot2's QR board (0.49 m up), and 18 mm clear of the chassis."""
+below 0.33 m, under youbot2's QR board (0.59 m up), and 18 mm clear of the chassis."""
 
 
 class ArmConfig(BaseModel):
@@ -89,8 +89,32 @@ class ArmConfig(BaseModel):
     """present: tcp ahead of the base centre and height, approach axis pitch (0 = horizontal):
     an object gripped from above then points forward, and youbot1's wrist camera, 5 cm above
     the approach axis, looks level ahead over it from 0.50 m (it reads youbot2's QR board,
-    0.49-0.94 m up, from 1 m on; with the tcp at 0.40 m the board's top is cut off at 1 m).
+    0.59-1.04 m up, from about 1.3 m on). youbot2's pedestal camera is 0.10 m above this
+    handover height, so the object's image row tells youbot2 its distance.
     The tcp at (0.40, 0.40) m is beyond joint 2's limit at pitch 0."""
+
+    # -- youbot2: taking the object from youbot1, carrying and placing it ---------------------
+    take_standoff_m: float = Field(0.08, ge=0.03, le=0.2)
+    """take: the open gripper first stops this far short of its closing point, on the object's
+    axis (base +x), then moves straight in."""
+    take_roll_rad: float = Field(math.pi / 2, ge=-math.pi, le=math.pi)
+    """take: tool roll. pi/2 closes the fingers from above and below the horizontal object,
+    across youbot1's fingers, which hold it from the sides: the two grippers cannot collide."""
+    carry_q_youbot2_rad: Q5 = (
+        math.radians(120.0), math.radians(6.0), math.radians(-70.0), math.radians(90.0),
+        math.pi / 2)
+    """youbot2's carry pose: the search pose with the take's roll, out of its camera's view."""
+    insertion_step_m: float = Field(0.002, gt=0.0, le=0.02)
+    """take: waypoint spacing of the straight insertion ..."""
+    insertion_tolerance_rad: float = Field(0.008, gt=0.0, le=0.1)
+    """... and how close each counts as reached. The open fingers have 6.5 mm to spare around
+    the object; between 1 cm waypoints the joints, each rate-limited on its own, lagged
+    apart enough (joint 4 by 0.05 rad) to dip the fingertips 1.6 cm in the sim."""
+    place_above_m: float = Field(0.08, ge=0.02, le=0.3)
+    """place: the held object's lower end first stops this far above the floor point ..."""
+    place_gap_m: float = Field(0.004, ge=0.0, le=0.03)
+    """... then goes straight down until its lower end is this far above the floor, and the
+    gripper opens (the object stands after a drop this small)."""
 
     # -- motion ------------------------------------------------------------------------------
     cartesian_step_m: float = Field(0.01, gt=0.0, le=0.05)
@@ -136,12 +160,15 @@ class ArmConfig(BaseModel):
     present_timeout_s: float = Field(8.0, gt=0.0)
     release_timeout_s: float = Field(3.0, gt=0.0)
     stow_timeout_s: float = Field(8.0, gt=0.0)
+    take_timeout_s: float = Field(15.0, gt=0.0)
+    carry_timeout_s: float = Field(10.0, gt=0.0)
+    place_timeout_s: float = Field(20.0, gt=0.0)
 
     status_period_s: float = Field(1.0, gt=0.0)
     """The current goal's status is repeated this often (sim time) besides every change."""
 
     @field_validator("search_q_youbot2_rad", "stow_q_youbot1_rad", "stow_q_youbot2_rad",
-                     "transit_q234_rad")
+                     "carry_q_youbot2_rad", "transit_q234_rad")
     @classmethod
     def _within_limits(cls, q: tuple[float, ...]) -> tuple[float, ...]:
         full = q if len(q) == 5 else (0.0, *q, 0.0)

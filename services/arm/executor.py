@@ -209,7 +209,9 @@ class ArmExecutor:
             if run.waypoint == last:
                 still = float(np.max(np.abs(state.arm_dq_radps))) <= self.c.settled_speed_radps
                 return err <= self.c.goal_tolerance_rad and still
-            if err > self.c.waypoint_tolerance_rad or \
+            tol = self.c.waypoint_tolerance_rad if step.tolerance_rad is None else \
+                step.tolerance_rad
+            if err > tol or \
                     now_s - run.waypoint_sent_s < step.min_interval_s - 1e-9:
                 return False
         run.waypoint += 1

@@ -91,6 +91,27 @@ def obstacles(robot: str) -> tuple[Box, ...]:
     return tuple(out)
 
 
+OBJECT_RADIUS_M = 0.015
+OBJECT_LENGTH_M = 0.09
+"""The workpiece: a 30 mm x 90 mm cylinder (the task's known object)."""
+GRASP_TCP_ABOVE_CENTRE_M = 0.015
+"""youbot1 grips it from above with the tcp this far above its centre (ArmConfig default)."""
+TAKE_INSERTION_M = 0.025
+"""youbot2 closes with its tcp this far beyond the end face it takes the object by, along the
+object's axis: the pads (from 40 mm behind to 10 mm beyond the tcp) hold its last 35 mm and
+stay 15 mm short of youbot1's fingertips, 50 mm from that end face."""
+
+
+def held_object_span_m(robot: str) -> tuple[float, float]:
+    """Where a held object lies along z5 (the approach axis) from the tcp: (near end, far end)
+    in m. youbot1 holds it from above by the top; youbot2 by the end youbot1 held out."""
+    if robot == "youbot1":
+        lo = -(OBJECT_LENGTH_M / 2 - GRASP_TCP_ABOVE_CENTRE_M)
+    else:
+        lo = -TAKE_INSERTION_M
+    return lo, lo + OBJECT_LENGTH_M
+
+
 # Link capsules: (name, radius [m]); see _capsules for the segments. Radii from the URDF
 # (protocol/robot/urdf.py): upper arm 0.035, forearm and wrist 0.03, the gripper (palm 70 mm
 # wide, open fingers 59 mm over the pads) 0.035 around the approach axis.
@@ -116,9 +137,10 @@ def _capsules(robot: str, q_rad, payload: bool) -> list[tuple[str, np.ndarray, n
         centre = T_cam[:3, 3] - deep / 2 * T_cam[:3, 2]
         half = (across - high) / 2 * T_cam[:3, 0]
         out.append(("camera", centre - half, centre + half, high / 2))
-    if payload:  # the 0.03 x 0.09 m cylinder gripped 1.5 cm above its centre, along z5
-        r = 0.015
-        out.append(("object", p5 + (-0.03 + r) * z5, p5 + (0.06 - r) * z5, r))
+    if payload:  # the 0.03 x 0.09 m cylinder along z5, where this robot grips it
+        r = OBJECT_RADIUS_M
+        lo, hi = held_object_span_m(robot)
+        out.append(("object", p5 + (lo + r) * z5, p5 + (hi - r) * z5, r))
     return out
 
 

@@ -25,11 +25,24 @@ from protocol.robot import (
 )
 
 from .config import ArmConfig
-from .geometry import T_base_tcp, path_clearance, tcp_for_camera, tcp_target_arm0
+from .geometry import (
+    TAKE_INSERTION_M,
+    T_base_tcp,
+    held_object_span_m,
+    path_clearance,
+    tcp_for_camera,
+    tcp_target_arm0,
+)
 
-TARGET_GOALS = frozenset({"pre_grasp", "grasp"})
+YOUBOT2_GOALS = frozenset({"search", "take", "carry", "place", "release", "stow"})
+"""The goals youbot2's arm has: it takes the object from youbot1 and sets it down."""
+YOUBOT1_GOALS = frozenset({"search", "approach", "pre_grasp", "grasp", "lift", "present",
+                           "release", "stow"})
+"""youbot1's: camera poses, the pick-up from the floor, presenting and letting go."""
+
+TARGET_GOALS = frozenset({"pre_grasp", "grasp", "take", "place"})
 """Goals that need ``target_base_m``; every other goal takes none."""
-HOLDING_GOALS = frozenset({"grasp", "lift", "present", "stow"})
+HOLDING_GOALS = frozenset({"grasp", "lift", "present", "stow", "take", "carry"})
 """Goals after which a held object stays monitored (a later loss fails the goal)."""
 _PRE_GRASP_MATCH_M = 0.02  # a grasp starting this close to its pre-grasp point descends at once
 _CLEARANCE_SLACK_M = 0.001
@@ -63,6 +76,9 @@ class Move:
     stop_on_contact_n: float | None = None
     """Fail ("missed") and stop when a finger's contact force reaches this (grasp descent:
     the open fingers must pass either side of the object, touching nothing)."""
+    tolerance_rad: float | None = None
+    """Intermediate waypoints count as reached this close (None: the config's
+    ``waypoint_tolerance_rad``): tight where the path between them matters."""
 
 
 @dataclass(frozen=True)
@@ -119,14 +135,16 @@ def joint_path(q_from, q_to, step_rad: float) -> list[np.ndarray]:
     return [a + (b - a) * k / n for k in range(1, n + 1)]
 
 
-def straight_line(q_from, p_to_base_m, pitch_rad: float, roll_rad: float, c: ArmConfig
-                  ) -> list[np.ndarray]:
+def straight_line(q_from, p_to_base_m, pitch_rad: float, roll_rad: float, c: ArmConfig,
+                  step_m: float | None = None) -> list[np.ndarray]:
     """IK waypoints [rad] moving the tcp on a straight line from where ``q_from`` has it to
-    ``p_to_base_m`` at a constant tool pitch and roll, every ``cartesian_step_m`` or less."""
+    ``p_to_base_m`` at a constant tool pitch and roll, every ``step_m`` (default
+    ``cartesian_step_m``) or less."""
+    step_m = c.cartesian_step_m if step_m is None else step_m
     q_prev = np.asarray(q_from, float)
     p0 = T_base_tcp(q_prev)[:3, 3]
     p1 = np.asarray(p_to_base_m, float)
-    n = max(1, int(math.ceil(float(np.linalg.norm(p1 - p0)) / c.cartesian_step_m - 1e-9)))
+    n = max(1, int(math.ceil(float(np.linalg.norm(p1 - p0)) / step_m - 1e-9)))
     out = []
     for k in range(1, n + 1):
         q = _ik(p0 + (p1 - p0) * k / n, pitch_rad, q_prev, roll_rad)
@@ -203,6 +221,8 @@ def plan_goal(robot: str, goal: m.ArmGoal, state: ArmState, c: ArmConfig) -> Pla
     q0 = np.asarray(state.q_rad, float)
     if name not in TARGET_GOALS and goal.target_base_m is not None:
         raise GoalRefused(f"invalid: {name} takes no target_base_m")
+    if name not in (YOUBOT2_GOALS if robot == "youbot2" else YOUBOT1_GOALS):
+        raise GoalRefused(f"invalid: {robot} has no goal {name!r}")
     open_ = SetGripper(OPEN_GAP_M, c.open_force_n)
     steps: list[Step] = []
     holding_after: bool | None = None
@@ -211,11 +231,8 @@ def plan_goal(robot: str, goal: m.ArmGoal, state: ArmState, c: ArmConfig) -> Pla
     if name in ("search", "approach"):
         if robot == "youbot1":
             q = camera_pose_q(name, c, q0)
-        elif name == "search":
-            q = np.asarray(c.search_q_youbot2_rad, float)
         else:
-            raise GoalRefused("invalid: approach is a wrist-camera pose; youbot2's camera is on "
-                              "its pedestal")
+            q = np.asarray(c.search_q_youbot2_rad, float)
         moves = _joint_move(robot, q0, q, c, False, name)
         steps = [open_, *moves, WaitOpen(OPEN_GAP_M)]
         holding_after = False
@@ -259,6 +276,47 @@ def plan_goal(robot: str, goal: m.ArmGoal, state: ArmState, c: ArmConfig) -> Pla
         tcp = np.array([c.present_tcp_x_m, 0.0, c.present_tcp_height_m])
         q = _ik(tcp, c.present_pitch_rad, q0)
         steps = _joint_move(robot, q0, q, c, payload, name)
+    elif name == "take":
+        # The object points at youbot2 along base -x; close on its last TAKE_INSERTION_M.
+        end = _target(goal)
+        axis = np.array([1.0, 0.0, 0.0])
+        tcp = end + TAKE_INSERTION_M * axis
+        pre = tcp - c.take_standoff_m * axis
+        q_pre = _ik(pre, 0.0, q0, c.take_roll_rad)
+        steps = [open_, *_joint_move(robot, q0, q_pre, c, False, "to the pre-take point"),
+                 WaitOpen(OPEN_GAP_M)]
+        line = straight_line(q_pre, tcp, 0.0, c.take_roll_rad, c, c.insertion_step_m)
+        _check_clearance(robot, [q_pre, *line], c, False)
+        steps += [Move(_tuple(line), c.insertion_step_m / c.cartesian_speed_mps, "insertion",
+                       stop_on_contact_n=c.grasp_min_force_n,
+                       tolerance_rad=c.insertion_tolerance_rad),
+                  SetGripper(CLOSED_GAP_M, c.grip_force_n), JudgeGrasp(c.grasp_settle_s)]
+        q = line[-1]
+        holding_after = True
+        payload = False
+    elif name == "carry":
+        q = np.asarray(c.carry_q_youbot2_rad, float)
+        steps = _joint_move(robot, q0, q, c, payload, name)
+    elif name == "place":
+        # Held along z5 with its far end hang_m beyond the tcp: pointing down, that end is
+        # the object's foot. Above the floor point, straight down, open, straight back up.
+        if not state.holding:
+            raise GoalRefused("invalid: place needs a held object (take it first)")
+        spot = _target(goal)
+        hang_m = held_object_span_m(robot)[1]
+        down = math.pi / 2
+        above = np.array([spot[0], spot[1], hang_m + c.place_above_m])
+        low = np.array([spot[0], spot[1], hang_m + c.place_gap_m])
+        q_above = _ik(above, down, q0, 0.0)
+        steps = list(_joint_move(robot, q0, q_above, c, True, "above the place point"))
+        descent = straight_line(q_above, low, down, 0.0, c)
+        _check_clearance(robot, [q_above, *descent], c, False)  # the object goes to the floor
+        rise = straight_line(descent[-1], above, down, 0.0, c)
+        steps += [Move(_tuple(descent), c.cartesian_step_m / c.cartesian_speed_mps, "descent"),
+                  open_, WaitOpen(OPEN_GAP_M),
+                  Move(_tuple(rise), c.cartesian_step_m / c.cartesian_speed_mps, "retreat")]
+        q = rise[-1]
+        holding_after = False
     elif name == "release":
         steps = [open_, WaitOpen(OPEN_GAP_M)]
         q = q0

@@ -17,7 +17,7 @@ from protocol import messages as m
 from protocol.robot import CHASSIS_SIZE_M, T_base_camera
 
 from .config import ServoConfig
-from .geometry import object_on_floor, pixel_ray_base
+from .geometry import object_on_floor, pixel_ray_base, ray_plane_z
 from .pd import PdChannel, TwistLimiter
 
 FRONT_X_M = float(CHASSIS_SIZE_M[0]) / 2.0
@@ -62,9 +62,42 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           "'youbot2' marker in 2 frames", c.search_partner_timeout_s, "failed"),
         P("align_partner", "marker seen", "v_a = PD(e_d) of two QR corner depths, v_t = PD(e_x)",
           "|e_d| < tol and |e_x| < tol for hold_s", c.align_partner_timeout_s, "failed"),
-        P("view_sent", "word 'view' sent", "base still", "(terminal here)", None, "-"),
-        P("wait_view", "arm goal 'search'", "base still", "word 'view' received", None, "-"),
-        P("view_received", "word 'view' received", "base still", "(terminal here)", None, "-"),
+        P("wait_grasped", "word 'view' said", "base still, holding",
+          "word 'grasped' heard", c.wait_grasped_timeout_s, "failed, still holding"),
+        P("release", "arm goal 'release' (only after 'grasped')", "base still",
+          "gripper open: say 'left'", c.release_timeout_s, "failed"),
+        P("retreat", "word 'left' said", "v_l = -back_off speed",
+          f"{c.retreat_m} m by odometry, then arm goal 'stow'", c.retreat_timeout_s, "failed"),
+        P("stow", "arm goal 'stow'", "base still", "arm goal done", c.arm_timeout_s, "failed"),
+        # youBot_2
+        P("wait_view", "arm goal 'search'", "base still", "word 'view' heard", None, "-"),
+        P("approach_object", "word 'view' heard (or a take retried)",
+          "v_t = PD(e_x), v_l = PD(e_y) of the held object's end face",
+          f"|e_x|, |e_y| < {c.take_tol_px} px for {c.stop_hold_s} s", c.approach_object_timeout_s,
+          "failed"),
+        P("take", "target: the end face from the camera geometry",
+          "arm goal 'take'; then both finger forces held",
+          f">= {c.grasped_force_n} N for {c.grasped_settle_s} s: say 'grasped'",
+          c.take_timeout_s, "failed (a miss: open, back off, approach again)"),
+        P("wait_left", "word 'grasped' said", "base still, holding", "word 'left' heard",
+          c.wait_left_timeout_s, "failed, still holding, not moving"),
+        P("back_away", "word 'left' heard", "v_l = -back_off speed",
+          f"{c.back_off2_m} m by odometry", c.back_off_timeout_s, "failed"),
+        P("carry", "arm goal 'carry'", "base still", "arm goal done", c.arm_timeout_s, "failed"),
+        P("search_place", "carry pose",
+          "rotate about z; after each full turn step ahead where the depth image shows floor",
+          "'place' marker in 2 frames", c.search_place_timeout_s, "failed"),
+        P("align_place", "marker seen", "v_a = PD(e_d) of two QR corner depths, v_t = PD(e_x)",
+          "|e_d| < tol and |e_x| < tol for hold_s", c.align_place_timeout_s, "failed"),
+        P("approach_place", "aligned",
+          "v_l = PD(e_z), e_z: the spot's distance (from the code's depth) - the arm's reach; "
+          "v_a = PD(e_d)", f"|e_z| < {c.place_depth_tol_m} m for hold_s",
+          c.approach_place_timeout_s, "failed"),
+        P("place", "target: the spot from the code's pose", "arm goal 'place'",
+          "arm goal done (object down, gripper open, raised)", c.place_timeout_s, "failed"),
+        P("leave", "object placed", "v_l = -back_off speed", f"{c.retreat_m} m, then stow",
+          c.retreat_timeout_s, "failed"),
+        P("done", "task over", "base still", "(terminal)", None, "-"),
         P("failed", "a phase failed", "base still", "(terminal)", None, "-"),
     )}
 
@@ -100,10 +133,17 @@ class Agent:
         self.odom: m.Odometry | None = None
         self.info: m.CameraInfo | None = None
         self.laser: m.LaserScan | None = None
+        self.floor_ahead_m: float | None = None
+        """youBot_2: the nearest depth in the lowest image rows' centre (m), None if invalid."""
         self.wall_depth: tuple[float | None, float | None] | None = None
         self.wall_depth_stamp = -1.0
         self.arm_status: dict[int, m.ArmStatus] = {}
         self.words_in: list[str] = []
+        self._words_out: list[str] = []
+        self.obj_height_m: float | None = None
+        """youBot_2: the held object's end-face height, measured by depth (median)."""
+        self._heights: list[float] = []
+        self._take_tries = 0
         self._goal_id = 0
         self._last_goal_id = 0
         self._pending_goal: m.ArmGoal | None = None
@@ -137,11 +177,26 @@ class Agent:
         self.wall_depth = (left_m, right_m)
         self.wall_depth_stamp = stamp
 
+    def on_floor_ahead(self, depth_m: float | None) -> None:
+        """youBot_2: nearest valid depth (m) in the centre of the lowest image rows."""
+        self.floor_ahead_m = depth_m
+
     def on_arm_status(self, msg: m.ArmStatus) -> None:
         self.arm_status[msg.goal_id] = msg
 
     def on_word(self, word: str) -> None:
         self.words_in.append(word)
+
+    RESUME_PHASES = {"view_said": "wait_grasped", "grasped_heard": "release",
+                     "left_said": "retreat", "view_heard": "approach_object",
+                     "grasped_said": "wait_left", "left_heard": "back_away"}
+    """Where a restarted servo goes on, from the handover state its link learnt."""
+
+    def resume(self, link_state: str) -> None:
+        """Go on from the handover state a restarted servo's link learnt from the partner
+        (the arm service keeps its grip meanwhile): e.g. "grasped_heard" -> release."""
+        if link_state in self.RESUME_PHASES:
+            self._enter(self.RESUME_PHASES[link_state], self.now)
 
     # -- helpers --------------------------------------------------------------------------
     def _enter(self, phase: str, now: float) -> None:
@@ -156,7 +211,8 @@ class Agent:
         self._odom_start = self.odom.pose if self.odom else None
         for ch in (self.ch_x, self.ch_y, self.ch_d, self.ch_dp, self.ch_xp, self.ch_zp):
             ch.reset()
-        entry = {"init": "search", "look_down": "approach", "present": "present"}
+        entry = {"init": "search", "look_down": "approach", "present": "present",
+                 "release": "release", "stow": "stow", "carry": "carry"}
         if phase in entry:
             self._send_goal(entry[phase], None, now)
 
@@ -249,13 +305,16 @@ class Agent:
         out = Output(twist=twist, error=err)
         if self._pending_goal is not None:
             out.arm_goal, self._pending_goal = self._pending_goal, None
-        if getattr(self, "_words_out", None):
+        if self._words_out:
             out.words, self._words_out = self._words_out, []
         return out
 
     def _timeout(self, now: float) -> None:
         if self.phase == "align_wall":
             self._enter("search_object", now)
+        elif self.phase in ("wait_grasped", "wait_left"):
+            self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s, still holding "
+                       "the object", now)
         else:
             self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s", now)
 
@@ -481,25 +540,286 @@ class Agent:
         if ok:
             self._hold_since = self._hold_since if self._hold_since is not None else now
             if now - self._hold_since >= c.hold_s:
-                self._words_out = ["view"]
-                self._enter("view_sent", now)
+                self._words_out.append("view")
+                self._enter("wait_grasped", now)
                 return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
         else:
             self._hold_since = None
         return (v_l, v_t, omega), {"e_x_px": e_x, "e_d_m": e_d}
 
-    def _run_view_sent(self, now):
+    def _run_wait_grasped(self, now):
         self._check_holding(now)
+        if "grasped" in self.words_in:
+            self._enter("release", now)  # the only way to the release: after "grasped"
+        return (0.0, 0.0, 0.0), {}
+
+    def _run_release(self, now):
+        state, reason = self._goal_state()
+        if state == "done":
+            self._words_out.append("left")
+            self._enter("retreat", now)
+        elif state == "failed":
+            self._fail(f"arm goal release failed: {reason}", now)
+        return (0.0, 0.0, 0.0), {}
+
+    def _drive_back(self, now, distance_m: float, then: str):
+        if self.odom is not None and self._odom_start is None:
+            self._odom_start = self.odom.pose
+        d = self._moved_m()
+        if d is not None and d >= distance_m:
+            self._enter(then, now)
+            return (0.0, 0.0, 0.0), {}
+        return (-self.c.back_off_speed_mps, 0.0, 0.0), {}
+
+    def _run_retreat(self, now):
+        return self._drive_back(now, self.c.retreat_m, "stow")
+
+    def _run_stow(self, now):
+        return self._arm_wait(now, "done")
+
+    def _run_done(self, now):
         return (0.0, 0.0, 0.0), {}
 
     # youBot_2 ----------------------------------------------------------------------------
     def _run_wait_view(self, now):
         if "view" in self.words_in:
-            self._enter("view_received", now)
+            self._enter("approach_object", now)
         return (0.0, 0.0, 0.0), {}
 
-    def _run_view_received(self, now):
+    def _camera_point(self, u_px: float, v_px: float, depth_m: float) -> np.ndarray | None:
+        """Base-frame point of pixel (u, v) at z-depth ``depth_m`` (camera frame)."""
+        if self.joints is None or self.info is None:
+            return None
+        i = self.info
+        p_cam = np.array([(u_px - i.cx_px) / i.fx_px, (v_px - i.cy_px) / i.fy_px, 1.0]) * depth_m
+        return (T_base_camera(self.robot, self.joints.arm_q_rad) @ np.array([*p_cam, 1.0]))[:3]
+
+    def _measure_height(self, blob) -> None:
+        """While the end face is beyond the depth minimum: its centre's height, from the
+        blob's lower edge (the face's lowest point) at the blob's depth, plus the radius."""
+        if blob.depth_m is None:
+            return
+        x, y, w, hgt = blob.bbox_px
+        p = self._camera_point(x + (w - 1) / 2.0, y + hgt - 0.5, blob.depth_m)
+        if p is not None:
+            self._heights = (self._heights + [float(p[2]) + self.c.object_radius_m])[-15:]
+            self.obj_height_m = float(np.median(self._heights))
+
+    def _end_face(self, blob) -> np.ndarray | None:
+        """The held object's end-face centre in base_link, from its blob's lower edge (the face
+        is a disc of the known radius, at the measured height)."""
+        if self.joints is None or self.info is None:
+            return None
+        h = self.obj_height_m if self.obj_height_m is not None else self.c.handover_height_m
+        x, y, w, hgt = blob.bbox_px
+        T = T_base_camera(self.robot, self.joints.arm_q_rad)
+        origin, direction = pixel_ray_base(T, self.info, x + (w - 1) / 2.0, y + hgt - 0.5)
+        hit = ray_plane_z(origin, direction, h - self.c.object_radius_m)
+        if hit is None:
+            return None
+        return np.array([hit[0], hit[1], h])
+
+    def _run_approach_object(self, now):
+        c = self.c
+        blob = self._blob()
+        self._seen_update(blob is not None and blob.area_px >= c.min_blob_area_px, now)
+        if blob is None:
+            return (0.0, 0.0, 0.0), {"e_x_px": None, "e_y_px": None}
+        self._measure_height(blob)
+        h = self.obj_height_m if self.obj_height_m is not None else c.handover_height_m
+        ref = self._project_base(np.array([c.take_end_x_m, 0.0, h - c.object_radius_m]))
+        if ref is None:
+            return (0.0, 0.0, 0.0), {}
+        x, y, w, hgt = blob.bbox_px
+        e_x = ref[0] - (x + (w - 1) / 2.0)
+        e_y = ref[1] - (y + hgt - 0.5)
+        t = self.obj.stamp
+        v_t = self.ch_x.update(e_x, t)
+        v_l = self.ch_y.update(e_y, t)
+        if abs(e_x) < c.take_tol_px and abs(e_y) < c.take_tol_px:
+            self._hold_since = self._hold_since if self._hold_since is not None else now
+            if now - self._hold_since >= c.stop_hold_s:
+                self._enter("take", now)
+                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
+        else:
+            self._hold_since = None
+        return (v_l, v_t, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
+
+    def _fingers_pressing(self) -> bool:
+        f = self.joints.finger_force_n if self.joints is not None else (0.0, 0.0)
+        return min(f) >= self.c.grasped_force_n
+
+    def _run_take(self, now):
+        c = self.c
+        if self._stage == 0:
+            blob = self._blob()
+            end = self._end_face(blob) if blob is not None else None
+            if end is None:
+                self._fail("the held object is not in view for the take", now)
+                return (0.0, 0.0, 0.0), {}
+            self._send_goal("take", end, now)
+            self._stage = 1
+        state, reason = self._goal_state()
+        if self._stage == 1:
+            if state == "failed":
+                self._take_tries += 1
+                if self._take_tries > c.take_retries:
+                    self._fail(f"arm goal take failed {self._take_tries} times: {reason}", now)
+                else:  # a miss: youBot_1 still holds it; open, back off, approach again
+                    self._send_goal("search", None, now)
+                    self._stage = 3
+                    self._odom_start = self.odom.pose if self.odom else None
+                    return (0.0, 0.0, 0.0), {}
+            elif state == "done":
+                self._stage = 2
+                self._hold_since = None
+        if self._stage == 2:  # "grasped" only after the fingers held for the settling time
+            if self._fingers_pressing():
+                self._hold_since = self._hold_since if self._hold_since is not None else now
+                if now - self._hold_since >= c.grasped_settle_s:
+                    self._words_out.append("grasped")
+                    self._enter("wait_left", now)
+            else:
+                self._hold_since = None
+        if self._stage == 3:  # retrying: arm out of the way first, then back off
+            if state == "failed":
+                self._fail(f"arm goal search failed after a missed take: {reason}", now)
+            elif state == "done":
+                moved = self._moved_m() or 0.0
+                if moved < c.take_back_off_m:
+                    return (-c.back_off_speed_mps, 0.0, 0.0), {}
+                self._enter("approach_object", now)
         return (0.0, 0.0, 0.0), {}
+
+    def _run_wait_left(self, now):
+        self._check_holding(now)
+        if "left" in self.words_in:  # youBot_2 moves away only after "left"
+            self._enter("back_away", now)
+        return (0.0, 0.0, 0.0), {}
+
+    def _run_back_away(self, now):
+        self._check_holding(now)
+        return self._drive_back(now, self.c.back_off2_m, "carry")
+
+    def _run_carry(self, now):
+        return self._arm_wait(now, "search_place")
+
+    def _marker(self, text: str) -> m.Marker | None:
+        if self.markers is None:
+            return None
+        return next((mk for mk in self.markers.markers if mk.text == text), None)
+
+    def _run_search_place(self, now):
+        """Turn about z; after each full turn without the code, step ahead by
+        ``explore_step_m`` where the depth image shows free floor."""
+        c = self.c
+        self._check_holding(now)
+        self._seen_update(self._marker(c.place_marker) is not None, now)
+        if self._seen >= 2:
+            self._enter("align_place", now)
+            return (0.0, 0.0, 0.0), {}
+        if self._stage == 0:
+            if self._turn_start is None:
+                self._turn_start = now
+            if now - self._turn_start < 2.0 * math.pi / c.search_omega_radps:
+                return (0.0, 0.0, c.search_omega_radps), {}
+            self._stage = 1
+            self._odom_start = self.odom.pose if self.odom else None
+        if self._stage == 1:
+            moved = self._moved_m() or 0.0
+            free = self.floor_ahead_m is not None and self.floor_ahead_m >= c.explore_free_depth_m
+            if moved < c.explore_step_m and free:
+                return (c.back_off_speed_mps, 0.0, 0.0), {}
+            self._stage = 0
+            self._turn_start = now if moved >= c.explore_step_m else now - math.pi / \
+                c.search_omega_radps * 1.5  # blocked: a quarter turn, then look again
+        return (0.0, 0.0, c.search_omega_radps), {}
+
+    def _marker_errors(self, mk: m.Marker):
+        """(e_x px, e_d m or None, mean corner depth m or None) of a marker."""
+        left, right = mk.corner_depth_m[0], mk.corner_depth_m[1]
+        e_x = (self.info.width / 2.0 - 0.5 if self.info else 159.5) - mk.centroid_px[0]
+        e_d = None if left is None or right is None else float(right - left)
+        depths = [d for d in mk.corner_depth_m if d is not None]
+        return e_x, e_d, (float(np.mean(depths)) if depths else None)
+
+    def _run_align_place(self, now):
+        c = self.c
+        self._check_holding(now)
+        mk = self._marker(c.place_marker)
+        self._seen_update(mk is not None, now)
+        if mk is None:
+            if now - self._last_seen_t > c.lost_s:
+                self._enter("search_place", now)
+            return (0.0, 0.0, 0.0), {"e_x_px": None, "e_d_m": None}
+        t = self.markers.stamp
+        e_x, e_d, depth = self._marker_errors(mk)
+        v_t = self.ch_xp.update(e_x, t)
+        omega = self.ch_dp.update(e_d, t) if e_d is not None else 0.0
+        v_l = self.ch_zp.update(depth - c.place_align_distance_m, t) if depth is not None \
+            else 0.0
+        ok = e_d is not None and abs(e_d) < c.align_tol_m and abs(e_x) < c.partner_ex_tol_px
+        if ok:
+            self._hold_since = self._hold_since if self._hold_since is not None else now
+            if now - self._hold_since >= c.hold_s:
+                self._enter("approach_place", now)
+                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
+        else:
+            self._hold_since = None
+        return (v_l, v_t, omega), {"e_x_px": e_x, "e_d_m": e_d}
+
+    def _run_approach_place(self, now):
+        """The longitudinal law on the code's depth (Figure 15); no lateral control."""
+        c = self.c
+        self._check_holding(now)
+        mk = self._marker(c.place_marker)
+        self._seen_update(mk is not None, now)
+        if mk is None:
+            if now - self._last_seen_t > c.lost_s:
+                self._enter("search_place", now)
+            return (0.0, 0.0, 0.0), {"e_z_m": None}
+        t = self.markers.stamp
+        e_x, e_d, depth = self._marker_errors(mk)
+        spot = self.place_spot_base(mk)
+        if spot is None:
+            return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
+        e_z = float(spot[0]) - c.place_reach_x_m
+        v_l = self.ch_zp.update(e_z, t)
+        omega = self.ch_dp.update(e_d, t) if e_d is not None else 0.0
+        if abs(e_z) < c.place_depth_tol_m:
+            self._hold_since = self._hold_since if self._hold_since is not None else now
+            if now - self._hold_since >= c.hold_s:
+                self._place_marker = mk
+                self._enter("place", now)
+                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
+        else:
+            self._hold_since = None
+        return (v_l, 0.0, omega), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
+
+    def place_spot_base(self, mk: m.Marker) -> np.ndarray | None:
+        """The set-down spot in base_link: ``place_spot_from_board_m`` in front of the code's
+        centre (from its centroid and corner depths), on the floor."""
+        _, _, depth = self._marker_errors(mk)
+        if depth is None:
+            return None
+        centre = self._camera_point(*mk.centroid_px, depth)
+        if centre is None:
+            return None
+        return np.array([centre[0] - self.c.place_spot_from_board_m, centre[1], 0.0])
+
+    def _run_place(self, now):
+        if self._stage == 0:
+            mk = self._marker(self.c.place_marker) or getattr(self, "_place_marker", None)
+            spot = self.place_spot_base(mk) if mk is not None else None
+            if spot is None:
+                self._fail("the place code's depth is not known for the place", now)
+                return (0.0, 0.0, 0.0), {}
+            self._send_goal("place", spot, now)
+            self._stage = 1
+        return self._arm_wait(now, "leave")
+
+    def _run_leave(self, now):
+        return self._drive_back(now, self.c.retreat_m, "stow")
 
     def _run_failed(self, now):
         return (0.0, 0.0, 0.0), {}

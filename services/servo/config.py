@@ -71,6 +71,49 @@ class ServoConfig(BaseModel):
     partner_ex_tol_px: float = 12.0
     partner_close_area_px: float = 12000.0
 
+    # youBot_1 after "view"
+    retreat_m: float = 0.30
+    """youBot_1 backs off this far (odometry) after saying "left", then stows its arm."""
+
+    # youBot_2: the take
+    gains_x_take: PdGains = PdGains(kp=0.0020, kd=0.0003, u_max=0.10)
+    """e_x (px, the held object's end face) -> v_t (m/s)."""
+    gains_y_take: PdGains = PdGains(kp=0.0040, kd=0.0004, u_max=0.12)
+    """e_y (px, the end face's lower edge) -> v_l (m/s)."""
+    handover_height_m: float = 0.45
+    """The height youBot_1 holds the object out at (the agreed handover height); youBot_2
+    measures it with its depth camera while it is beyond the depth's 0.8 m minimum and uses
+    this only until then."""
+    take_end_x_m: float = 0.45
+    """youBot_2 stops with the object's end face this far ahead of its base centre (m)."""
+    take_tol_px: float = 2.0
+    """... once |e_x| and |e_y| stay under this."""
+    take_retries: int = 2
+    """A missed take (a finger touched, or no grip) is retried this often: open, back off by
+    ``take_back_off_m``, approach again. youBot_1 keeps holding meanwhile."""
+    take_back_off_m: float = 0.15
+    grasped_force_n: float = 3.0
+    """youBot_2 says "grasped" once both its fingers pressed at least this ..."""
+    grasped_settle_s: float = 1.0
+    """... for this long without a break."""
+    back_off2_m: float = 0.35
+    """youBot_2 backs off this far with the object after "left"."""
+
+    # youBot_2: the place
+    place_marker: str = "place"
+    place_align_distance_m: float = 1.6
+    """Distance kept from the place board while aligning (m, QR depth)."""
+    place_reach_x_m: float = 0.45
+    """approach_place ends with the set-down spot this far ahead of the base centre (m): where
+    the arm sets an object down pointing straight down."""
+    place_spot_from_board_m: float = 0.58
+    """The task's convention: the set-down spot is this far in front of the place code, on the
+    floor, straight below its centre line."""
+    place_depth_tol_m: float = 0.01
+    explore_free_depth_m: float = 1.2
+    """search_place steps ahead after a full turn when the lowest image rows show the floor
+    at least this far (nothing closer ahead)."""
+
     # timeouts (sim s)
     arm_timeout_s: float = 20.0
     align_wall_timeout_s: float = 25.0
@@ -80,3 +123,15 @@ class ServoConfig(BaseModel):
     grasp_timeout_s: float = 40.0
     back_off_timeout_s: float = 10.0
     align_partner_timeout_s: float = 40.0
+    wait_grasped_timeout_s: float = 150.0
+    """youBot_1 waits this long for "grasped"; then it fails holding the object (never opens)."""
+    release_timeout_s: float = 10.0
+    retreat_timeout_s: float = 10.0
+    approach_object_timeout_s: float = 60.0
+    take_timeout_s: float = 40.0
+    wait_left_timeout_s: float = 60.0
+    """youBot_2 waits this long for "left"; then it fails holding the object, not moving."""
+    search_place_timeout_s: float = 120.0
+    align_place_timeout_s: float = 40.0
+    approach_place_timeout_s: float = 40.0
+    place_timeout_s: float = 40.0

@@ -1,9 +1,14 @@
 """``handover servo --robot youbotN``: the thin adapter around :class:`~.agent.Agent`.
 
-Subscribes only to its own robot's sensor and service keys and to the words addressed to it;
+Subscribes only to its own robot's sensor and service keys and to the link addressed to it;
 publishes the wheel speeds (inverse eq. 1), arm goals, words, the errors and the phase. In
 lockstep it acts once per sim tick, at the clock that closes the tick, after the perception
 results of that tick's frame have arrived; then it acks (see services/runtime.py).
+
+The words go through a :class:`protocol.handover.LinkEnd` (sequence numbers, acks, resends,
+``--link-loss`` / ``--link-delay`` impairment). A queryable on its own link key answers the
+link's log, and at start-up the servo asks the partner's, so a restarted servo learns where the
+handover stands. youBot_1's release goal is sent only when the link says "grasped" was heard.
 """
 
 from __future__ import annotations
@@ -11,8 +16,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+import zenoh
 
+from protocol import codec
 from protocol import messages as m
+from protocol.handover import LinkConfig, LinkEnd, ProtocolError
 from protocol.robot import WHEEL_MAX_SPEED_RADPS, wheels_from_twist
 from services.runtime import IMAGE, Node, add_service_arguments, run_node
 
@@ -21,6 +29,10 @@ from .config import ServoConfig
 
 DEPTH_WINDOW_PX = 2
 """Half size of the window whose median valid depth is one wall point."""
+FLOOR_ROWS_FRAC = 0.08
+"""youBot_2's free-floor check: the lowest rows (this fraction of the height) ..."""
+FLOOR_COLS_FRAC = 0.30
+"""... of the centre columns (this fraction of the width)."""
 
 
 def wheel_command(twist: tuple[float, float, float], stamp: float) -> m.BaseCommand:
@@ -30,6 +42,19 @@ def wheel_command(twist: tuple[float, float, float], stamp: float) -> m.BaseComm
     if peak > WHEEL_MAX_SPEED_RADPS:
         w = w * (WHEEL_MAX_SPEED_RADPS / peak)
     return m.BaseCommand(stamp=stamp, wheel_speeds_radps=tuple(float(v) for v in w))
+
+
+def floor_ahead_m(depth_mm: np.ndarray) -> float | None:
+    """Nearest valid depth (m) in the centre of the lowest rows; None when none is valid (the
+    floor there is within the depth range when nothing stands in front of the camera)."""
+    h, w = depth_mm.shape
+    rows = max(1, int(round(FLOOR_ROWS_FRAC * h)))
+    c0 = int(round((0.5 - FLOOR_COLS_FRAC / 2) * w))
+    win = depth_mm[h - rows:, c0:w - c0]
+    valid = win[win > 0]
+    if valid.size < 0.5 * win.size:
+        return None
+    return float(valid.min()) / 1000.0
 
 
 def depth_at(depth_mm: np.ndarray, u: int, v: int) -> float | None:
@@ -42,7 +67,8 @@ def depth_at(depth_mm: np.ndarray, u: int, v: int) -> float | None:
 class ServoService:
     """State and handlers of one servo process (I/O through the :class:`Node`)."""
 
-    def __init__(self, node: Node, config: ServoConfig, lockstep: bool) -> None:
+    def __init__(self, node: Node, config: ServoConfig, lockstep: bool,
+                 link: LinkConfig | None = None) -> None:
         self.node, self.c, self.lockstep = node, config, lockstep
         self.robot = node.robot
         self.partner = "youbot2" if self.robot == "youbot1" else "youbot1"
@@ -53,7 +79,10 @@ class ServoService:
         self.last_tick: tuple[int, int] = (-1, -1)
         self.pending: m.Clock | None = None
         self.frame_tick: int | None = None
-        self.word_seq = 0
+        self.link_config = link or LinkConfig()
+        self.link = self._new_link(0)
+        self._link_stamp = 0.0
+        self.blocked_goals = 0
         r = self.robot
         node.on(k.clock, m.Clock, self.on_clock)
         node.on(k.perception_object(r), m.PerceptionObject, self.agent_call("on_object"))
@@ -63,9 +92,54 @@ class ServoService:
         node.on(k.base_odom(r), m.Odometry, self.agent_call("on_odom"))
         node.on(k.arm_status(r), m.ArmStatus, self.agent_call("on_arm_status"))
         node.on(k.link(self.partner, r), m.LinkWord, self.on_word)
+        node.on(k.camera_depth(r), IMAGE, self.on_depth)
         if r == "youbot1":
-            node.on(k.camera_depth(r), IMAGE, self.on_depth)
             node.on(k.laser_scan(r), m.LaserScan, self.agent_call("on_laser"))
+        self.queryable = None
+        self.joined = False
+
+    def _new_link(self, episode: int) -> LinkEnd:
+        """A fresh link end; its impairment is seeded by robot and episode (reproducible)."""
+        seed = episode * 2 + (0 if self.robot == "youbot1" else 1)
+        return LinkEnd(self.robot, self.link_config, seed)
+
+    def declare_link(self, session: zenoh.Session) -> None:
+        """The queryable answering this end's log, and the partner's log asked once."""
+        key = self.k.link(self.robot, self.partner)
+        self.queryable = session.declare_queryable(key)
+        try:
+            replies = list(session.get(self.k.link(self.partner, self.robot), timeout=2.0))
+        except zenoh.ZError as exc:  # pragma: no cover - a session error, not a silent peer
+            self.node.log.warning("link log query failed: %s", exc)
+            return
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                log = codec.decode_json(m.LinkLog, reply.ok.payload.to_bytes(),
+                                        str(reply.ok.encoding))
+                heard = self.link.sync(log, log.stamp)
+            except (codec.DecodeError, ValueError) as exc:
+                self.node.log.warning("bad link log from %s: %s", self.partner, exc)
+                continue
+            for word in heard:
+                self.agent.on_word(word)
+            if self.link.state != "idle":
+                self.joined = True
+                self.agent.resume(self.link.state)
+            self.node.log.info("joined the handover: %s (partner said %s); phase %s",
+                               self.link.state, [w.word for w in log.said], self.agent.phase)
+
+    def answer_queries(self) -> None:
+        """Reply to queries on this end's link key (polled: no Zenoh call in a callback)."""
+        if self.queryable is None:
+            return
+        while True:
+            q = self.queryable.try_recv()
+            if q is None:
+                return
+            log = self.link.log(self._link_stamp)
+            q.reply(q.key_expr, codec.encode(log), encoding=codec.JSON)
 
     def agent_call(self, name: str):
         return lambda msg: getattr(self.agent, name)(msg)
@@ -78,21 +152,26 @@ class ServoService:
         info = self.agent.info
         if info is None or (img.header.width, img.header.height) != (info.width, info.height):
             return
+        if self.robot == "youbot2":
+            self.agent.on_floor_ahead(floor_ahead_m(img.pixels))
+            return
         (ul, vl), (ur, vr) = pixel_depth_points(info, self.c)
         self.agent.on_wall_depth(img.header.stamp, depth_at(img.pixels, ul, vl),
                                  depth_at(img.pixels, ur, vr))
 
-    def on_word(self, word: m.LinkWord) -> None:
-        if word.kind == "word":
-            self.agent.on_word(word.word)
+    def on_word(self, msg: m.LinkWord) -> None:
+        self.link.receive(msg, self._link_stamp)
 
     def on_clock(self, clock: m.Clock) -> None:
+        if self.episode is None and self.joined:
+            self.episode = clock.episode  # joined a running handover: keep what it learnt
+            self.last_tick = (clock.episode, -1)
         if clock.episode != self.episode:
             self.episode = clock.episode
             self.agent = Agent(self.robot, self.c)
             self.last_tick = (clock.episode, -1)
             self.frame_tick = None
-            self.word_seq = 0
+            self.link = self._new_link(clock.episode)
         if (clock.episode, clock.tick) <= self.last_tick:
             return  # a repeat of a tick already answered
         self.pending = clock
@@ -111,21 +190,36 @@ class ServoService:
             return
         self.pending = None
         self.last_tick = (clock.episode, clock.tick)
-        out = self.agent.step(clock.stamp, clock.dt_s)
+        self._link_stamp = clock.stamp
         node, k, r = self.node, self.k, self.robot
+        first = self.link.step(clock.stamp)
+        for word in first.heard:
+            self.agent.on_word(word)
+            node.log.info("heard %r at %.2f s", word, clock.stamp)
+        out = self.agent.step(clock.stamp, clock.dt_s)
         node.publish(k.base_cmd(r), wheel_command(out.twist, clock.stamp))
-        if out.arm_goal is not None:
-            node.publish(k.arm_goal(r), out.arm_goal)
+        goal = out.arm_goal
+        if goal is not None and goal.name == "release" and r == "youbot1" and \
+                not self.link.may_open():
+            self.blocked_goals += 1  # never reached by the agent's phases: a last guard
+            node.log.error("release blocked: 'grasped' not heard")
+            goal = None
+        if goal is not None:
+            node.publish(k.arm_goal(r), goal)
         for word in out.words:
-            self.word_seq += 1
-            node.publish(k.link(r, self.partner), m.LinkWord(
-                stamp=clock.stamp, kind="word", seq=self.word_seq, word=word))
+            try:
+                self.link.say(word, clock.stamp)
+            except ProtocolError as exc:
+                node.log.error("not saying %r: %s", word, exc)
+                continue
             node.log.info("said %r at %.2f s", word, clock.stamp)
+        for msg in [*first.send, *self.link.step(clock.stamp).send]:
+            node.publish(k.link(r, self.partner), msg)
         a = self.agent
         node.publish(k.servo_error(r), m.ServoError(
             stamp=clock.stamp, phase=a.phase, e_x_px=out.error.get("e_x_px"),
             e_y_px=out.error.get("e_y_px"), e_z_px2=out.error.get("e_z_px2"),
-            e_d_m=out.error.get("e_d_m")))
+            e_d_m=out.error.get("e_d_m"), e_z_m=out.error.get("e_z_m")))
         node.publish(k.agent_state(r), m.AgentState(
             stamp=clock.stamp, robot=r, phase=a.phase, phase_since=a.phase_since,
             failure=a.failure))
@@ -139,13 +233,31 @@ class ServoService:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p)
+    g = p.add_argument_group("link")
+    g.add_argument("--link-loss", type=float, default=0.0, metavar="P",
+                   help="drop each word and ack in transit with probability P (0 <= P < 1)")
+    g.add_argument("--link-delay", type=float, default=0.0, metavar="S",
+                   help="delay each word and ack in transit by S s of sim time, plus up to S/2")
+
+
+def link_config_from_args(args: argparse.Namespace) -> LinkConfig:
+    """The link settings of the flags; SystemExit with the reason when they are invalid."""
+    try:
+        return LinkConfig(loss=args.link_loss, delay_s=args.link_delay)
+    except ValueError as exc:
+        raise SystemExit(f"handover servo: bad --link-loss/--link-delay: {exc}") from None
 
 
 def build(node: Node, args: argparse.Namespace):
-    svc = ServoService(node, ServoConfig(), args.lockstep)
+    svc = ServoService(node, ServoConfig(), args.lockstep, link_config_from_args(args))
+    svc.declare_link(node.session)
     if args.lockstep and not node.wait_ready(svc.ready_keys()):
         node.log.warning("no subscriber for %s yet; going on", svc.ready_keys())
-    return svc.try_act
+
+    def idle() -> None:
+        svc.answer_queries()
+        svc.try_act()
+    return idle
 
 
 def run(args: argparse.Namespace) -> int:
