@@ -220,6 +220,7 @@ class Judge:
         self._history: deque[_Seen] = deque(maxlen=HISTORY_LEN)
         self._view_unchecked: float | None = None  # said_s of "view" until judged
         self._set_down_s: float | None = None
+        self._last_grip: tuple[float, list[str]] | None = None
         self._rest: tuple[float, bool] | None = None  # (since, standing) while resting
 
     # -- inputs ---------------------------------------------------------------------------
@@ -302,8 +303,15 @@ class Judge:
                 and finger_contacts(t, "youbot2")):
             self._set_down_s = t.stamp
         if self._set_down_s is None:
-            if on_floor and not any(grips(t, robot) for robot in ROBOTS):
-                self._fail(f"object dropped at {t.stamp:.2f} s ({self._phases()})", t.stamp)
+            holders = [robot for robot in ROBOTS if grips(t, robot)]
+            if holders:
+                self._last_grip = (t.stamp, holders)
+            elif on_floor:
+                last = self._last_grip
+                when = "" if last is None else \
+                    f"; last gripped by {' and '.join(last[1])} at {last[0]:.2f} s"
+                self._fail(f"object dropped at {t.stamp:.2f} s (touching "
+                           f"{', '.join(contacts)}{when}; {self._phases()})", t.stamp)
                 return
             allowed: tuple[str, ...] = ()
         else:
@@ -372,6 +380,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-sim-time", type=float, default=DEFAULT_MAX_SIM_TIME_S, metavar="S",
                    help="give an episode up after S of sim time (default %(default)s)")
     p.add_argument("--camera-size", default="320x240", metavar="WxH")
+    p.add_argument("--trace", metavar="FILE",
+                   help="write every tick's ground truth and the phases as JSON lines (to see "
+                        "how an episode went, e.g. where an object fell)")
     p.add_argument("--log", metavar="FILE",
                    help="children's output (default: a temporary file, named at the start)")
     p.add_argument("--root", default="coop")
@@ -394,7 +405,7 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(s, interrupted)
     episodes = evaluate(seeds, max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
                         log_path=args.log, root=args.root, link_loss=args.link_loss,
-                        link_delay_s=args.link_delay)
+                        link_delay_s=args.link_delay, trace_path=args.trace)
     if args.json_path:
         with open(args.json_path, "w") as f:
             json.dump([asdict(e) for e in episodes], f, indent=2)
@@ -449,7 +460,7 @@ def child_args(spec: ProcessSpec, *, seed: int, camera_size: str, responders: Se
 
 def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S,
              camera_size: str = "320x240", log_path: str | None = None, root: str = "coop",
-             link_loss: float = 0.0, link_delay_s: float = 0.0,
+             link_loss: float = 0.0, link_delay_s: float = 0.0, trace_path: str | None = None,
              progress=sys.stderr) -> list[Episode]:
     """Run one lockstep episode per seed; return the judged episodes.
 
@@ -465,6 +476,7 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
     progress.write(f"eval: children's output in {log_path}\n")
     results: list[Episode] = []
     with open(log_path, "w") as log, open_router([endpoint]), \
+            open(trace_path or os.devnull, "w") as trace, \
             Children(child_env([endpoint], root), sink=log) as children:
         for spec in PROCESS_TABLE:
             children.start(spec, child_args(spec, seed=seeds[0], camera_size=camera_size,
@@ -485,7 +497,8 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
             wait_matching([control], 30)
             for i, seed in enumerate(seeds):
                 results.append(_episode(control, inbox, keys, seed, i, len(seeds),
-                                        max_sim_time_s, children, progress))
+                                        max_sim_time_s, children, progress,
+                                        trace if trace_path else None))
     progress.write("\n")
     return results
 
@@ -517,8 +530,15 @@ def _wait_alive(session, keys: Keys, children: Children, progress, timeout_s: fl
         time.sleep(0.5)
 
 
+def _trace_line(seed: int, t: m.TruthWorld, phases: dict[str, str]) -> str:
+    return json.dumps({"seed": seed, "t": t.stamp, "phases": phases,
+                       "workpiece_m": t.workpiece.position_m, "contacts": t.workpiece_contacts,
+                       "bases": {r: (b.base.x_m, b.base.y_m, b.base.yaw_rad)
+                                 for r, b in t.robots.items()}}) + "\n"
+
+
 def _episode(control, inbox, keys: Keys, seed: int, index: int, total: int,
-             max_sim_time_s: float, children: Children, progress) -> Episode:
+             max_sim_time_s: float, children: Children, progress, trace=None) -> Episode:
     codec.put_json(control, None, m.SimControl(command="reset", seed=seed))
     codec.put_json(control, None, m.SimControl(command="resume"))
     t0 = time.monotonic()
@@ -544,7 +564,10 @@ def _episode(control, inbox, keys: Keys, seed: int, index: int, total: int,
             elif judge is None or episode is None:
                 continue
             elif key == keys.truth_world:
-                judge.on_truth(codec.decode_sample(m.TruthWorld, s))
+                truth = codec.decode_sample(m.TruthWorld, s)
+                judge.on_truth(truth)
+                if trace is not None:
+                    trace.write(_trace_line(seed, truth, judge.phase))
             elif key in links:
                 sender, receiver = links[key]
                 judge.on_word(codec.decode_sample(m.LinkWord, s), episode, sender=sender,

@@ -216,7 +216,9 @@ def test_fails_when_the_object_is_dropped():
     j = play(events)
     assert j.done and not j.result.success
     assert j.result.failure.startswith("object dropped at 79.00 s"), j.result.failure
-    assert j.result.failure.endswith("(youbot1 in init)")  # the phases, as known then
+    # What it touched, who held it last, and the phases, as known then.
+    assert j.result.failure.endswith(
+        "(touching floor; last gripped by youbot2 at 72.00 s; youbot1 in init)")
     # youbot1 drops it before youbot2 ever held it.
     events = replace(handover(), 56.0, ("truth", truth(56.0, 0.045, ["floor"])))
     assert play(events).result.failure.startswith("object dropped at 56.00 s")

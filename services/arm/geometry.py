@@ -96,10 +96,11 @@ OBJECT_LENGTH_M = 0.09
 """The workpiece: a 30 mm x 90 mm cylinder (the task's known object)."""
 GRASP_TCP_ABOVE_CENTRE_M = 0.015
 """youbot1 grips it from above with the tcp this far above its centre (ArmConfig default)."""
-TAKE_INSERTION_M = 0.025
+TAKE_INSERTION_M = 0.035
 """youbot2 closes with its tcp this far beyond the end face it takes the object by, along the
-object's axis: the pads (from 40 mm behind to 10 mm beyond the tcp) hold its last 35 mm and
-stay 15 mm short of youbot1's fingertips, 50 mm from that end face."""
+object's axis: the pads (from 40 mm behind to 10 mm beyond the tcp) hold its last 45 mm and
+stop 5 mm short of youbot1's fingertips, 50 mm from that end face. (The two grippers close
+crosswise, so an overshoot of the estimate slides the pads past each other.)"""
 
 
 def held_object_span_m(robot: str) -> tuple[float, float]:

@@ -84,8 +84,10 @@ class ServoConfig(BaseModel):
     """The height youBot_1 holds the object out at (the agreed handover height); youBot_2
     measures it with its depth camera while it is beyond the depth's 0.8 m minimum and uses
     this only until then."""
-    take_end_x_m: float = 0.45
-    """youBot_2 stops with the object's end face this far ahead of its base centre (m)."""
+    take_end_x_m: float = 0.48
+    """youBot_2 stops with the object's end face this far ahead of its base centre (m): the
+    middle of the arm's reach for the take at the handover height (the end face from 0.445 to
+    0.525 m), since a pixel of e_y is about 1.4 cm there ..."""
     take_tol_px: float = 2.0
     """... once |e_x| and |e_y| stay under this."""
     take_retries: int = 2
