@@ -192,6 +192,8 @@ class Episode:
     """Once placed: the centre's horizontal distance from the place spot, m."""
     final_tilt_deg: float | None = None
     """Once placed: the axis's angle from vertical, deg."""
+    phases: dict[str, list[tuple[str, float]]] = field(default_factory=dict)
+    """Per robot, each phase it entered and when (sim s), in order."""
 
 
 @dataclass(frozen=True)
@@ -269,6 +271,9 @@ class Judge:
         if episode != self.episode or self.done or self._stale(a.stamp):
             return
         self.phase[a.robot] = a.phase
+        entered = self.result.phases.setdefault(a.robot, [])
+        if not entered or entered[-1][0] != a.phase:
+            entered.append((a.phase, a.phase_since))
         if a.failure:
             self._fail(f"{a.robot} {a.failure}", a.stamp)
 
@@ -411,6 +416,17 @@ def run(args: argparse.Namespace) -> int:
             json.dump([asdict(e) for e in episodes], f, indent=2)
     print(report(episodes))
     return 0
+
+
+def phase_durations(episode: Episode) -> dict[str, dict[str, float]]:
+    """Per robot, the sim time spent in each phase (s) until the episode's end."""
+    out: dict[str, dict[str, float]] = {}
+    for robot, entered in episode.phases.items():
+        ends = [t for _, t in entered[1:]] + [episode.sim_time_s]
+        d = out.setdefault(robot, {})
+        for (phase, start), end in zip(entered, ends, strict=True):
+            d[phase] = d.get(phase, 0.0) + max(0.0, end - start)
+    return out
 
 
 def summary(episodes: list[Episode]) -> str:

@@ -403,3 +403,23 @@ def test_the_whole_handover_succeeds(tmp_path):
         assert times[-1] < e.sim_time_s
         assert [w for w, _ in e.words] == ["view", "grasped", "left"]
         assert e.final_distance_m <= 0.10 and e.final_tilt_deg <= 10.0
+
+
+def test_phase_durations_add_up_to_the_episode():
+    from sim_server.evaluate import Episode, phase_durations
+
+    e = Episode(seed=1, sim_time_s=10.0, phases={
+        "youbot1": [("init", 0.0), ("align_wall", 2.0), ("search_object", 5.0)],
+        "youbot2": [("init", 0.0), ("wait_view", 1.5)]})
+    d = phase_durations(e)
+    assert d["youbot1"] == {"init": 2.0, "align_wall": 3.0, "search_object": 5.0}
+    assert d["youbot2"] == {"init": 1.5, "wait_view": 8.5}
+    assert sum(d["youbot1"].values()) == pytest.approx(e.sim_time_s)
+
+
+def test_the_judge_records_each_phase_once_with_its_start():
+    j = Judge(1, 1, 300.0)
+    for t, phase in ((0.0, "init"), (0.5, "init"), (0.9, "align_wall")):  # (no truth yet:
+        j.on_agent(m.AgentState(stamp=t, robot="youbot1", phase=phase,  # within 1 s of 0)
+                                phase_since=0.0 if phase == "init" else 0.9), 1)
+    assert j.result.phases == {"youbot1": [("init", 0.0), ("align_wall", 0.9)]}

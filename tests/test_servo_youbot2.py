@@ -300,3 +300,25 @@ def test_a_restarted_servo_resumes_from_the_link_state(state, phase):
     agent = Agent(robot, C)
     agent.resume(state)
     assert agent.phase == phase
+
+
+def test_after_the_handover_youbot2_never_drives_into_youbot1():
+    agent = agent_in("youbot2", "take")  # the take at x = 0.48 m: youBot_1 stands
+    agent.obj_height_m = HELD_HEIGHT_M  # 0.99 m ahead, and then backs off 0.30 m
+    agent.on_odom(odom(0.0))
+    agent.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
+                                       blob=end_face_blob(np.array([0.48, 0.0, 0.451]))))
+    assert agent.step(0.0, DT).arm_goal.name == "take"
+    expected = 0.48 + C.partner_base_behind_end_m + C.retreat_m
+    np.testing.assert_allclose(agent.partner_xy_m, (expected, 0.0), atol=0.01)
+    agent._enter("search_place", 1.0)
+    agent.on_odom(odom(expected - 1.0, 0.0, 0.0))  # 1 m from it, facing it
+    assert agent._keep_clear((0.2, 0.0, 0.3)) == pytest.approx((0.0, 0.0, 0.3), abs=1e-3)
+    v_l, v_t, _ = agent._keep_clear((0.2, 0.1, 0.0))  # sideways stays
+    assert v_l == pytest.approx(0.0, abs=1e-3) and v_t == pytest.approx(0.1, abs=1e-3)
+    assert agent._keep_clear((-0.2, 0.0, 0.0)) == pytest.approx((-0.2, 0.0, 0.0))  # away
+    agent.on_odom(odom(expected - 2.0))  # far enough: anything goes
+    assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+    agent._enter("approach_object", 2.0)  # a retried take must get close again
+    agent.on_odom(odom(expected - 1.0))
+    assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)

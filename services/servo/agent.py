@@ -24,6 +24,11 @@ FRONT_X_M = float(CHASSIS_SIZE_M[0]) / 2.0
 """The front bumper's x in base_link (the 0.58 m long chassis is centred)."""
 
 
+AFTER_LEFT = frozenset({"back_away", "carry", "search_place", "align_place", "approach_place",
+                        "place", "leave", "stow"})
+"""youBot_2's phases after "left": it keeps clear of youBot_1 in them."""
+
+
 @dataclass(frozen=True)
 class PhaseSpec:
     name: str
@@ -144,6 +149,8 @@ class Agent:
         """youBot_2: the held object's end-face height, measured by depth (median)."""
         self._heights: list[float] = []
         self._take_tries = 0
+        self.partner_xy_m: np.ndarray | None = None
+        """youBot_2: where youBot_1 stands (odometry frame, m), known from the take."""
         self._goal_id = 0
         self._last_goal_id = 0
         self._pending_goal: m.ArmGoal | None = None
@@ -301,6 +308,7 @@ class Agent:
         if spec.timeout_s is not None and now - self.phase_since > spec.timeout_s:
             self._timeout(now)
         want, err = getattr(self, f"_run_{self.phase}")(now)
+        want = self._keep_clear(want)
         twist = self.limiter(*want, dt_s)
         out = Output(twist=twist, error=err)
         if self._pending_goal is not None:
@@ -308,6 +316,41 @@ class Agent:
         if self._words_out:
             out.words, self._words_out = self._words_out, []
         return out
+
+    def _keep_clear(self, want: tuple[float, float, float]) -> tuple[float, float, float]:
+        """youBot_2 after the handover: never drive closer to where youBot_1 stands.
+
+        youBot_2 has no laser and its depth camera is blind below 0.8 m, but it knows where
+        youBot_1 was at the take (the end face it took is ``partner_base_behind_end_m`` in
+        front of youBot_1's base centre, which then backs off ``retreat_m`` along the same
+        line) and follows itself by odometry. Within ``keep_clear_m`` of that point the part
+        of the commanded velocity towards it is removed (turning stays allowed)."""
+        if self.partner_xy_m is None or self.odom is None or self.phase not in AFTER_LEFT:
+            return want
+        pose = self.odom.pose
+        d = np.array([pose.x_m, pose.y_m]) - self.partner_xy_m
+        dist = float(np.linalg.norm(d))
+        if dist >= self.c.keep_clear_m or dist < 1e-6:
+            return want
+        v_l, v_t, w = want
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        v = np.array([c * v_l - s * v_t, s * v_l + c * v_t])  # odometry frame
+        away = d / dist
+        toward = -float(v @ away)
+        if toward <= 0.0:
+            return want
+        v = v + toward * away
+        return (float(c * v[0] + s * v[1]), float(-s * v[0] + c * v[1]), w)
+
+    def _note_partner(self, end_base: np.ndarray) -> None:
+        """At the take: youBot_1's base in the odometry frame, after its retreat."""
+        if self.odom is None:
+            return
+        pose = self.odom.pose
+        ahead = float(end_base[0]) + self.c.partner_base_behind_end_m + self.c.retreat_m
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        self.partner_xy_m = np.array([pose.x_m + c * ahead - s * float(end_base[1]),
+                                      pose.y_m + s * ahead + c * float(end_base[1])])
 
     def _timeout(self, now: float) -> None:
         if self.phase == "align_wall":
@@ -658,6 +701,7 @@ class Agent:
                 self._fail("the held object is not in view for the take", now)
                 return (0.0, 0.0, 0.0), {}
             self._send_goal("take", end, now)
+            self._note_partner(end)
             self._stage = 1
         state, reason = self._goal_state()
         if self._stage == 1:

@@ -100,6 +100,12 @@ class ServoConfig(BaseModel):
     """... for this long without a break."""
     back_off2_m: float = 0.35
     """youBot_2 backs off this far with the object after "left"."""
+    partner_base_behind_end_m: float = 0.51
+    """The handover convention: youBot_1's base centre is this far behind the end face it
+    holds out (its present pose: tcp 0.45 m ahead, the object's free end 0.06 m beyond)."""
+    keep_clear_m: float = 1.3
+    """After the take youBot_2 never drives closer than this to youBot_1's base centre: half
+    a chassis each, the carried object's reach (0.55 m) and a margin."""
 
     # youBot_2: the place
     place_marker: str = "place"
