@@ -162,11 +162,12 @@ def held_by(truth: m.TruthWorld, robot: str) -> bool:
 
 
 def tilt_deg(orientation_xyzw: Sequence[float]) -> float:
-    """Angle between the body's z axis (the cylinder's axis) and the world's vertical, deg."""
+    """Angle between the cylinder's axis (the body's z axis) and the vertical, 0..90 deg: the
+    cylinder is the same both ways up (youBot_2 sets it down on the end that was its top)."""
     x, y, z, w = orientation_xyzw
     n2 = x * x + y * y + z * z + w * w
     cos_tilt = 1.0 - 2.0 * (x * x + y * y) / n2  # z component of R @ (0, 0, 1)
-    return math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
+    return math.degrees(math.acos(min(1.0, abs(cos_tilt))))
 
 
 def distance_to_spot_m(truth: m.TruthWorld) -> float:

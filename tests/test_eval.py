@@ -157,6 +157,10 @@ def test_tilt_from_quaternion():
     assert tilt_deg(truth(0, 0, [], tilt=30).workpiece.orientation_xyzw) == pytest.approx(30)
     assert tilt_deg((0, 2 * math.sin(math.pi / 4), 0, 2 * math.cos(math.pi / 4))) == \
         pytest.approx(90)  # not normalised
+    # Upside down is upright: youBot_2 sets the cylinder down on the end that was its top.
+    assert tilt_deg((1, 0, 0, 0)) == pytest.approx(0.0)
+    assert tilt_deg((math.sin(math.radians(85)), 0, 0, math.cos(math.radians(85)))) == \
+        pytest.approx(10.0)
 
 
 def test_judge_whole_handover_succeeds():

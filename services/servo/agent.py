@@ -245,6 +245,15 @@ class Agent:
         """The blob of the latest frame, or None."""
         return self.obj.blob if self.obj is not None else None
 
+    def _held_for(self, ok: bool, now: float, hold_s: float) -> bool:
+        """True once ``ok`` has held without a break for ``hold_s`` (an exit condition)."""
+        if not ok:
+            self._hold_since = None
+            return False
+        if self._hold_since is None:
+            self._hold_since = now
+        return now - self._hold_since >= hold_s
+
     def _seen_update(self, seen: bool, now: float) -> None:
         if seen:
             self._seen += 1
@@ -381,12 +390,8 @@ class Agent:
         left, right = self.wall_depth
         e_d = right - left
         omega = self.ch_d.update(e_d, self.wall_depth_stamp)
-        if abs(e_d) < c.align_tol_m:
-            self._hold_since = self._hold_since if self._hold_since is not None else now
-            if now - self._hold_since >= c.hold_s:
-                self._enter("search_object", now)
-        else:
-            self._hold_since = None
+        if self._held_for(abs(e_d) < c.align_tol_m, now, c.hold_s):
+            self._enter("search_object", now)
         return (0.0, 0.0, omega), {"e_d_m": e_d}
 
     def _run_search_object(self, now):
@@ -423,13 +428,9 @@ class Agent:
         t = self.obj.stamp
         v_t = self.ch_x.update(e_x, t)
         v_l = self.ch_y.update(e_y, t)
-        if abs(e_x) < stop_px[0] and abs(e_y) < stop_px[1]:
-            self._hold_since = self._hold_since if self._hold_since is not None else now
-            if now - self._hold_since >= c.stop_hold_s:
-                self._enter(next_phase, now)
-                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
-        else:
-            self._hold_since = None
+        if self._held_for(abs(e_x) < stop_px[0] and abs(e_y) < stop_px[1], now, c.stop_hold_s):
+            self._enter(next_phase, now)
+            return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
         return (v_l, v_t, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
 
     def _run_approach_far(self, now):
@@ -507,35 +508,47 @@ class Agent:
     def _run_present(self, now):
         return self._arm_wait(now, "search_partner")
 
-    def _partner_marker(self) -> m.Marker | None:
-        if self.markers is None:
-            return None
-        return next((mk for mk in self.markers.markers if mk.text == self.c.partner_marker), None)
+    def _track_marker(self, text: str, now: float, lost_phase: str) -> m.Marker | None:
+        """The marker ``text`` of the latest frame; unseen for ``lost_s``: to ``lost_phase``."""
+        mk = self._marker(text)
+        self._seen_update(mk is not None, now)
+        if mk is None and now - self._last_seen_t > self.c.lost_s:
+            self._enter(lost_phase, now)
+        return mk
 
     def _run_search_partner(self, now):
         """Turn about z; after each full turn without the code, move to a new vantage point:
         ahead by ``explore_step_m`` (odometry) if the laser shows free space there."""
-        c = self.c
         self._check_holding(now)
-        self._seen_update(self._partner_marker() is not None, now)
+        self._seen_update(self._marker(self.c.partner_marker) is not None, now)
         if self._seen >= 2:
             self._enter("align_partner", now)
             return (0.0, 0.0, 0.0), {}
+        ahead = self._laser_ahead_m()
+        return self._turn_and_step(now, ahead is not None and ahead > self.c.explore_free_m,
+                                   1.0), {}
+
+    def _turn_and_step(self, now, free_ahead: bool, blocked_turn: float):
+        """The search pattern: a full turn about z, then ``explore_step_m`` ahead (odometry)
+        while ``free_ahead``; when blocked at once, ``blocked_turn`` of a turn before the next
+        try. Returns the twist."""
+        c = self.c
+        turn_s = 2.0 * math.pi / c.search_omega_radps
         if self._stage == 0:  # turning
             if self._turn_start is None:
                 self._turn_start = now
-            if now - self._turn_start < 2.0 * math.pi / c.search_omega_radps:
-                return (0.0, 0.0, c.search_omega_radps), {}
+            if now - self._turn_start < turn_s:
+                return (0.0, 0.0, c.search_omega_radps)
             self._stage = 1
             self._odom_start = self.odom.pose if self.odom else None
-        if self._stage == 1:  # stepping ahead, where the laser says it is free
-            ahead = self._laser_ahead_m()
+        if self._stage == 1:  # stepping ahead while it is free
             moved = self._moved_m() or 0.0
-            if moved < c.explore_step_m and ahead is not None and ahead > c.explore_free_m:
-                return (c.back_off_speed_mps, 0.0, 0.0), {}
+            if moved < c.explore_step_m and free_ahead:
+                return (c.back_off_speed_mps, 0.0, 0.0)
             self._stage = 0
-            self._turn_start = now
-        return (0.0, 0.0, c.search_omega_radps), {}
+            self._turn_start = now if moved >= c.explore_step_m else \
+                now - turn_s * (1.0 - blocked_turn)
+        return (0.0, 0.0, c.search_omega_radps)
 
     def _laser_ahead_m(self) -> float | None:
         """Nearest laser return within +-15 deg of straight ahead (m), None without a scan."""
@@ -555,11 +568,8 @@ class Agent:
     def _run_align_partner(self, now):
         c = self.c
         self._check_holding(now)
-        mk = self._partner_marker()
-        self._seen_update(mk is not None, now)
+        mk = self._track_marker(c.partner_marker, now, "search_partner")
         if mk is None:
-            if now - self._last_seen_t > c.lost_s:
-                self._enter("search_partner", now)
             return (0.0, 0.0, 0.0), {"e_x_px": None, "e_d_m": None}
         t = self.markers.stamp
         # Corners TL, TR, BR, BL of the code: the top edge's two are the decoder's most precise
@@ -580,14 +590,10 @@ class Agent:
             v_l = -c.back_off_speed_mps if mk.area_px > c.partner_close_area_px else \
                 c.back_off_speed_mps
         ok = e_d is not None and abs(e_d) < c.align_tol_m and abs(e_x) < c.partner_ex_tol_px
-        if ok:
-            self._hold_since = self._hold_since if self._hold_since is not None else now
-            if now - self._hold_since >= c.hold_s:
-                self._words_out.append("view")
-                self._enter("wait_grasped", now)
-                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
-        else:
-            self._hold_since = None
+        if self._held_for(ok, now, c.hold_s):
+            self._words_out.append("view")
+            self._enter("wait_grasped", now)
+            return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
         return (v_l, v_t, omega), {"e_x_px": e_x, "e_d_m": e_d}
 
     def _run_wait_grasped(self, now):
@@ -679,13 +685,10 @@ class Agent:
         t = self.obj.stamp
         v_t = self.ch_x.update(e_x, t)
         v_l = self.ch_y.update(e_y, t)
-        if abs(e_x) < c.take_tol_px and abs(e_y) < c.take_tol_px:
-            self._hold_since = self._hold_since if self._hold_since is not None else now
-            if now - self._hold_since >= c.stop_hold_s:
-                self._enter("take", now)
-                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
-        else:
-            self._hold_since = None
+        near = abs(e_x) < c.take_tol_px and abs(e_y) < c.take_tol_px
+        if self._held_for(near, now, c.stop_hold_s):
+            self._enter("take", now)
+            return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
         return (v_l, v_t, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
 
     def _fingers_pressing(self) -> bool:
@@ -718,13 +721,9 @@ class Agent:
                 self._stage = 2
                 self._hold_since = None
         if self._stage == 2:  # "grasped" only after the fingers held for the settling time
-            if self._fingers_pressing():
-                self._hold_since = self._hold_since if self._hold_since is not None else now
-                if now - self._hold_since >= c.grasped_settle_s:
-                    self._words_out.append("grasped")
-                    self._enter("wait_left", now)
-            else:
-                self._hold_since = None
+            if self._held_for(self._fingers_pressing(), now, c.grasped_settle_s):
+                self._words_out.append("grasped")
+                self._enter("wait_left", now)
         if self._stage == 3:  # retrying: arm out of the way first, then back off
             if state == "failed":
                 self._fail(f"arm goal search failed after a missed take: {reason}", now)
@@ -755,29 +754,15 @@ class Agent:
 
     def _run_search_place(self, now):
         """Turn about z; after each full turn without the code, step ahead by
-        ``explore_step_m`` where the depth image shows free floor."""
+        ``explore_step_m`` where the depth image shows free floor (else a quarter turn)."""
         c = self.c
         self._check_holding(now)
         self._seen_update(self._marker(c.place_marker) is not None, now)
         if self._seen >= 2:
             self._enter("align_place", now)
             return (0.0, 0.0, 0.0), {}
-        if self._stage == 0:
-            if self._turn_start is None:
-                self._turn_start = now
-            if now - self._turn_start < 2.0 * math.pi / c.search_omega_radps:
-                return (0.0, 0.0, c.search_omega_radps), {}
-            self._stage = 1
-            self._odom_start = self.odom.pose if self.odom else None
-        if self._stage == 1:
-            moved = self._moved_m() or 0.0
-            free = self.floor_ahead_m is not None and self.floor_ahead_m >= c.explore_free_depth_m
-            if moved < c.explore_step_m and free:
-                return (c.back_off_speed_mps, 0.0, 0.0), {}
-            self._stage = 0
-            self._turn_start = now if moved >= c.explore_step_m else now - math.pi / \
-                c.search_omega_radps * 1.5  # blocked: a quarter turn, then look again
-        return (0.0, 0.0, c.search_omega_radps), {}
+        free = self.floor_ahead_m is not None and self.floor_ahead_m >= c.explore_free_depth_m
+        return self._turn_and_step(now, free, 0.25), {}
 
     def _marker_errors(self, mk: m.Marker):
         """(e_x px, e_d m or None, mean corner depth m or None) of a marker."""
@@ -790,11 +775,8 @@ class Agent:
     def _run_align_place(self, now):
         c = self.c
         self._check_holding(now)
-        mk = self._marker(c.place_marker)
-        self._seen_update(mk is not None, now)
+        mk = self._track_marker(c.place_marker, now, "search_place")
         if mk is None:
-            if now - self._last_seen_t > c.lost_s:
-                self._enter("search_place", now)
             return (0.0, 0.0, 0.0), {"e_x_px": None, "e_d_m": None}
         t = self.markers.stamp
         e_x, e_d, depth = self._marker_errors(mk)
@@ -803,24 +785,17 @@ class Agent:
         v_l = self.ch_zp.update(depth - c.place_align_distance_m, t) if depth is not None \
             else 0.0
         ok = e_d is not None and abs(e_d) < c.align_tol_m and abs(e_x) < c.partner_ex_tol_px
-        if ok:
-            self._hold_since = self._hold_since if self._hold_since is not None else now
-            if now - self._hold_since >= c.hold_s:
-                self._enter("approach_place", now)
-                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
-        else:
-            self._hold_since = None
+        if self._held_for(ok, now, c.hold_s):
+            self._enter("approach_place", now)
+            return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
         return (v_l, v_t, omega), {"e_x_px": e_x, "e_d_m": e_d}
 
     def _run_approach_place(self, now):
         """The longitudinal law on the code's depth (Figure 15); no lateral control."""
         c = self.c
         self._check_holding(now)
-        mk = self._marker(c.place_marker)
-        self._seen_update(mk is not None, now)
+        mk = self._track_marker(c.place_marker, now, "search_place")
         if mk is None:
-            if now - self._last_seen_t > c.lost_s:
-                self._enter("search_place", now)
             return (0.0, 0.0, 0.0), {"e_z_m": None}
         t = self.markers.stamp
         e_x, e_d, depth = self._marker_errors(mk)
@@ -830,14 +805,10 @@ class Agent:
         e_z = float(spot[0]) - c.place_reach_x_m
         v_l = self.ch_zp.update(e_z, t)
         omega = self.ch_dp.update(e_d, t) if e_d is not None else 0.0
-        if abs(e_z) < c.place_depth_tol_m:
-            self._hold_since = self._hold_since if self._hold_since is not None else now
-            if now - self._hold_since >= c.hold_s:
-                self._place_marker = mk
-                self._enter("place", now)
-                return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
-        else:
-            self._hold_since = None
+        if self._held_for(abs(e_z) < c.place_depth_tol_m, now, c.hold_s):
+            self._place_marker = mk
+            self._enter("place", now)
+            return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
         return (v_l, 0.0, omega), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
 
     def place_spot_base(self, mk: m.Marker) -> np.ndarray | None:
