@@ -298,8 +298,8 @@ def test_youbot1_waiting_for_grasped_times_out_still_holding():
 def test_a_restarted_servo_resumes_from_the_link_state(state, phase):
     robot = "youbot1" if state in ("view_said", "grasped_heard", "left_said") else "youbot2"
     agent = Agent(robot, C)
-    agent.resume(state)
-    assert agent.phase == phase
+    agent.resume(state, 80.0)
+    assert agent.phase == phase and agent.phase_since == 80.0
 
 
 def test_after_the_handover_youbot2_never_drives_into_youbot1():

@@ -199,11 +199,13 @@ class Agent:
                      "grasped_said": "wait_left", "left_heard": "back_away"}
     """Where a restarted servo goes on, from the handover state its link learnt."""
 
-    def resume(self, link_state: str) -> None:
-        """Go on from the handover state a restarted servo's link learnt from the partner
-        (the arm service keeps its grip meanwhile): e.g. "grasped_heard" -> release."""
+    def resume(self, link_state: str, now: float) -> None:
+        """Go on at sim time ``now`` from the handover state a restarted servo's link learnt
+        from the partner (the arm service keeps its grip meanwhile): e.g. "grasped_heard" ->
+        release."""
         if link_state in self.RESUME_PHASES:
-            self._enter(self.RESUME_PHASES[link_state], self.now)
+            self.now = now
+            self._enter(self.RESUME_PHASES[link_state], now)
 
     # -- helpers --------------------------------------------------------------------------
     def _enter(self, phase: str, now: float) -> None:

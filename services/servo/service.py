@@ -125,10 +125,9 @@ class ServoService:
             for word in heard:
                 self.agent.on_word(word)
             if self.link.state != "idle":
-                self.joined = True
-                self.agent.resume(self.link.state)
-            self.node.log.info("joined the handover: %s (partner said %s); phase %s",
-                               self.link.state, [w.word for w in log.said], self.agent.phase)
+                self.joined = True  # the agent resumes at the first clock (its phase timer)
+            self.node.log.info("joined the handover: %s (partner said %s)", self.link.state,
+                               [w.word for w in log.said])
 
     def answer_queries(self) -> None:
         """Reply to queries on this end's link key (polled: no Zenoh call in a callback)."""
@@ -166,6 +165,7 @@ class ServoService:
         if self.episode is None and self.joined:
             self.episode = clock.episode  # joined a running handover: keep what it learnt
             self.last_tick = (clock.episode, -1)
+            self.agent.resume(self.link.state, clock.stamp)
         if clock.episode != self.episode:
             self.episode = clock.episode
             self.agent = Agent(self.robot, self.c)

@@ -1,0 +1,141 @@
+"""The servo's link on Zenoh: words out with acks and resends, the queryable a restarted partner
+asks, and the release guard (an in-process router, real sessions)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from protocol import codec
+from protocol import messages as m
+from protocol.handover import LinkConfig, LinkEnd
+from protocol.session import open_session
+from services.runtime import Node
+from services.servo.config import ServoConfig
+from services.servo.service import ServoService, link_config_from_args
+
+
+def clock(tick: int, episode: int = 1) -> m.Clock:
+    return m.Clock(stamp=tick / 30.0, tick=tick, dt_s=1 / 30.0, episode=episode, seed=1)
+
+
+def spin_until(node: Node, cond, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        node.poll(0.05)
+        if cond():
+            return True
+    return False
+
+
+def test_a_restarted_youbot2_servo_learns_the_handover_from_youbot1s_queryable(
+        client_settings, session):
+    # youBot_1's end of the link, as its servo holds it: "view" said, nothing heard yet.
+    y1 = LinkEnd("youbot1", LinkConfig(), seed=0)
+    y1.say("view", 70.0)
+    y1.step(70.0)
+    keys = client_settings.keys
+    queryable = session.declare_queryable(keys.link("youbot1", "youbot2"))
+    stop = threading.Event()
+
+    def answer():  # what ServoService.answer_queries does, on youBot_1's side
+        while not stop.is_set():
+            q = queryable.try_recv()
+            if q is None:
+                time.sleep(0.01)
+                continue
+            q.reply(q.key_expr, codec.encode(y1.log(71.0)), encoding=codec.JSON)
+
+    t = threading.Thread(target=answer, daemon=True)
+    t.start()
+    try:
+        with open_session(client_settings) as s2:
+            node = Node(s2, keys, "youbot2", "servo")
+            svc = ServoService(node, ServoConfig(), lockstep=False)
+            svc.declare_link(s2)
+            assert svc.link.state == "view_heard" and svc.joined
+            # Its first clock resumes the agent (not back to wait_view) and does not reset
+            # what the link learnt, though no episode was known before it.
+            svc.on_clock(clock(2200))
+            assert svc.link.state == "view_heard" and svc.agent.phase == "approach_object"
+            assert svc.agent.phase_since == pytest.approx(2200 / 30.0)
+    finally:
+        stop.set()
+        t.join(2.0)
+
+
+def test_the_servo_resends_until_acked_and_answers_queries(client_settings, session):
+    keys = client_settings.keys
+    got: list[m.LinkWord] = []
+    session.declare_subscriber(keys.link("youbot1", "youbot2"),
+                               lambda s: got.append(codec.decode_sample(m.LinkWord, s)))
+    with open_session(client_settings) as s1:
+        node = Node(s1, keys, "youbot1", "servo")
+        svc = ServoService(node, ServoConfig(), lockstep=False)
+        svc.declare_link(s1)  # no partner up: nothing learnt, still idle
+        assert svc.link.state == "idle" and not svc.joined
+        node.declare()
+        svc.on_clock(clock(1))
+        svc.link.say("view", 1 / 30.0)  # as the agent's output would make it say
+        for tick in range(2, 70):  # 2.3 s: the first transmission and two resends
+            svc.on_clock(clock(tick))
+        assert spin_until(node, lambda: len(got) >= 3, 3.0)
+        views = [w for w in got if w.kind == "word" and w.word == "view"]
+        assert len(views) >= 3 and {w.seq for w in views} == {1}
+        assert views[1].stamp - views[0].stamp == pytest.approx(1.0, abs=0.05)
+        assert all(w.said_s == views[0].said_s for w in views)
+        # youBot_2 acks it: the resends stop.
+        ack = m.LinkWord(stamp=2.3, kind="ack", seq=1, word="view", said_s=views[0].said_s)
+        session.put(keys.link("youbot2", "youbot1"), codec.encode(ack), encoding=codec.JSON)
+        tick = 70
+        while not svc.link.acked("view") and tick < 100:  # delivered at the next ticks
+            node.poll(0.05)
+            svc.on_clock(clock(tick))
+            tick += 1
+        assert svc.link.acked("view")
+        time.sleep(0.2)
+        n = len(got)
+        for tick in range(tick, tick + 70):
+            svc.on_clock(clock(tick))
+        time.sleep(0.3)
+        assert len(got) == n
+        # A partner restarting asks youBot_1's queryable: it answers its log.
+        replies = []
+        t = threading.Thread(target=lambda: replies.extend(
+            session.get(keys.link("youbot1", "youbot2"), timeout=3.0)))
+        t.start()
+        deadline = time.monotonic() + 3.0
+        while t.is_alive() and time.monotonic() < deadline:
+            svc.answer_queries()
+            time.sleep(0.01)
+        t.join(1.0)
+        logs = [codec.decode_json(m.LinkLog, r.ok.payload.to_bytes(), str(r.ok.encoding))
+                for r in replies if r.ok is not None]
+        assert logs and [w.word for w in logs[0].said] == ["view"] and logs[0].heard == []
+
+
+def test_youbot1s_servo_never_sends_a_release_before_grasped(client_settings, session):
+    keys = client_settings.keys
+    goals: list[m.ArmGoal] = []
+    session.declare_subscriber(keys.arm_goal("youbot1"),
+                               lambda s: goals.append(codec.decode_sample(m.ArmGoal, s)))
+    with open_session(client_settings) as s1:
+        node = Node(s1, keys, "youbot1", "servo")
+        svc = ServoService(node, ServoConfig(), lockstep=False)
+        svc.on_clock(clock(1))
+        svc.agent._enter("release", 1.0)  # an agent that would open now (it cannot, but)
+        svc.on_clock(clock(2))
+        time.sleep(0.3)
+        assert svc.blocked_goals == 1 and not [g for g in goals if g.name == "release"]
+
+
+def test_bad_link_flags_exit_with_the_reason():
+    import argparse
+
+    for loss, delay in ((1.0, 0.0), (-0.1, 0.0), (0.1, -1.0)):
+        with pytest.raises(SystemExit, match="bad --link-loss/--link-delay"):
+            link_config_from_args(argparse.Namespace(link_loss=loss, link_delay=delay))
+    assert link_config_from_args(argparse.Namespace(link_loss=0.3, link_delay=0.2)) == \
+        LinkConfig(loss=0.3, delay_s=0.2)
