@@ -97,8 +97,8 @@ def test_the_servo_resends_until_acked_and_answers_queries(client_settings, sess
         assert svc.link.acked("view")
         time.sleep(0.2)
         n = len(got)
-        for tick in range(tick, tick + 70):
-            svc.on_clock(clock(tick))
+        for later in range(tick, tick + 70):
+            svc.on_clock(clock(later))
         time.sleep(0.3)
         assert len(got) == n
         # A partner restarting asks youBot_1's queryable: it answers its log.
