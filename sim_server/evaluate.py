@@ -405,6 +405,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("handover eval: --max-sim-time must be > 0")
 
     def interrupted(signum, _frame):  # unwind, so the children are stopped on the way out
+        for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal must not cut that short
+            signal.signal(sig, signal.SIG_IGN)
         raise SystemExit(128 + signum)
 
     for s in (signal.SIGINT, signal.SIGTERM):
