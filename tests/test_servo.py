@@ -220,6 +220,8 @@ def test_every_timeout_is_defined():
         agent.step(spec.timeout_s + 0.1, 1 / 30)
         if phase == "align_wall":
             assert agent.phase == "search_object"  # go on unaligned
+        elif phase == "clear_place":
+            assert agent.phase == "done"  # as far as it got
         else:
             assert agent.phase == "failed" and agent.failure.startswith(f"{phase}: timeout")
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from protocol import messages as m
-from protocol.robot import T_base_camera
+from protocol.robot import T_base_camera, ik_closest
 from services.servo.agent import Agent
 from services.servo.config import ServoConfig
 
@@ -284,6 +284,57 @@ def test_youbot1_opens_only_after_grasped_then_says_left_backs_off_and_stows():
     assert agent.phase == "stow" and out.arm_goal.name == "stow"
     done(agent, 3.0)
     agent.step(3.0, DT)
+    agent.step(3.1, DT)  # clear_place: it never saw the place code, nothing to clear
+    assert agent.phase == "done"
+
+
+def laser(ahead_m: float) -> m.LaserScan:
+    n = 683
+    return m.LaserScan(stamp=0.0, seq=0, tick=0, frame="youbot1/laser", angle_min_rad=-2.0944,
+                       angle_max_rad=2.0944, angle_increment_rad=4.1888 / (n - 1),
+                       range_min_m=0.02, range_max_m=5.6, ranges_m=[ahead_m] * n)
+
+
+def test_youbot1_gets_out_of_the_way_of_the_place_spot_it_saw():
+    from services.arm.geometry import tcp_target_arm0
+
+    agent = agent_in("youbot1", "search_partner")
+    q = ik_closest(tcp_target_arm0((0.45, 0.0, 0.45)), 0.0, np.zeros(5))  # present: level
+    agent.on_joints(m.JointState(stamp=0.0, tick=0, arm_q_rad=tuple(float(v) for v in q),
+                                 arm_dq_radps=(0.0,) * 5, finger_position_m=(0.005, 0.005),
+                                 finger_force_n=(5.0, 5.0)))
+    agent.on_odom(odom(0.5, 0.0, math.pi / 2))  # facing +y; the code 1.6 m ahead of the camera
+    mk = place_marker(0.0, 1.6).markers[0]
+    agent.on_markers(m.PerceptionMarkers(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0,
+                                         markers=[mk]))
+    cam_x = float(T_base_camera("youbot1", q)[0, 3])
+    # The code's centre 1.6 m ahead of the camera, the spot 0.58 m back towards the robot.
+    np.testing.assert_allclose(agent.place_spot_odom,
+                               (0.5, cam_x + 1.6 - C.place_spot_from_board_m), atol=0.02)
+    spot = agent.place_spot_odom.copy()
+    agent._enter("clear_place", 1.0)
+    agent.on_laser(laser(3.0))
+    x, y, yaw = 0.5, 0.0, math.pi / 2
+    t = 1.0
+    while agent.phase == "clear_place" and t < 40.0:
+        agent.on_odom(odom(x, y, yaw))
+        v_l, v_t, w = agent.step(t, DT).twist
+        x += (math.cos(yaw) * v_l - math.sin(yaw) * v_t) * DT
+        y += (math.sin(yaw) * v_l + math.cos(yaw) * v_t) * DT
+        yaw += w * DT
+        t += DT
+    assert agent.phase == "done"
+    assert math.dist((x, y), spot) == pytest.approx(C.clear_place_m, abs=0.02)
+    assert abs(math.remainder(yaw + math.pi / 2, 2 * math.pi)) < 0.15  # it turned its back
+    # Blocked by the laser: it turns away but does not drive.
+    agent._enter("clear_place", 50.0)
+    agent.on_odom(odom(*(spot + np.array([0.3, 0.0]))))
+    agent.on_laser(laser(0.3))
+    for i in range(300):
+        out = agent.step(50.0 + i * DT, DT)
+        if agent.phase == "done":
+            break
+        assert out.twist[0] == 0.0
     assert agent.phase == "done"
 
 

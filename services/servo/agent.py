@@ -74,6 +74,10 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
         P("retreat", "word 'left' said", "v_l = -back_off speed",
           f"{c.retreat_m} m by odometry, then arm goal 'stow'", c.retreat_timeout_s, "failed"),
         P("stow", "arm goal 'stow'", "base still", "arm goal done", c.arm_timeout_s, "failed"),
+        P("clear_place", "stowed (youBot_1)",
+          "turn away from the set-down spot (remembered from the place code), then ahead",
+          f"{c.clear_place_m} m from it, or the laser sees < {c.explore_free_m} m free",
+          c.clear_place_timeout_s, "done"),
         # youBot_2
         P("wait_view", "arm goal 'search'", "base still", "word 'view' heard", None, "-"),
         P("approach_object", "word 'view' heard (or a take retried)",
@@ -149,6 +153,8 @@ class Agent:
         """youBot_2: the held object's end-face height, measured by depth (median)."""
         self._heights: list[float] = []
         self._take_tries = 0
+        self.place_spot_odom: np.ndarray | None = None
+        """youBot_1: the set-down spot (odometry frame, m), from the place code when seen."""
         self.partner_xy_m: np.ndarray | None = None
         """youBot_2: where youBot_1 stands (odometry frame, m), known from the take."""
         self._goal_id = 0
@@ -166,6 +172,8 @@ class Agent:
 
     def on_markers(self, msg: m.PerceptionMarkers) -> None:
         self.markers = msg
+        if self.robot == "youbot1":
+            self._remember_place()
 
     def on_joints(self, msg: m.JointState) -> None:
         self.joints = msg
@@ -366,6 +374,8 @@ class Agent:
     def _timeout(self, now: float) -> None:
         if self.phase == "align_wall":
             self._enter("search_object", now)
+        elif self.phase == "clear_place":
+            self._enter("done", now)  # as far as it got: a courtesy, not part of the task
         elif self.phase in ("wait_grasped", "wait_left"):
             self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s, still holding "
                        "the object", now)
@@ -626,7 +636,7 @@ class Agent:
         return self._drive_back(now, self.c.retreat_m, "stow")
 
     def _run_stow(self, now):
-        return self._arm_wait(now, "done")
+        return self._arm_wait(now, "clear_place" if self.robot == "youbot1" else "done")
 
     def _run_done(self, now):
         return (0.0, 0.0, 0.0), {}
@@ -815,14 +825,64 @@ class Agent:
 
     def place_spot_base(self, mk: m.Marker) -> np.ndarray | None:
         """The set-down spot in base_link: ``place_spot_from_board_m`` in front of the code's
-        centre (from its centroid and corner depths), on the floor."""
+        centre (from its centroid and corner depths) along the code's normal (from its top
+        corners' depths; straight back towards the robot without them), on the floor."""
         _, _, depth = self._marker_errors(mk)
-        if depth is None:
-            return None
-        centre = self._camera_point(*mk.centroid_px, depth)
+        centre = None if depth is None else self._camera_point(*mk.centroid_px, depth)
         if centre is None:
             return None
-        return np.array([centre[0] - self.c.place_spot_from_board_m, centre[1], 0.0])
+        normal = np.array([-1.0, 0.0])
+        d_tl, d_tr = mk.corner_depth_m[0], mk.corner_depth_m[1]
+        if d_tl is not None and d_tr is not None:
+            tl = self._camera_point(*mk.corners_px[0], d_tl)
+            tr = self._camera_point(*mk.corners_px[1], d_tr)
+            along = (tr - tl)[:2]
+            length = float(np.linalg.norm(along))
+            if length > 0.05:
+                normal = np.array([-along[1], along[0]]) / length
+                if normal @ centre[:2] > 0.0:  # the side the robot is on
+                    normal = -normal
+        xy = centre[:2] + self.c.place_spot_from_board_m * normal
+        return np.array([xy[0], xy[1], 0.0])
+
+    def _remember_place(self) -> None:
+        """youBot_1: where the set-down spot is (odometry frame), whenever the code shows."""
+        mk = self._marker(self.c.place_marker)
+        if mk is None or self.odom is None:
+            return
+        spot = self.place_spot_base(mk)
+        if spot is None:
+            return
+        pose = self.odom.pose
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        self.place_spot_odom = np.array([pose.x_m + c * spot[0] - s * spot[1],
+                                         pose.y_m + s * spot[0] + c * spot[1]])
+
+    def _run_clear_place(self, now):
+        """youBot_1, done: when it stands within ``clear_place_m`` of the set-down spot (seen
+        on the way), it turns its back to the spot and drives off while the laser shows free
+        space, so that youBot_2 can get there."""
+        c = self.c
+        if self.place_spot_odom is None or self.odom is None:
+            self._enter("done", now)
+            return (0.0, 0.0, 0.0), {}
+        pose = self.odom.pose
+        away = np.array([pose.x_m, pose.y_m]) - self.place_spot_odom
+        dist = float(np.linalg.norm(away))
+        heading_err = math.remainder(math.atan2(away[1], away[0]) - pose.yaw_rad, 2 * math.pi)
+        if dist >= c.clear_place_m:
+            self._enter("done", now)
+            return (0.0, 0.0, 0.0), {}
+        if self._stage == 0:  # turn away from the spot
+            if abs(heading_err) > 0.1:
+                w = max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * heading_err))
+                return (0.0, 0.0, w), {}
+            self._stage = 1
+        ahead = self._laser_ahead_m()
+        if ahead is None or ahead < c.explore_free_m:
+            self._enter("done", now)  # blocked: as far as it goes
+            return (0.0, 0.0, 0.0), {}
+        return (c.back_off_speed_mps, 0.0, 0.0), {}
 
     def _run_place(self, now):
         if self._stage == 0:

@@ -73,7 +73,10 @@ class ServoConfig(BaseModel):
 
     # youBot_1 after "view"
     retreat_m: float = 0.30
-    """youBot_1 backs off this far (odometry) after saying "left", then stows its arm."""
+    """youBot_1 backs off this far (odometry) after saying "left", then stows its arm ..."""
+    clear_place_m: float = 1.5
+    """... and, standing nearer than this to the set-down spot, drives off to this distance
+    (youBot_2 needs the room around the spot)."""
 
     # youBot_2: the take
     gains_x_take: PdGains = PdGains(kp=0.0020, kd=0.0003, u_max=0.10)
@@ -143,3 +146,4 @@ class ServoConfig(BaseModel):
     align_place_timeout_s: float = 40.0
     approach_place_timeout_s: float = 40.0
     place_timeout_s: float = 40.0
+    clear_place_timeout_s: float = 30.0
