@@ -9,7 +9,7 @@ import pytest
 
 from protocol import messages as m
 from protocol.robot import Q_TUCKED, T_base_camera, ik_closest, mounts, twist_from_wheels
-from services.servo.agent import FRONT_X_M, Agent
+from services.servo.agent import FRONT_X_M, TRACKING, Agent
 from services.servo.config import ServoConfig
 from services.servo.geometry import ray_plane_z
 from services.servo.pd import PdChannel, PdGains, TwistLimiter, TwistLimits
@@ -222,6 +222,10 @@ def test_every_timeout_is_defined():
             assert agent.phase == "search_object"  # go on unaligned
         elif phase == "clear_place":
             assert agent.phase == "done"  # as far as it got
+        elif phase in TRACKING:  # nothing was ever in view here
+            assert agent.phase == "failed" and agent.failure.startswith(
+                f"{phase}: lost the target: not seen for"), agent.failure
+            assert f"timeout after {spec.timeout_s:g} s" in agent.failure
         else:
             assert agent.phase == "failed" and agent.failure.startswith(f"{phase}: timeout")
 

@@ -373,3 +373,15 @@ def test_after_the_handover_youbot2_never_drives_into_youbot1():
     agent._enter("approach_object", 2.0)  # a retried take must get close again
     agent.on_odom(odom(expected - 1.0))
     assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+
+
+def test_a_timeout_with_the_target_out_of_view_says_it_was_lost():
+    agent = agent_in("youbot2", "approach_object")
+    agent.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
+                                       blob=end_face_blob(np.array([1.2, 0.0, 0.45]))))
+    agent.step(0.0, DT)
+    agent.on_object(m.PerceptionObject(stamp=1.0, tick=1, frame_seq=1, latency_s=0.0, blob=None))
+    agent.step(1.0, DT)
+    agent.step(C.approach_object_timeout_s + 0.1, DT)
+    assert agent.phase == "failed"
+    assert agent.failure.startswith("approach_object: lost the target: not seen for")

@@ -24,6 +24,9 @@ FRONT_X_M = float(CHASSIS_SIZE_M[0]) / 2.0
 """The front bumper's x in base_link (the 0.58 m long chassis is centred)."""
 
 
+TRACKING = frozenset({"approach_far", "approach_near", "approach_object", "align_partner",
+                      "align_place", "approach_place"})
+"""Phases that servo on a target in view: a timeout there says whether it was lost."""
 AFTER_LEFT = frozenset({"back_away", "carry", "search_place", "align_place", "approach_place",
                         "place", "leave", "stow"})
 """youBot_2's phases after "left": it keeps clear of youBot_1 in them."""
@@ -379,6 +382,9 @@ class Agent:
         elif self.phase in ("wait_grasped", "wait_left"):
             self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s, still holding "
                        "the object", now)
+        elif self.phase in TRACKING and self._seen == 0 and now - self._last_seen_t > self.c.lost_s:
+            self._fail(f"lost the target: not seen for {now - self._last_seen_t:.1f} s "
+                       f"(timeout after {self.phases[self.phase].timeout_s:g} s)", now)
         else:
             self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s", now)
 
