@@ -78,7 +78,7 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           f"{c.retreat_m} m by odometry, then arm goal 'stow'", c.retreat_timeout_s, "failed"),
         P("stow", "arm goal 'stow'", "base still", "arm goal done", c.arm_timeout_s, "failed"),
         P("clear_place", "stowed (youBot_1)",
-          "turn away from the set-down spot (remembered from the place code), then ahead",
+          "sideways, away from the set-down spot (remembered from the place code)",
           f"{c.clear_place_m} m from it, or the laser sees < {c.explore_free_m} m free",
           c.clear_place_timeout_s, "done"),
         # youBot_2
@@ -158,6 +158,7 @@ class Agent:
         self._take_tries = 0
         self.place_spot_odom: np.ndarray | None = None
         """youBot_1: the set-down spot (odometry frame, m), from the place code when seen."""
+        self._left_heard_s: float | None = None
         self.partner_xy_m: np.ndarray | None = None
         """youBot_2: where youBot_1 stands (odometry frame, m), known from the take."""
         self._goal_id = 0
@@ -347,7 +348,8 @@ class Agent:
         front of youBot_1's base centre, which then backs off ``retreat_m`` along the same
         line) and follows itself by odometry. Within ``keep_clear_m`` of that point the part
         of the commanded velocity towards it is removed (turning stays allowed)."""
-        if self.partner_xy_m is None or self.odom is None or self.phase not in AFTER_LEFT:
+        if self.partner_xy_m is None or self.odom is None or self.phase not in AFTER_LEFT or \
+                self._left_heard_s is None or self.now - self._left_heard_s > self.c.keep_clear_s:
             return want
         pose = self.odom.pose
         d = np.array([pose.x_m, pose.y_m]) - self.partner_xy_m
@@ -568,12 +570,14 @@ class Agent:
                 now - turn_s * (1.0 - blocked_turn)
         return (0.0, 0.0, c.search_omega_radps)
 
-    def _laser_ahead_m(self) -> float | None:
-        """Nearest laser return within +-15 deg of straight ahead (m), None without a scan."""
+    def _laser_ahead_m(self, bearing_rad: float = 0.0) -> float | None:
+        """Nearest laser return within +-15 deg of ``bearing_rad`` (CCW from straight ahead,
+        m), None without a scan."""
         if self.laser is None:
             return None
         r, ang = self._scan_arrays()
-        sel = r[(np.abs(ang) < math.radians(15.0)) & (r > self.c.laser_self_m)]
+        off = np.abs(np.remainder(ang - bearing_rad + math.pi, 2 * math.pi) - math.pi)
+        sel = r[(off < math.radians(15.0)) & (r > self.c.laser_self_m)]
         return float(sel.min()) if sel.size else self.laser.range_max_m
 
     def _check_holding(self, now) -> None:
@@ -755,6 +759,7 @@ class Agent:
     def _run_wait_left(self, now):
         self._check_holding(now)
         if "left" in self.words_in:  # youBot_2 moves away only after "left"
+            self._left_heard_s = now
             self._enter("back_away", now)
         return (0.0, 0.0, 0.0), {}
 
@@ -866,29 +871,27 @@ class Agent:
 
     def _run_clear_place(self, now):
         """youBot_1, done: when it stands within ``clear_place_m`` of the set-down spot (seen
-        on the way), it turns its back to the spot and drives off while the laser shows free
-        space, so that youBot_2 can get there."""
+        on the way), it moves sideways (youBot_2 is in front of it; the laser covers both
+        sides), to the side that takes it further from the spot, while the laser shows free
+        space there, so that youBot_2 can get to the spot."""
         c = self.c
         if self.place_spot_odom is None or self.odom is None:
             self._enter("done", now)
             return (0.0, 0.0, 0.0), {}
         pose = self.odom.pose
-        away = np.array([pose.x_m, pose.y_m]) - self.place_spot_odom
-        dist = float(np.linalg.norm(away))
-        heading_err = math.remainder(math.atan2(away[1], away[0]) - pose.yaw_rad, 2 * math.pi)
-        if dist >= c.clear_place_m:
+        here = np.array([pose.x_m, pose.y_m])
+        if float(np.linalg.norm(here - self.place_spot_odom)) >= c.clear_place_m:
             self._enter("done", now)
             return (0.0, 0.0, 0.0), {}
-        if self._stage == 0:  # turn away from the spot
-            if abs(heading_err) > 0.1:
-                w = max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * heading_err))
-                return (0.0, 0.0, w), {}
+        if self._stage == 0:  # choose the side, once
+            left = np.array([-math.sin(pose.yaw_rad), math.cos(pose.yaw_rad)])
+            self._side = 1.0 if float(left @ (here - self.place_spot_odom)) >= 0.0 else -1.0
             self._stage = 1
-        ahead = self._laser_ahead_m()
-        if ahead is None or ahead < c.explore_free_m:
+        free = self._laser_ahead_m(self._side * math.pi / 2)
+        if free is None or free < c.explore_free_m:
             self._enter("done", now)  # blocked: as far as it goes
             return (0.0, 0.0, 0.0), {}
-        return (c.back_off_speed_mps, 0.0, 0.0), {}
+        return (0.0, self._side * c.back_off_speed_mps, 0.0), {}
 
     def _run_place(self, now):
         if self._stage == 0:
