@@ -363,9 +363,7 @@ def test_after_the_handover_youbot2_never_drives_into_youbot1():
     assert agent.step(0.0, DT).arm_goal.name == "take"
     expected = 0.48 + C.partner_base_behind_end_m + C.retreat_m
     np.testing.assert_allclose(agent.partner_xy_m, (expected, 0.0), atol=0.01)
-    agent._left_heard_s = 1.0  # "left" heard: keep clear of youBot_1 for keep_clear_s
     agent._enter("search_place", 1.0)
-    agent.now = 1.0
     agent.on_odom(odom(expected - 1.0, 0.0, 0.0))  # 1 m from it, facing it
     assert agent._keep_clear((0.2, 0.0, 0.3)) == pytest.approx((0.0, 0.0, 0.3), abs=1e-3)
     v_l, v_t, _ = agent._keep_clear((0.2, 0.1, 0.0))  # sideways stays
@@ -374,9 +372,6 @@ def test_after_the_handover_youbot2_never_drives_into_youbot1():
     agent.on_odom(odom(expected - 2.0))  # far enough: anything goes
     assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
     agent.on_odom(odom(expected - 1.0))
-    agent.now = 1.0 + C.keep_clear_s + 0.1  # youBot_1 has cleared off by then
-    assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
-    agent.now = 2.0
     agent._enter("approach_object", 2.0)  # a retried take must get close again
     assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
 

@@ -158,7 +158,7 @@ class Agent:
         self._take_tries = 0
         self.place_spot_odom: np.ndarray | None = None
         """youBot_1: the set-down spot (odometry frame, m), from the place code when seen."""
-        self._left_heard_s: float | None = None
+        self._kept_clear_s = -math.inf
         self.partner_xy_m: np.ndarray | None = None
         """youBot_2: where youBot_1 stands (odometry frame, m), known from the take."""
         self._goal_id = 0
@@ -348,8 +348,7 @@ class Agent:
         front of youBot_1's base centre, which then backs off ``retreat_m`` along the same
         line) and follows itself by odometry. Within ``keep_clear_m`` of that point the part
         of the commanded velocity towards it is removed (turning stays allowed)."""
-        if self.partner_xy_m is None or self.odom is None or self.phase not in AFTER_LEFT or \
-                self._left_heard_s is None or self.now - self._left_heard_s > self.c.keep_clear_s:
+        if self.partner_xy_m is None or self.odom is None or self.phase not in AFTER_LEFT:
             return want
         pose = self.odom.pose
         d = np.array([pose.x_m, pose.y_m]) - self.partner_xy_m
@@ -364,6 +363,7 @@ class Agent:
         if toward <= 0.0:
             return want
         v = v + toward * away
+        self._kept_clear_s = self.now
         return (float(c * v[0] + s * v[1]), float(-s * v[0] + c * v[1]), w)
 
     def _note_partner(self, end_base: np.ndarray) -> None:
@@ -387,6 +387,9 @@ class Agent:
         elif self.phase in TRACKING and self._seen == 0 and now - self._last_seen_t > self.c.lost_s:
             self._fail(f"lost the target: not seen for {now - self._last_seen_t:.1f} s "
                        f"(timeout after {self.phases[self.phase].timeout_s:g} s)", now)
+        elif now - self._kept_clear_s < 1.0:
+            self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s: youbot1 is in "
+                       "the way (kept clear of where it stands)", now)
         else:
             self._fail(f"timeout after {self.phases[self.phase].timeout_s:g} s", now)
 
@@ -759,7 +762,6 @@ class Agent:
     def _run_wait_left(self, now):
         self._check_holding(now)
         if "left" in self.words_in:  # youBot_2 moves away only after "left"
-            self._left_heard_s = now
             self._enter("back_away", now)
         return (0.0, 0.0, 0.0), {}
 

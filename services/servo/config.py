@@ -107,11 +107,10 @@ class ServoConfig(BaseModel):
     """The handover convention: youBot_1's base centre is this far behind the end face it
     holds out (its present pose: tcp 0.45 m ahead, the object's free end 0.06 m beyond)."""
     keep_clear_m: float = 1.3
-    """After "left" youBot_2 does not drive closer than this to where youBot_1 stood: half a
-    chassis each, the carried object's reach (0.55 m) and a margin ..."""
-    keep_clear_s: float = 30.0
-    """... for this long: youBot_1 has retreated, stowed and cleared the set-down spot's
-    surroundings by then (the handover's convention)."""
+    """After "left" youBot_2 does not drive closer than this to where youBot_1 stood after
+    its retreat: half a chassis each, the carried object's reach (0.55 m) and a margin. (It
+    cannot see youBot_1 there: no laser, and the depth is blind below 0.8 m; a bump in a
+    measured run knocked the cylinder out of its gripper.)"""
 
     # youBot_2: the place
     place_marker: str = "place"
