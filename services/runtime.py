@@ -111,7 +111,8 @@ class Node:
         self._sub = self.session.declare_subscriber(
             self.keys.everything, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
 
-    def _count_invalid(self, key: str, reason: str) -> None:
+    def count_invalid(self, key: str, reason: str) -> None:
+        """Count and log (the first few, then every 100th) an invalid message on ``key``."""
         n = self.invalid.get(key, 0) + 1
         self.invalid[key] = n
         if n <= 5 or n % 100 == 0:
@@ -131,7 +132,7 @@ class Node:
             else:
                 msg = codec.decode_json(model, s.payload, s.encoding)
         except codec.DecodeError as exc:
-            self._count_invalid(s.key, exc.reason)
+            self.count_invalid(s.key, exc.reason)
             return
         handler(*args, msg)
 

@@ -139,3 +139,20 @@ def test_bad_link_flags_exit_with_the_reason():
             link_config_from_args(argparse.Namespace(link_loss=loss, link_delay=delay))
     assert link_config_from_args(argparse.Namespace(link_loss=0.3, link_delay=0.2)) == \
         LinkConfig(loss=0.3, delay_s=0.2)
+
+
+def test_a_word_the_partner_cannot_say_is_counted_invalid_and_changes_nothing(client_settings,
+                                                                             session):
+    keys = client_settings.keys
+    with open_session(client_settings) as s2:
+        node = Node(s2, keys, "youbot2", "servo")
+        svc = ServoService(node, ServoConfig(), lockstep=False)
+        node.declare()
+        svc.on_clock(clock(1))
+        bogus = m.LinkWord(stamp=0.0, kind="word", seq=1, word="grasped", said_s=0.0)
+        session.put(keys.link("youbot1", "youbot2"), codec.encode(bogus), encoding=codec.JSON)
+        key = keys.link("youbot1", "youbot2")
+        assert spin_until(node, lambda: node.invalid.get(key, 0) == 1, 3.0)
+        for tick in range(2, 10):
+            svc.on_clock(clock(tick))
+        assert svc.link.state == "idle" and svc.agent.words_in == []

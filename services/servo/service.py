@@ -159,7 +159,10 @@ class ServoService:
                                  depth_at(img.pixels, ur, vr))
 
     def on_word(self, msg: m.LinkWord) -> None:
-        self.link.receive(msg, self._link_stamp)
+        try:
+            self.link.receive(msg, self._link_stamp)
+        except ProtocolError as exc:  # valid JSON, but not a message the partner can send
+            self.node.count_invalid(self.k.link(self.partner, self.robot), str(exc))
 
     def on_clock(self, clock: m.Clock) -> None:
         if self.episode is None and self.joined:
