@@ -1,7 +1,8 @@
 """The whole task over many seeds, with a clean link and an impaired one, side by side.
 
-Runs ``handover eval`` (lockstep: a run is a function of its seed) once per link setting and
-prints, per setting, the success count, the median and worst sim time of the successes, the
+Runs ``handover eval`` (lockstep: a run is a function of its seed) once per link setting, both
+at once (a lockstep episode keeps about one core busy; the machine has two), and prints, per
+setting, the success count, the median and worst sim time of the successes, the
 median wall time, the real-time factor, the phase that took the most sim time (median over the
 successful episodes) and every failure's reason.
 
@@ -15,6 +16,8 @@ import json
 import pathlib
 import statistics
 import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
@@ -50,6 +53,28 @@ def figures(episodes: list[Episode]) -> dict[str, object]:
     }
 
 
+class EpisodeLines:
+    """A progress stream that passes on only each finished episode's line, labelled."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self._buf = ""
+
+    _lock = threading.Lock()
+
+    def write(self, text: str) -> None:
+        self._buf += text
+        while "\n" in self._buf:
+            line, self._buf = self._buf.split("\n", 1)
+            line = line.rsplit("\r", 1)[-1].replace("\x1b[K", "")
+            if ": success" in line or ": FAILED" in line or line.startswith("eval: "):
+                with self._lock:
+                    print(f"[{self.label}] {line}", file=sys.stderr, flush=True)
+
+    def flush(self) -> None:
+        pass
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="1-20")
@@ -59,13 +84,15 @@ def main() -> int:
     p.add_argument("--json", metavar="FILE", help="write both runs' episodes here")
     args = p.parse_args()
     seeds = parse_seeds(args.seeds)
-    runs = {}
-    for label, loss, delay in (("clean link", 0.0, 0.0),
-                               (f"loss {args.impaired_loss:g}, delay {args.impaired_delay:g} s",
-                                args.impaired_loss, args.impaired_delay)):
-        print(f"== {label}: seeds {args.seeds}", file=sys.stderr)
-        runs[label] = evaluate(seeds, max_sim_time_s=args.max_sim_time, link_loss=loss,
-                               link_delay_s=delay)
+    settings = (("clean link", 0.0, 0.0),
+                (f"loss {args.impaired_loss:g}, delay {args.impaired_delay:g} s",
+                 args.impaired_loss, args.impaired_delay))
+    with ThreadPoolExecutor(max_workers=len(settings)) as pool:
+        futures = {label: pool.submit(evaluate, seeds, max_sim_time_s=args.max_sim_time,
+                                      link_loss=loss, link_delay_s=delay,
+                                      progress=EpisodeLines(label))
+                   for label, loss, delay in settings}
+        runs = {label: f.result() for label, f in futures.items()}
     table = {label: figures(eps) for label, eps in runs.items()}
     rows = list(next(iter(table.values())))
     width = max(len(r) for r in rows)
