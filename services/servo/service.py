@@ -21,6 +21,7 @@ import zenoh
 from protocol import codec
 from protocol import messages as m
 from protocol.handover import LinkConfig, LinkEnd, ProtocolError
+from protocol.launcher import link_fault_args
 from protocol.robot import WHEEL_MAX_SPEED_RADPS, wheels_from_twist
 from services.runtime import IMAGE, Node, add_service_arguments, run_node
 
@@ -246,6 +247,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def link_config_from_args(args: argparse.Namespace) -> LinkConfig:
     """The link settings of the flags; SystemExit with the reason when they are invalid."""
     try:
+        link_fault_args(args.link_loss, args.link_delay)  # the range checks, with their words
         return LinkConfig(loss=args.link_loss, delay_s=args.link_delay)
     except ValueError as exc:
         raise SystemExit(f"handover servo: bad --link-loss/--link-delay: {exc}") from None
@@ -264,4 +266,5 @@ def build(node: Node, args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    link_config_from_args(args)  # bad flags: exit with the reason before any session opens
     return run_node(args, "servo", build)
