@@ -428,8 +428,12 @@ def test_service_on_zenoh_publishes_per_frame_and_ignores_malformed_input(client
         pubs = [sim_side.declare_publisher(k) for k in (keys.camera_rgb(robot),
                                                       keys.camera_depth(robot),
                                                       keys.camera_info(robot))]
+        # Both ways: the perception's subscriptions, and the test's subscribers seen by the
+        # perception's result publishers (else its first results can go to nobody).
+        outs = [node.publisher(keys.perception_object(robot)),
+                node.publisher(keys.perception_markers(robot))]
         deadline = time.monotonic() + 10
-        while not all(p.matching_status.matching for p in pubs):
+        while not all(p.matching_status.matching for p in [*pubs, *outs]):
             assert time.monotonic() < deadline, "perception never subscribed"
             time.sleep(0.01)
 

@@ -11,7 +11,7 @@ import pytest
 from protocol import codec
 from protocol import messages as m
 from protocol.handover import LinkConfig, LinkEnd
-from protocol.session import open_session
+from protocol.session import open_session, wait_matching
 from services.runtime import Node
 from services.servo.config import ServoConfig
 from services.servo.service import ServoService, link_config_from_args
@@ -88,7 +88,9 @@ def test_the_servo_resends_until_acked_and_answers_queries(client_settings, sess
         assert all(w.said_s == views[0].said_s for w in views)
         # youBot_2 acks it: the resends stop.
         ack = m.LinkWord(stamp=2.3, kind="ack", seq=1, word="view", said_s=views[0].said_s)
-        session.put(keys.link("youbot2", "youbot1"), codec.encode(ack), encoding=codec.JSON)
+        pub = session.declare_publisher(keys.link("youbot2", "youbot1"), encoding=codec.JSON)
+        assert wait_matching([pub], 5.0)
+        pub.put(codec.encode(ack))
         tick = 70
         while not svc.link.acked("view") and tick < 100:  # delivered at the next ticks
             node.poll(0.05)
@@ -150,8 +152,10 @@ def test_a_word_the_partner_cannot_say_is_counted_invalid_and_changes_nothing(cl
         node.declare()
         svc.on_clock(clock(1))
         bogus = m.LinkWord(stamp=0.0, kind="word", seq=1, word="grasped", said_s=0.0)
-        session.put(keys.link("youbot1", "youbot2"), codec.encode(bogus), encoding=codec.JSON)
         key = keys.link("youbot1", "youbot2")
+        pub = session.declare_publisher(key, encoding=codec.JSON)
+        assert wait_matching([pub], 5.0)  # the servo's subscriber is known to the router
+        pub.put(codec.encode(bogus))
         assert spin_until(node, lambda: node.invalid.get(key, 0) == 1, 3.0)
         for tick in range(2, 10):
             svc.on_clock(clock(tick))
