@@ -692,3 +692,27 @@ def test_camera_pose_matches_the_sim(sim, y1_poses):
         T = T_wb @ T_base_camera(robot, q)
         np.testing.assert_allclose(pos, T[:3, 3], atol=1e-4)
         np.testing.assert_allclose(R, T[:3, :3], atol=1e-4)
+
+
+def test_youbot2_take_and_place_plans():
+    from services.arm.geometry import TAKE_INSERTION_M, held_object_span_m
+
+    q_search = np.asarray(C.search_q_youbot2_rad, float)
+    take = plan("youbot2", "take", q_search, HANDOVER_END)
+    moves = [s for s in take.steps if isinstance(s, Move)]
+    insertion = moves[-1]
+    assert insertion.label == "insertion" and insertion.stop_on_contact_n is not None
+    start, end = T_base_tcp(insertion.waypoints[0])[:3, 3], T_base_tcp(take.final_q_rad)[:3, 3]
+    np.testing.assert_allclose(end, np.add(HANDOVER_END, (TAKE_INSERTION_M, 0, 0)), atol=1e-3)
+    assert start[0] < end[0] and abs(start[2] - end[2]) < 1e-3  # straight in, level
+    assert take.holding_after is True
+    with pytest.raises(GoalRefused, match=r"^invalid: place needs a held object"):
+        plan("youbot2", "place", take.final_q_rad, (0.45, 0.0, 0.0))
+    place = plan("youbot2", "place", take.final_q_rad, (0.45, 0.0, 0.0), holding=True)
+    descent = next(s for s in place.steps if isinstance(s, Move) and s.label == "descent")
+    low = T_base_tcp(descent.waypoints[-1])
+    # Pointing down, the object's foot (its far end) 4 mm over the floor at the point.
+    assert low[:3, 2] @ np.array([0.0, 0.0, -1.0]) > 0.999
+    assert low[2, 3] - held_object_span_m("youbot2")[1] == pytest.approx(C.place_gap_m, abs=1e-3)
+    np.testing.assert_allclose(low[:2, 3], (0.45, 0.0), atol=1e-3)
+    assert place.holding_after is False
