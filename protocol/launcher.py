@@ -67,14 +67,16 @@ def link_fault_args(loss: float, delay_s: float) -> tuple[str, ...]:
     return ("--link-loss", repr(float(loss)), "--link-delay", repr(float(delay_s)))
 
 
-def add_link_arguments(p: argparse.ArgumentParser) -> None:
-    """``--link-loss P`` and ``--link-delay S``, passed on to the servos."""
+def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True) -> None:
+    """``--link-loss P`` and ``--link-delay S`` on parser or group ``p``: passed on to the
+    servos (``up``, ``eval``), or, ``to_servos=False``, the servo's own."""
+    on = "; passed to the servos" if to_servos else ""
     p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
                    help="probability that a message on the link between the robots is lost, "
-                        "0 <= P < 1; passed to the servos (default %(default)s)")
+                        f"0 <= P < 1{on} (default %(default)s)")
     p.add_argument("--link-delay", type=float, default=0.0, metavar="S",
-                   help="delay of every message on the link between the robots, s >= 0; passed "
-                        "to the servos (default %(default)s)")
+                   help="delay of every message on the link between the robots, s >= 0 of sim "
+                        f"time, plus up to S/2 of jitter{on} (default %(default)s)")
 
 
 def selected(config: UpConfig, table: Sequence[ProcessSpec] = PROCESS_TABLE) -> list[ProcessSpec]:

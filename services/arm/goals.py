@@ -192,6 +192,16 @@ def _joint_move(robot: str, q_from: np.ndarray, q_to: np.ndarray, c: ArmConfig, 
         return [Move(_tuple(vias[1:]), 0.0, f"{label} via the transit pose")]
 
 
+def _in_and_close(path: list[np.ndarray], step_m: float, label: str, c: ArmConfig,
+                  tolerance_rad: float | None = None) -> list[Step]:
+    """The last stretch of a grasp: the open fingers along ``path`` (waypoints ``step_m``
+    apart, at the cartesian speed), stopping as missed if a finger touches anything, then
+    closing and judging the grip."""
+    return [Move(_tuple(path), step_m / c.cartesian_speed_mps, label,
+                 stop_on_contact_n=c.grasp_min_force_n, tolerance_rad=tolerance_rad),
+            SetGripper(CLOSED_GAP_M, c.grip_force_n), JudgeGrasp(c.grasp_settle_s)]
+
+
 def _tuple(qs) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in q) for q in qs)
 
@@ -258,9 +268,7 @@ def plan_goal(robot: str, goal: m.ArmGoal, state: ArmState, c: ArmConfig) -> Pla
             steps += _joint_move(robot, q0, q_start, c, False, "to the pre-grasp point")
         descent = straight_line(q_start, low, c.grasp_pitch_rad, 0.0, c)
         _check_clearance(robot, [q_start, *descent], c, False)
-        steps += [Move(_tuple(descent), c.cartesian_step_m / c.cartesian_speed_mps, "descent",
-                       stop_on_contact_n=c.grasp_min_force_n),
-                  SetGripper(CLOSED_GAP_M, c.grip_force_n), JudgeGrasp(c.grasp_settle_s)]
+        steps += _in_and_close(descent, c.cartesian_step_m, "descent", c)
         q = descent[-1]
         holding_after = True
         payload = False
@@ -287,10 +295,8 @@ def plan_goal(robot: str, goal: m.ArmGoal, state: ArmState, c: ArmConfig) -> Pla
                  WaitOpen(OPEN_GAP_M)]
         line = straight_line(q_pre, tcp, 0.0, c.take_roll_rad, c, c.insertion_step_m)
         _check_clearance(robot, [q_pre, *line], c, False)
-        steps += [Move(_tuple(line), c.insertion_step_m / c.cartesian_speed_mps, "insertion",
-                       stop_on_contact_n=c.grasp_min_force_n,
-                       tolerance_rad=c.insertion_tolerance_rad),
-                  SetGripper(CLOSED_GAP_M, c.grip_force_n), JudgeGrasp(c.grasp_settle_s)]
+        steps += _in_and_close(line, c.insertion_step_m, "insertion", c,
+                               c.insertion_tolerance_rad)
         q = line[-1]
         holding_after = True
         payload = False

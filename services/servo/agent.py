@@ -597,18 +597,11 @@ class Agent:
         if mk is None:
             return (0.0, 0.0, 0.0), {"e_x_px": None, "e_d_m": None}
         t = self.markers.stamp
-        # Corners TL, TR, BR, BL of the code: the top edge's two are the decoder's most precise
-        # (finder patterns); p1 = TL (left), p2 = TR (right) as in eq. 4.
-        left = [mk.corner_depth_m[0]]
-        right = [mk.corner_depth_m[1]]
-        e_x = (self.info.width / 2.0 - 0.5 if self.info else 159.5) - mk.centroid_px[0]
+        e_x, e_d, _ = self._marker_errors(mk)
         v_t = self.ch_xp.update(e_x, t)
-        depths = [d for d in left + right if d is not None]
-        e_d = None
-        omega = 0.0
-        if all(d is not None for d in left + right):
-            e_d = float(np.mean(right) - np.mean(left))
-            omega = self.ch_dp.update(e_d, t)
+        omega = self.ch_dp.update(e_d, t) if e_d is not None else 0.0
+        # The distance from the top edge's two corners, the decoder's most precise.
+        depths = [d for d in mk.corner_depth_m[:2] if d is not None]
         if depths:
             v_l = self.ch_zp.update(float(np.mean(depths)) - c.partner_distance_m, t)
         else:  # closer than the depth range (or beyond it): the code's size tells which
@@ -790,7 +783,9 @@ class Agent:
         return self._turn_and_step(now, free, 0.25), {}
 
     def _marker_errors(self, mk: m.Marker):
-        """(e_x px, e_d m or None, mean corner depth m or None) of a marker."""
+        """(e_x px, e_d m or None, mean corner depth m or None) of a marker. Corners are TL,
+        TR, BR, BL: e_d = depth(TR) - depth(TL), p2 - p1 of eq. 4, the top edge's two
+        corners being the decoder's most precise (finder patterns)."""
         left, right = mk.corner_depth_m[0], mk.corner_depth_m[1]
         e_x = (self.info.width / 2.0 - 0.5 if self.info else 159.5) - mk.centroid_px[0]
         e_d = None if left is None or right is None else float(right - left)

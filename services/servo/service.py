@@ -21,7 +21,7 @@ import zenoh
 from protocol import codec
 from protocol import messages as m
 from protocol.handover import LinkConfig, LinkEnd, ProtocolError
-from protocol.launcher import link_fault_args
+from protocol.launcher import add_link_arguments, link_fault_args
 from protocol.robot import WHEEL_MAX_SPEED_RADPS, wheels_from_twist
 from services.runtime import IMAGE, Node, add_service_arguments, run_node
 
@@ -237,11 +237,7 @@ class ServoService:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p)
-    g = p.add_argument_group("link")
-    g.add_argument("--link-loss", type=float, default=0.0, metavar="P",
-                   help="drop each word and ack in transit with probability P (0 <= P < 1)")
-    g.add_argument("--link-delay", type=float, default=0.0, metavar="S",
-                   help="delay each word and ack in transit by S s of sim time, plus up to S/2")
+    add_link_arguments(p.add_argument_group("link"), to_servos=False)
 
 
 def link_config_from_args(args: argparse.Namespace) -> LinkConfig:
