@@ -71,6 +71,7 @@ class Rig:
             a.on_markers(m.PerceptionMarkers(stamp=s.time_s, tick=s.tick, frame_seq=info.seq,
                                              latency_s=0.0, markers=[marker(k) for k in found]))
             a.on_floor_ahead(floor_ahead_m(depth.pixels))
+            a.on_depth(depth.pixels)
         for st in self.statuses.get("youbot2", []):
             a.on_arm_status(st)
         out = a.step(s.time_s, s.config.dt_tick_s)

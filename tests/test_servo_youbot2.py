@@ -284,7 +284,8 @@ def test_youbot1_opens_only_after_grasped_then_says_left_backs_off_and_stows():
     assert agent.phase == "stow" and out.arm_goal.name == "stow"
     done(agent, 3.0)
     agent.step(3.0, DT)
-    agent.step(3.1, DT)  # clear_place: it never saw the place code, nothing to clear
+    assert agent.phase == "clear_place"
+    agent.step(3.1, DT)  # without a laser scan it does not move blind
     assert agent.phase == "done"
 
 
@@ -324,7 +325,9 @@ def test_youbot1_gets_out_of_the_way_of_the_place_spot_it_saw():
         yaw += w * DT
         t += DT
     assert agent.phase == "done"
-    assert math.dist((x, y), spot) == pytest.approx(C.clear_place_m, abs=0.02)
+    # 1 m sideways at least; with the spot 1.3 m ahead that leaves it over 1.5 m from it.
+    assert 0.5 - x == pytest.approx(C.clear_side_m, abs=0.01)
+    assert math.dist((x, y), spot) > C.clear_place_m
     assert yaw == math.pi / 2 and y == pytest.approx(0.0, abs=1e-9)  # sideways, no turn
     assert x < 0.5  # to its left (-x here): the spot is straight ahead, a tie goes left
     # Blocked by the laser: it does not drive.
@@ -337,6 +340,59 @@ def test_youbot1_gets_out_of_the_way_of_the_place_spot_it_saw():
             break
         assert out.twist[0] == 0.0
     assert agent.phase == "done"
+
+
+def drive(agent: Agent, pose, t: float, until_s: float):
+    """Step ``agent`` on a kinematic base from ``pose`` (x, y, yaw) until its phase changes
+    or ``until_s``; returns the final pose, time and the last twist."""
+    x, y, yaw = pose
+    phase, twist = agent.phase, (0.0, 0.0, 0.0)
+    while agent.phase == phase and t < until_s:
+        agent.on_odom(odom(x, y, yaw))
+        twist = agent.step(t, DT).twist
+        v_l, v_t, w = twist
+        x += (math.cos(yaw) * v_l - math.sin(yaw) * v_t) * DT
+        y += (math.sin(yaw) * v_l + math.cos(yaw) * v_t) * DT
+        yaw += w * DT
+        t += DT
+    return (x, y, yaw), t, twist
+
+
+def test_youbot1_that_never_saw_the_place_clears_to_its_freer_side():
+    agent = agent_in("youbot1", "clear_place")
+    ranges = np.array(laser(3.0).ranges_m)
+    ranges[np.linspace(-2.0944, 2.0944, len(ranges)) > 0.5] = 1.0  # its left: 1 m to a wall
+    agent.on_laser(laser(3.0).model_copy(update={"ranges_m": ranges.tolist()}))
+    (x, y, yaw), _, _ = drive(agent, (0.0, 0.0, 0.0), 0.0, 30.0)
+    assert agent.phase == "done"
+    assert x == pytest.approx(0.0, abs=1e-9) and yaw == 0.0  # sideways, no turn
+    assert y == pytest.approx(-C.clear_side_m, abs=0.02)  # to the right, the freer side
+
+
+def scan_with_wall(left_m: float) -> m.LaserScan:
+    """youBot_1's scan with a wall along its left, ``left_m`` from the base centre."""
+    scan = laser(5.0)
+    ang = scan.angle_min_rad + np.arange(len(scan.ranges_m)) * scan.angle_increment_rad
+    with np.errstate(divide="ignore"):
+        r = np.where(np.sin(ang) > 0.05, left_m / np.sin(ang), 5.0)
+    return scan.model_copy(update={"ranges_m": np.minimum(r, 5.0).tolist()})
+
+
+def test_youbot1_steps_away_from_a_wall_before_it_turns_with_the_object():
+    agent = agent_in("youbot1", "search_partner")
+    agent.on_laser(scan_with_wall(0.45))  # the held object would hit it turning
+    for i in range(30):
+        agent.on_odom(odom(0.0))
+        v_l, v_t, w = agent.step(i * DT, DT).twist
+    # Away from the wall's nearest point the laser sees (just ahead of the base centre).
+    assert w == 0.0 and v_t < 0.0 and abs(v_l) < 0.2 * abs(v_t)
+    agent.on_laser(scan_with_wall(C.sweep_radius_m + 0.01))  # inside the hysteresis: on
+    assert agent.step(1.0, DT).twist[1] < 0.0
+    agent.on_laser(scan_with_wall(C.sweep_radius_m + C.sweep_margin_m + 0.01))
+    for i in range(30):
+        v_l, v_t, w = agent.step(1.0 + (i + 1) * DT, DT).twist
+    assert w > 0.0 and v_t == pytest.approx(0.0, abs=1e-9)  # then turns
+    assert agent.phase == "search_partner"
 
 
 def test_youbot1_waiting_for_grasped_times_out_still_holding():

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol import messages as m
-from protocol.robot import CHASSIS_SIZE_M, T_base_camera
+from protocol.robot import CHASSIS_SIZE_M, T_base_camera, mounts
 
 from .config import ServoConfig
 from .geometry import object_on_floor, pixel_ray_base, ray_plane_z
@@ -22,6 +22,8 @@ from .pd import PdChannel, TwistLimiter
 
 FRONT_X_M = float(CHASSIS_SIZE_M[0]) / 2.0
 """The front bumper's x in base_link (the 0.58 m long chassis is centred)."""
+LASER_XY_M = mounts("youbot1").T_base_laser[:2, 3].copy()
+"""youBot_1's laser in base_link (m)."""
 
 
 TRACKING = frozenset({"approach_far", "approach_near", "approach_object", "align_partner",
@@ -47,7 +49,8 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
     return {p.name: p for p in (
         P("init", "arm goal 'search'", "base still", "arm goal done", c.arm_timeout_s,
           "failed"),
-        P("align_wall", "search pose", "v_a = PD(e_d) from the depth of two points on the wall",
+        P("align_wall", "search pose", "v_a = PD(e_d) from the depth of two points on the wall "
+          "(turning away from one too near for both points)",
           "|e_d| < tol for hold_s", c.align_wall_timeout_s, "search_object (go on unaligned)"),
         P("search_object", "search pose (then approach pose for the 2nd turn)",
           "rotate about z (direction from the laser's nearest narrow return)",
@@ -66,7 +69,8 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
         P("present", "arm goal 'present'", "base still", "arm goal done", c.arm_timeout_s,
           "failed"),
         P("search_partner", "present pose",
-          "rotate about z; after each full turn step ahead where the laser sees free space",
+          "rotate about z (first stepping away from anything within the held object's sweep); "
+          "after each full turn step ahead where the laser sees free space",
           "'youbot2' marker in 2 frames", c.search_partner_timeout_s, "failed"),
         P("align_partner", "marker seen", "v_a = PD(e_d) of two QR corner depths, v_t = PD(e_x)",
           "|e_d| < tol and |e_x| < tol for hold_s", c.align_partner_timeout_s, "failed"),
@@ -78,8 +82,9 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           f"{c.retreat_m} m by odometry, then arm goal 'stow'", c.retreat_timeout_s, "failed"),
         P("stow", "arm goal 'stow'", "base still", "arm goal done", c.arm_timeout_s, "failed"),
         P("clear_place", "stowed (youBot_1)",
-          "sideways, away from the set-down spot (remembered from the place code)",
-          f"{c.clear_place_m} m from it, or the laser sees < {c.explore_free_m} m free",
+          "sideways: away from the set-down spot if the place code was seen, else to the "
+          "freer side", f"{c.clear_side_m} m moved (and {c.clear_place_m} m from the spot), "
+          f"or the laser sees < {c.explore_free_m} m free",
           c.clear_place_timeout_s, "done"),
         # youBot_2
         P("wait_view", "arm goal 'search'", "base still", "word 'view' heard", None, "-"),
@@ -160,11 +165,16 @@ class Agent:
         """youBot_1: the set-down spot (odometry frame, m), from the place code when seen."""
         self._kept_clear_s = -math.inf
         self.partner_xy_m: np.ndarray | None = None
-        """youBot_2: where youBot_1 stands (odometry frame, m), known from the take."""
+        """youBot_2: where youBot_1 stands (odometry frame, m), known from the take; None
+        again once the depth image showed that place empty."""
+        self._partner_empty_frames = 0
+        self.partner_gone_s: float | None = None
+        """youBot_2: when it saw youBot_1's place empty (sim s)."""
         self._goal_id = 0
         self._last_goal_id = 0
         self._pending_goal: m.ArmGoal | None = None
         self.failure: str | None = None
+        self._dt_s = 0.0
         self.phase = ""
         self.phase_since = 0.0
         self.now = 0.0
@@ -200,6 +210,56 @@ class Agent:
         """youBot_2: nearest valid depth (m) in the centre of the lowest image rows."""
         self.floor_ahead_m = depth_m
 
+    def on_depth(self, depth_mm: np.ndarray) -> None:
+        """youBot_2: the latest depth image (mm, 0 = no return). After "left", once it has
+        shown the place where youBot_1 stood empty in ``partner_gone_frames`` frames in a
+        row, youBot_2 stops keeping clear of it."""
+        if self.partner_xy_m is None or self.phase not in AFTER_LEFT:
+            return
+        empty = self._partner_place_empty(depth_mm)
+        if empty is None:
+            return  # not in view: no news
+        self._partner_empty_frames = self._partner_empty_frames + 1 if empty else 0
+        if self._partner_empty_frames >= self.c.partner_gone_frames:
+            self.partner_xy_m = None
+            self.partner_gone_s = self.now
+
+    def _partner_place_empty(self, depth_mm: np.ndarray) -> bool | None:
+        """Whether a box of sample points about youBot_1's remembered place (``partner_box_
+        half_m`` across each way, ``partner_box_heights_m`` high) is free in this depth image:
+        True when at least ``partner_min_samples`` of them are seen through (a valid depth
+        beyond them) and none is at or behind a surface, False when one is (even with the box
+        partly in view), None when the box is not in view (less than ``partner_in_frame_frac``
+        of it within the image's columns and beyond the depth minimum) or too few samples
+        have a return."""
+        if self.odom is None or self.info is None or self.joints is None:
+            return None
+        c, i, pose = self.c, self.info, self.odom.pose
+        if depth_mm.shape != (i.height, i.width):
+            return None
+        rel = self.partner_xy_m - np.array([pose.x_m, pose.y_m])
+        cy, sy = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        centre = np.array([cy * rel[0] + sy * rel[1], -sy * rel[0] + cy * rel[1]])
+        g = np.linspace(-c.partner_box_half_m, c.partner_box_half_m, 7)
+        gx, gy, gz = np.meshgrid(g, g, np.asarray(c.partner_box_heights_m), indexing="ij")
+        pts = np.c_[gx.ravel() + centre[0], gy.ravel() + centre[1], gz.ravel(),
+                    np.ones(gx.size)]
+        pc = (np.linalg.inv(T_base_camera(self.robot, self.joints.arm_q_rad)) @ pts.T)[:3]
+        z = pc[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.floor(i.fx_px * pc[0] / z + i.cx_px + 0.5)
+            v = np.floor(i.fy_px * pc[1] / z + i.cy_px + 0.5)
+        in_frame = (z > i.depth_min_m) & (u >= 0) & (u < i.width)
+        seen = in_frame & (v >= 0) & (v < i.height)
+        meas = np.zeros(z.shape)
+        meas[seen] = depth_mm[v[seen].astype(int), u[seen].astype(int)] / 1000.0
+        seen &= meas > 0.0
+        if np.any(seen & (meas < z + c.partner_occupied_margin_m)):
+            return False
+        if in_frame.mean() < c.partner_in_frame_frac:
+            return None  # not all in view: the part outside may hold youBot_1
+        return True if int(seen.sum()) >= c.partner_min_samples else None
+
     def on_arm_status(self, msg: m.ArmStatus) -> None:
         self.arm_status[msg.goal_id] = msg
 
@@ -229,6 +289,7 @@ class Agent:
         self._goal: m.ArmGoal | None = None
         self._stage = 0
         self._turn_start = None
+        self._stepping_away = False
         self._odom_start = self.odom.pose if self.odom else None
         for ch in (self.ch_x, self.ch_y, self.ch_d, self.ch_dp, self.ch_xp, self.ch_zp):
             ch.reset()
@@ -326,6 +387,7 @@ class Agent:
     # -- the control tick -----------------------------------------------------------------
     def step(self, now: float, dt_s: float) -> Output:
         """One control tick at sim time ``now``."""
+        self._dt_s = dt_s
         self.now = now
         spec = self.phases[self.phase]
         if spec.timeout_s is not None and now - self.phase_since > spec.timeout_s:
@@ -407,7 +469,18 @@ class Agent:
 
     def _run_align_wall(self, now):
         c = self.c
-        if self.wall_depth is None or None in self.wall_depth:
+        valid = [d for d in self.wall_depth or () if d is not None]
+        if self._stage == 0 and len(valid) == 1 and valid[0] < c.wall_near_m \
+                and self.odom is not None:
+            # One point on a near wall, the other closer than the depth minimum: this wall is
+            # too near to align with. Turn away from it, then look for another.
+            self._stage, self._turn_from = 1, self.odom.pose.yaw_rad
+        if self._stage == 1:
+            turned = abs(math.remainder(self.odom.pose.yaw_rad - self._turn_from, 2 * math.pi))
+            if turned < c.wall_turn_away_rad:
+                return (0.0, 0.0, c.search_omega_radps), {"e_d_m": None}
+            self._stage = 0
+        if len(valid) < 2:
             # No wall within the depth range here: turn until one is.
             return (0.0, 0.0, c.search_omega_radps), {"e_d_m": None}
         left, right = self.wall_depth
@@ -547,9 +620,37 @@ class Agent:
         if self._seen >= 2:
             self._enter("align_partner", now)
             return (0.0, 0.0, 0.0), {}
+        away = self._sweep_guard()
+        if away is not None:  # the held object would swing into something: step away first
+            if self._turn_start is not None:
+                self._turn_start += self._dt_s  # the turn pauses
+            return away, {}
         ahead = self._laser_ahead_m()
         return self._turn_and_step(now, ahead is not None and ahead > self.c.explore_free_m,
                                    1.0), {}
+
+    def _sweep_guard(self) -> tuple[float, float, float] | None:
+        """youBot_1 turning with the object held out: the twist that steps straight away from
+        the nearest laser return inside the circle the object sweeps (``sweep_radius_m`` about
+        the base centre; out to ``sweep_radius_m + sweep_margin_m`` once stepping), or None
+        when that circle is free."""
+        if self.laser is None:
+            return None
+        c = self.c
+        r, ang = self._scan_arrays()
+        ok = (r > c.laser_self_m) & (r < self.laser.range_max_m)
+        pts = LASER_XY_M + np.c_[r[ok] * np.cos(ang[ok]), r[ok] * np.sin(ang[ok])]
+        own = np.all(np.abs(pts) <= CHASSIS_SIZE_M[:2] / 2.0 + c.self_margin_m, axis=1)
+        pts = pts[~own]  # the laser's widest beams see the chassis and its wheels
+        dist = np.linalg.norm(pts, axis=1)
+        radius = c.sweep_radius_m + (c.sweep_margin_m if self._stepping_away else 0.0)
+        if not dist.size or dist.min() >= radius:
+            self._stepping_away = False
+            return None
+        self._stepping_away = True
+        nearest = pts[int(np.argmin(dist))]
+        v = -c.back_off_speed_mps * nearest / float(np.linalg.norm(nearest))
+        return (float(v[0]), float(v[1]), 0.0)
 
     def _turn_and_step(self, now, free_ahead: bool, blocked_turn: float):
         """The search pattern: a full turn about z, then ``explore_step_m`` ahead (odometry)
@@ -867,26 +968,33 @@ class Agent:
                                          pose.y_m + s * spot[0] + c * spot[1]])
 
     def _run_clear_place(self, now):
-        """youBot_1, done: when it stands within ``clear_place_m`` of the set-down spot (seen
-        on the way), it moves sideways (youBot_2 is in front of it; the laser covers both
-        sides), to the side that takes it further from the spot, while the laser shows free
-        space there, so that youBot_2 can get to the spot."""
+        """youBot_1, done: it moves sideways (youBot_2 is in front of it; the laser covers
+        both sides), so that youBot_2 finds the way to the place free: ``clear_side_m`` at
+        least, to the side that takes it further from the set-down spot if it saw the spot on
+        the way (and on until it is ``clear_place_m`` from it), else to the freer side. It
+        stops early where the laser shows less than ``explore_free_m`` free on that side."""
         c = self.c
-        if self.place_spot_odom is None or self.odom is None:
+        if self.odom is None:
             self._enter("done", now)
             return (0.0, 0.0, 0.0), {}
         pose = self.odom.pose
         here = np.array([pose.x_m, pose.y_m])
-        if float(np.linalg.norm(here - self.place_spot_odom)) >= c.clear_place_m:
-            self._enter("done", now)
-            return (0.0, 0.0, 0.0), {}
+        spot = self.place_spot_odom
         if self._stage == 0:  # choose the side, once
-            left = np.array([-math.sin(pose.yaw_rad), math.cos(pose.yaw_rad)])
-            self._side = 1.0 if float(left @ (here - self.place_spot_odom)) >= 0.0 else -1.0
+            if spot is not None:
+                left = np.array([-math.sin(pose.yaw_rad), math.cos(pose.yaw_rad)])
+                self._side = 1.0 if float(left @ (here - spot)) >= 0.0 else -1.0
+            else:
+                free_l = self._laser_ahead_m(math.pi / 2) or 0.0
+                free_r = self._laser_ahead_m(-math.pi / 2) or 0.0
+                self._side = 1.0 if free_l >= free_r else -1.0
+            self._odom_start = pose
             self._stage = 1
+        far = (self._moved_m() or 0.0) >= c.clear_side_m and (
+            spot is None or float(np.linalg.norm(here - spot)) >= c.clear_place_m)
         free = self._laser_ahead_m(self._side * math.pi / 2)
-        if free is None or free < c.explore_free_m:
-            self._enter("done", now)  # blocked: as far as it goes
+        if far or free is None or free < c.explore_free_m:
+            self._enter("done", now)  # clear, or blocked: as far as it goes
             return (0.0, 0.0, 0.0), {}
         return (0.0, self._side * c.back_off_speed_mps, 0.0), {}
 

@@ -32,6 +32,11 @@ class ServoConfig(BaseModel):
     """Wall alignment: image row of the two depth points, fraction of the height from the top."""
     wall_col_frac: float = 0.25
     """... their columns: this fraction from the left and from the right edge."""
+    wall_near_m: float = 1.3
+    """align_wall: with one wall point valid and nearer than this, the other one is taken to
+    be closer than the depth minimum (not beyond the maximum): that wall is too near to align
+    with, and the robot turns ``wall_turn_away_rad`` on before it tries again."""
+    wall_turn_away_rad: float = 1.2
     align_tol_m: float = 0.01
     """|e_d| below which an alignment counts."""
     hold_s: float = 0.5
@@ -74,9 +79,21 @@ class ServoConfig(BaseModel):
     # youBot_1 after "view"
     retreat_m: float = 0.30
     """youBot_1 backs off this far (odometry) after saying "left", then stows its arm ..."""
+    clear_side_m: float = 1.0
+    """... and drives sideways at least this far (youBot_2 watches the place where youBot_1
+    stood until it sees it empty): away from the set-down spot if it saw the place code, else
+    to its freer side ..."""
     clear_place_m: float = 1.5
-    """... and, standing nearer than this to the set-down spot, drives off to this distance
-    (youBot_2 needs the room around the spot)."""
+    """... and on until it is this far from the spot (youBot_2 needs the room around it)."""
+    sweep_radius_m: float = 0.65
+    """search_partner: the circle about youBot_1's base centre that the object held out in
+    the present pose sweeps when it turns (its far end 0.51 m out, and a margin); a laser
+    return inside it: step away from it before turning on ..."""
+    self_margin_m: float = 0.03
+    """Laser returns within the chassis footprint (wheels included) and this margin are
+    youBot_1's own body."""
+    sweep_margin_m: float = 0.05
+    """... until the circle is this much wider free."""
 
     # youBot_2: the take
     gains_x_take: PdGains = PdGains(kp=0.0020, kd=0.0003, u_max=0.10)
@@ -111,6 +128,20 @@ class ServoConfig(BaseModel):
     its retreat: half a chassis each, the carried object's reach (0.55 m) and a margin. (It
     cannot see youBot_1 there: no laser, and the depth is blind below 0.8 m; a bump in a
     measured run knocked the cylinder out of its gripper.)"""
+
+    partner_box_half_m: float = 0.45
+    """youBot_2 checks youBot_1's remembered place in its depth image, a box this far each
+    way about it (half a chassis diagonal, 0.35 m, and the estimate's error) ..."""
+    partner_box_heights_m: tuple[float, ...] = (0.05, 0.15, 0.30, 0.45)
+    """... sampled at these heights (the chassis, 0.1 m high, and the stowed arm above it);"""
+    partner_occupied_margin_m: float = 0.05
+    """a sample with a surface less than this behind it (or in front) is occupied;"""
+    partner_in_frame_frac: float = 0.9
+    """the box must lie this much within the image's columns (beyond the depth minimum) ..."""
+    partner_min_samples: int = 20
+    """the box counts as seen empty with at least this many samples seen through ..."""
+    partner_gone_frames: int = 3
+    """... in this many frames in a row: then youBot_2 no longer keeps clear of it."""
 
     # youBot_2: the place
     place_marker: str = "place"

@@ -99,9 +99,10 @@ class ServoService:
         self.queryable = None
         self.joined = False
 
-    def _new_link(self, episode: int) -> LinkEnd:
-        """A fresh link end; its impairment is seeded by robot and episode (reproducible)."""
-        seed = episode * 2 + (0 if self.robot == "youbot1" else 1)
+    def _new_link(self, sim_seed: int) -> LinkEnd:
+        """A fresh link end; its impairment is seeded by robot and the sim's seed, so the same
+        seed is impaired alike wherever it comes in a run."""
+        seed = sim_seed * 2 + (0 if self.robot == "youbot1" else 1)
         return LinkEnd(self.robot, self.link_config, seed)
 
     def declare_link(self, session: zenoh.Session) -> None:
@@ -154,6 +155,7 @@ class ServoService:
             return
         if self.robot == "youbot2":
             self.agent.on_floor_ahead(floor_ahead_m(img.pixels))
+            self.agent.on_depth(img.pixels)
             return
         (ul, vl), (ur, vr) = pixel_depth_points(info, self.c)
         self.agent.on_wall_depth(img.header.stamp, depth_at(img.pixels, ul, vl),
@@ -175,7 +177,7 @@ class ServoService:
             self.agent = Agent(self.robot, self.c)
             self.last_tick = (clock.episode, -1)
             self.frame_tick = None
-            self.link = self._new_link(clock.episode)
+            self.link = self._new_link(clock.seed)
         if (clock.episode, clock.tick) <= self.last_tick:
             return  # a repeat of a tick already answered
         self.pending = clock
