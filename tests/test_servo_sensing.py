@@ -92,3 +92,27 @@ def test_a_place_out_of_view_tells_nothing(sim):
 def test_a_place_half_hidden_by_youbot1_is_not_empty(sim):
     agent = youbot2_after_left(sim, np.add(REMEMBERED_XY_M, (0.0, 0.45)))
     assert agent._partner_place_empty(depth_mm(sim)) is False
+
+
+def youbot1_scan(sim: Simulation, pose) -> Agent:
+    """youBot_1's agent with one real scan from ``pose`` (room frame; youBot_2 parked in a
+    corner)."""
+    sim.robots["youbot2"].reset((1.5, -1.5, 0.0))
+    sim.robots["youbot1"].reset(pose)
+    sim.step_tick()
+    agent = Agent("youbot1", C)
+    agent.on_laser(sim.laser_scan("youbot1"))
+    return agent
+
+
+def test_youbot1s_laser_sees_past_its_own_chassis(sim):
+    agent = youbot1_scan(sim, (0.0, 0.0, 0.0))  # mid-room: the walls are 2 m away each side
+    for side in (math.pi / 2, -math.pi / 2):
+        assert agent._laser_ahead_m(side) == pytest.approx(2.0, abs=0.05)
+    assert agent._sweep_guard() is None
+
+
+def test_youbot1_near_a_wall_steps_away_from_it_before_turning(sim):
+    agent = youbot1_scan(sim, (0.0, 1.45, 0.0))  # the wall at y = 2 m, 0.55 m to its left
+    v_l, v_t, w = agent._sweep_guard()
+    assert v_t < 0.0 and abs(v_l) < 0.5 * abs(v_t) and w == 0.0

@@ -637,11 +637,7 @@ class Agent:
         if self.laser is None:
             return None
         c = self.c
-        r, ang = self._scan_arrays()
-        ok = (r > c.laser_self_m) & (r < self.laser.range_max_m)
-        pts = LASER_XY_M + np.c_[r[ok] * np.cos(ang[ok]), r[ok] * np.sin(ang[ok])]
-        own = np.all(np.abs(pts) <= CHASSIS_SIZE_M[:2] / 2.0 + c.self_margin_m, axis=1)
-        pts = pts[~own]  # the laser's widest beams see the chassis and its wheels
+        _, _, pts = self._laser_returns()
         dist = np.linalg.norm(pts, axis=1)
         radius = c.sweep_radius_m + (c.sweep_margin_m if self._stepping_away else 0.0)
         if not dist.size or dist.min() >= radius:
@@ -674,14 +670,27 @@ class Agent:
                 now - turn_s * (1.0 - blocked_turn)
         return (0.0, 0.0, c.search_omega_radps)
 
+    def _laser_returns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The latest scan's valid returns off youBot_1's own body: ranges (m), beam angles
+        (rad, CCW from ahead) and the points in base_link (m, (N, 2)). The widest beams see
+        the chassis and its wheels: returns within the footprint and ``self_margin_m`` are
+        dropped."""
+        c = self.c
+        r, ang = self._scan_arrays()
+        ok = (r > c.laser_self_m) & (r < self.laser.range_max_m)
+        r, ang = r[ok], ang[ok]
+        pts = LASER_XY_M + np.c_[r * np.cos(ang), r * np.sin(ang)]
+        own = np.all(np.abs(pts) <= CHASSIS_SIZE_M[:2] / 2.0 + c.self_margin_m, axis=1)
+        return r[~own], ang[~own], pts[~own]
+
     def _laser_ahead_m(self, bearing_rad: float = 0.0) -> float | None:
         """Nearest laser return within +-15 deg of ``bearing_rad`` (CCW from straight ahead,
         m), None without a scan."""
         if self.laser is None:
             return None
-        r, ang = self._scan_arrays()
+        r, ang, _ = self._laser_returns()
         off = np.abs(np.remainder(ang - bearing_rad + math.pi, 2 * math.pi) - math.pi)
-        sel = r[(off < math.radians(15.0)) & (r > self.c.laser_self_m)]
+        sel = r[off < math.radians(15.0)]
         return float(sel.min()) if sel.size else self.laser.range_max_m
 
     def _check_holding(self, now) -> None:
