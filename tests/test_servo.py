@@ -313,6 +313,10 @@ def test_search_partner_steps_to_a_new_vantage_point_after_a_full_turn():
         out = agent.step(t, 1 / 30)
         t += 1 / 30
     assert out.twist[2] > 0  # turned a full turn
+    while t < 2 * turn_s + 0.2:  # already at its start: another full turn there
+        out = agent.step(t, 1 / 30)
+        t += 1 / 30
+    assert out.twist[2] > 0
     for _ in range(60):  # then steps ahead (the twist limiter ramps the speeds)
         out = agent.step(t, 1 / 30)
         t += 1 / 30
@@ -323,6 +327,39 @@ def test_search_partner_steps_to_a_new_vantage_point_after_a_full_turn():
         t += 1 / 30
     assert out.twist[2] > 0 and abs(out.twist[0]) < 1e-9  # and turns again
     assert agent.phase == "search_partner"
+
+
+def test_search_partner_goes_back_to_its_start_after_the_first_full_turn():
+    c = ServoConfig()
+    agent = agent_in("search_partner")
+    agent.on_laser(m.LaserScan(stamp=0.0, seq=1, tick=0, frame="youbot1/laser_link",
+                               angle_min_rad=-math.radians(120),
+                               angle_max_rad=math.radians(120),
+                               angle_increment_rad=math.radians(240) / 682, range_min_m=0.02,
+                               range_max_m=5.6, ranges_m=[3.0] * 683))
+    x, y, yaw = 1.0, 0.5, 0.0  # 1.1 m from its start, facing away from it
+    t, turn_s = 0.0, 2 * math.pi / c.search_omega_radps
+    moved_at = None
+    while not (agent._went_home and not agent._homing) and t < turn_s + 40.0:
+        agent.on_odom(m.Odometry(stamp=t, tick=0, pose=m.Pose2D(x_m=x, y_m=y, yaw_rad=yaw),
+                                 v_long_mps=0.0, v_trans_mps=0.0, omega_radps=0.0,
+                                 wheel_speeds_radps=(0.0,) * 4))
+        v_l, v_t, w = agent.step(t, 1 / 30).twist
+        if t < turn_s:
+            assert v_l == 0.0 and v_t == 0.0  # the first turn, on the spot
+        else:
+            yaw += w / 30
+        if v_l > 0.0 and moved_at is None:
+            moved_at = (x, y, yaw)
+        x += math.cos(yaw) * v_l / 30
+        y += math.sin(yaw) * v_l / 30
+        t += 1 / 30
+    # It turned towards its start before driving, then drove there, and turns again.
+    assert moved_at is not None
+    assert abs(math.remainder(moved_at[2] - math.atan2(-0.5, -1.0), 2 * math.pi)) < 0.25
+    assert math.hypot(x, y) < c.home_tol_m + 0.01
+    out = agent.step(t, 1 / 30)
+    assert out.twist[0] < v_l and out.twist[2] > w and agent.phase == "search_partner"
 
 
 def test_losing_the_object_after_present_fails_the_later_phases():

@@ -427,6 +427,10 @@ def test_after_the_handover_youbot2_never_drives_into_youbot1():
     assert agent._keep_clear((-0.2, 0.0, 0.0)) == pytest.approx((-0.2, 0.0, 0.0))  # away
     agent.on_odom(odom(expected - 2.0))  # far enough: anything goes
     assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+    agent.on_odom(odom(expected + 1.0))  # youBot_1 1 m behind it: its rear is clear of it
+    assert agent._keep_clear((-0.2, 0.0, 0.0)) == (-0.2, 0.0, 0.0)
+    agent.on_odom(odom(expected + C.keep_clear_rear_m - 0.05))  # nearer: no backing into it
+    assert agent._keep_clear((-0.2, 0.0, 0.0)) == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)
     agent.on_odom(odom(expected - 1.0))
     agent._enter("approach_object", 2.0)  # a retried take must get close again
     assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)

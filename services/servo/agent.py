@@ -70,7 +70,8 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           "failed"),
         P("search_partner", "present pose",
           "rotate about z (first stepping away from anything within the held object's sweep); "
-          "after each full turn step ahead where the laser sees free space",
+          "after the first full turn go back to the start (odometry), after later ones step "
+          "ahead where the laser sees free space",
           "'youbot2' marker in 2 frames", c.search_partner_timeout_s, "failed"),
         P("align_partner", "marker seen", "v_a = PD(e_d) of two QR corner depths, v_t = PD(e_x)",
           "|e_d| < tol and |e_x| < tol for hold_s", c.align_partner_timeout_s, "failed"),
@@ -164,6 +165,8 @@ class Agent:
         self.place_spot_odom: np.ndarray | None = None
         """youBot_1: the set-down spot (odometry frame, m), from the place code when seen."""
         self._kept_clear_s = -math.inf
+        self._went_home = False
+        self._homing = False
         self.partner_xy_m: np.ndarray | None = None
         """youBot_2: where youBot_1 stands (odometry frame, m), known from the take; None
         again once the depth image showed that place empty."""
@@ -408,17 +411,20 @@ class Agent:
         youBot_2 has no laser and its depth camera is blind below 0.8 m, but it knows where
         youBot_1 was at the take (the end face it took is ``partner_base_behind_end_m`` in
         front of youBot_1's base centre, which then backs off ``retreat_m`` along the same
-        line) and follows itself by odometry. Within ``keep_clear_m`` of that point the part
-        of the commanded velocity towards it is removed (turning stays allowed)."""
+        line) and follows itself by odometry. Within ``keep_clear_m`` of that point (or
+        ``keep_clear_rear_m`` with the point behind it: the carried object sticks out in front
+        only) the part of the commanded velocity towards it is removed (turning stays
+        allowed)."""
         if self.partner_xy_m is None or self.odom is None or self.phase not in AFTER_LEFT:
             return want
         pose = self.odom.pose
         d = np.array([pose.x_m, pose.y_m]) - self.partner_xy_m
         dist = float(np.linalg.norm(d))
-        if dist >= self.c.keep_clear_m or dist < 1e-6:
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        behind = float(c * d[0] + s * d[1]) > 0.0  # the point is in the rear half-plane
+        if dist >= (self.c.keep_clear_rear_m if behind else self.c.keep_clear_m) or dist < 1e-6:
             return want
         v_l, v_t, w = want
-        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
         v = np.array([c * v_l - s * v_t, s * v_l + c * v_t])  # odometry frame
         away = d / dist
         toward = -float(v @ away)
@@ -613,8 +619,9 @@ class Agent:
         return mk
 
     def _run_search_partner(self, now):
-        """Turn about z; after each full turn without the code, move to a new vantage point:
-        ahead by ``explore_step_m`` (odometry) if the laser shows free space there."""
+        """Turn about z; after the first full turn without the code, go back to where it
+        started and turn there; after each full turn after that, move to a new vantage
+        point: ahead by ``explore_step_m`` (odometry) if the laser shows free space there."""
         self._check_holding(now)
         self._seen_update(self._marker(self.c.partner_marker) is not None, now)
         if self._seen >= 2:
@@ -626,8 +633,37 @@ class Agent:
                 self._turn_start += self._dt_s  # the turn pauses
             return away, {}
         ahead = self._laser_ahead_m()
-        return self._turn_and_step(now, ahead is not None and ahead > self.c.explore_free_m,
-                                   1.0), {}
+        if not self._homing:
+            twist = self._turn_and_step(now, ahead is not None and ahead > self.c.explore_free_m,
+                                        1.0)
+            if self._stage != 1 or self._went_home:
+                return twist, {}
+            self._went_home = self._homing = True  # the first full turn found nothing
+        home = self._go_home(ahead)
+        if home is not None:
+            return home, {}
+        self._homing, self._stage, self._turn_start = False, 0, now  # turn again there
+        return (0.0, 0.0, self.c.search_omega_radps), {}
+
+    def _go_home(self, ahead_m: float | None) -> tuple[float, float, float] | None:
+        """youBot_1's twist back to where it started (the odometry origin: youBot_2 faces that
+        place, the task's set-up), turning towards it first; None once there (within
+        ``home_tol_m``) or when the laser shows less than ``explore_free_m`` ahead on the
+        way."""
+        c = self.c
+        if self.odom is None:
+            return None
+        pose = self.odom.pose
+        dist = math.hypot(pose.x_m, pose.y_m)
+        if dist < c.home_tol_m:
+            return None
+        err = math.remainder(math.atan2(-pose.y_m, -pose.x_m) - pose.yaw_rad, 2 * math.pi)
+        omega = max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * err))
+        if abs(err) > c.home_heading_tol_rad:
+            return (0.0, 0.0, omega)
+        if ahead_m is None or ahead_m < min(dist, c.explore_free_m):
+            return None
+        return (c.back_off_speed_mps, 0.0, omega)
 
     def _sweep_guard(self) -> tuple[float, float, float] | None:
         """youBot_1 turning with the object held out: the twist that steps straight away from

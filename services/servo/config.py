@@ -89,6 +89,11 @@ class ServoConfig(BaseModel):
     """search_partner: the circle about youBot_1's base centre that the object held out in
     the present pose sweeps when it turns (its far end 0.51 m out, and a margin); a laser
     return inside it: step away from it before turning on ..."""
+    home_tol_m: float = 0.15
+    """search_partner goes back to where youBot_1 started (youBot_2 faces that place) after
+    its first full turn: within this of it (odometry) it is there ..."""
+    home_heading_tol_rad: float = 0.2
+    """... and it turns towards it until it heads there within this, before driving."""
     self_margin_m: float = 0.03
     """Laser returns within the chassis footprint (wheels included) and this margin are
     youBot_1's own body."""
@@ -128,6 +133,9 @@ class ServoConfig(BaseModel):
     its retreat: half a chassis each, the carried object's reach (0.55 m) and a margin. (It
     cannot see youBot_1 there: no laser, and the depth is blind below 0.8 m; a bump in a
     measured run knocked the cylinder out of its gripper.)"""
+    keep_clear_rear_m: float = 0.9
+    """... or than this with the point behind it: its rear half-length (0.29 m), youBot_1's
+    half-diagonal (0.35 m) and a margin; the object is carried in front."""
 
     partner_box_half_m: float = 0.45
     """youBot_2 checks youBot_1's remembered place in its depth image, a box this far each
