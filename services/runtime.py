@@ -79,7 +79,10 @@ class Node:
 
     def publisher(self, key: str) -> zenoh.Publisher:
         if key not in self._publishers:
-            self._publishers[key] = self.session.declare_publisher(key, encoding=codec.JSON)
+            # Commands, results, words and acks are small and must not be lost (Zenoh's
+            # default drops a sample when the queue is full).
+            self._publishers[key] = self.session.declare_publisher(
+                key, encoding=codec.JSON, congestion_control=zenoh.CongestionControl.BLOCK)
         return self._publishers[key]
 
     def publish(self, key: str, msg: BaseModel) -> None:

@@ -245,8 +245,13 @@ class SimServer:
         self._send(self._tick_samples)
 
     def _send(self, samples) -> None:
+        # Lockstep delivers everything (a full queue waits); realtime drops a stale sample
+        # rather than fall behind the clock (Zenoh's default).
+        cc = zenoh.CongestionControl.BLOCK if self.config.mode == "lockstep" else \
+            zenoh.CongestionControl.DROP
         for key, payload, enc, attachment in samples:
-            self.session.put(key, payload, encoding=enc, attachment=attachment)
+            self.session.put(key, payload, encoding=enc, attachment=attachment,
+                             congestion_control=cc)
 
     def real_time_factor(self) -> float:
         w = self._wall_window
