@@ -551,7 +551,9 @@ def _wait_alive(session, keys: Keys, children: Children, progress, timeout_s: fl
 
 def _trace_line(seed: int, t: m.TruthWorld, phases: dict[str, str]) -> str:
     return json.dumps({"seed": seed, "t": t.stamp, "phases": phases,
-                       "workpiece_m": t.workpiece.position_m, "contacts": t.workpiece_contacts,
+                       "workpiece_m": t.workpiece.position_m,
+                       "workpiece_xyzw": t.workpiece.orientation_xyzw,
+                       "contacts": t.workpiece_contacts,
                        "bases": {r: (b.base.x_m, b.base.y_m, b.base.yaw_rad)
                                  for r, b in t.robots.items()}}) + "\n"
 
