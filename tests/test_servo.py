@@ -247,6 +247,40 @@ def test_search_turns_then_switches_to_the_near_view_and_finds_the_blob():
     assert agent.phase == "approach_near"
 
 
+def scan_with_post(bearing_rad: float, range_m: float, background_m: float = 3.5):
+    """A laser scan of open space with one thin post (a few beams wide) at ``bearing_rad``."""
+    n = 683
+    ang = -math.radians(120) + np.arange(n) * math.radians(240) / (n - 1)
+    r = np.full(n, background_m)
+    r[np.abs(ang - bearing_rad) < math.radians(0.5)] = range_m
+    return m.LaserScan(stamp=0.0, seq=1, tick=0, frame="youbot1/laser_link",
+                       angle_min_rad=-math.radians(120), angle_max_rad=math.radians(120),
+                       angle_increment_rad=math.radians(240) / (n - 1), range_min_m=0.02,
+                       range_max_m=5.6, ranges_m=r.tolist())
+
+
+def test_search_drives_at_the_lasers_thin_return_after_two_turns():
+    c = ServoConfig()
+    agent = agent_in("search_object")
+    agent.on_laser(scan_with_post(0.6, 2.5))
+    turn_s = 2 * math.pi / c.search_omega_radps
+    assert agent.step(0.0, 1 / 30).twist[2] > 0  # turns towards it (CCW)
+    out = agent.step(2 * turn_s + 0.1, 1 / 30)
+    assert out.arm_goal is not None and out.arm_goal.name == "search"  # looks ahead again
+    for i in range(30):
+        out = agent.step(2 * turn_s + 0.2 + i / 30, 1 / 30)
+    assert out.twist[0] == 0.0 and out.twist[2] > 0  # turns to face it first
+    agent.on_laser(scan_with_post(0.02, 2.5))
+    for i in range(60):
+        out = agent.step(2 * turn_s + 1.2 + i / 30, 1 / 30)
+    assert out.twist[0] > 0.0  # then drives at it
+    agent.on_laser(scan_with_post(0.02, c.object_drive_stop_m - 0.05))
+    for i in range(60):
+        out = agent.step(2 * turn_s + 3.2 + i / 30, 1 / 30)
+    assert out.twist[0] == pytest.approx(0.0) and out.twist[2] > 0  # near: turns to look
+    assert agent.phase == "search_object"
+
+
 def test_grasp_sequence_and_arm_failure():
     agent = agent_in("grasp")
     q = look_down_q()

@@ -446,3 +446,30 @@ def test_a_timeout_with_the_target_out_of_view_says_it_was_lost():
     agent.step(C.approach_object_timeout_s + 0.1, DT)
     assert agent.phase == "failed"
     assert agent.failure.startswith("approach_object: lost the target: not seen for")
+
+
+def test_youbot2_held_back_turns_to_look_at_youbot1s_place():
+    agent = agent_in("youbot2", "back_away")
+    agent.partner_xy_m = np.array([-0.8, -0.25])  # behind it, a little right, 0.84 m away
+    agent.on_odom(odom(0.0))
+    t, omegas = 0.0, []
+    while t < C.glance_after_s + 1.0:
+        out = agent.step(t, DT)
+        omegas.append(out.twist[2])
+        t += DT
+    assert all(w == 0.0 for w in omegas[:int(C.glance_after_s / DT) - 1])  # held back
+    assert omegas[-1] < 0.0  # then turns (clockwise: the place is behind it to the right)
+    assert out.twist[0] == 0.0 and out.twist[1] == 0.0  # on the spot
+    while t < C.glance_after_s + C.glance_timeout_s + 0.5:
+        out = agent.step(t, DT)
+        t += DT
+    for _ in range(30):  # no news within the timeout: the phase's own control again
+        out = agent.step(t, DT)
+        t += DT
+    assert out.twist[2] == pytest.approx(0.0, abs=1e-6) and out.twist[0] > -0.02
+    agent.partner_xy_m = None  # seen empty: nothing holds it back any more
+    agent._enter("back_away", t)  # (its 10 s timeout has run out meanwhile)
+    for _ in range(30):
+        out = agent.step(t, DT)
+        t += DT
+    assert out.twist[0] < 0.0 and agent.phase == "back_away"

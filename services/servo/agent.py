@@ -53,7 +53,8 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           "(turning away from one too near for both points)",
           "|e_d| < tol for hold_s", c.align_wall_timeout_s, "search_object (go on unaligned)"),
         P("search_object", "search pose (then approach pose for the 2nd turn)",
-          "rotate about z (direction from the laser's nearest narrow return)",
+          "rotate about z (direction from the laser's nearest narrow return); after two "
+          "turns drive at that return in the search pose",
           "blob seen in 2 frames", c.search_timeout_s, "failed"),
         P("approach_far", "blob seen (search pose)", "v_t = PD(e_x), v_l = PD(e_y)",
           "object within handover range of the approach pose", c.approach_timeout_s, "failed"),
@@ -171,6 +172,10 @@ class Agent:
         """youBot_2: where youBot_1 stands (odometry frame, m), known from the take; None
         again once the depth image showed that place empty."""
         self._partner_empty_frames = 0
+        self._partner_occupied_s = -math.inf
+        self._blocked_since: float | None = None
+        self._glancing_since: float | None = None
+        self._no_glance_until = -math.inf
         self.partner_gone_s: float | None = None
         """youBot_2: when it saw youBot_1's place empty (sim s)."""
         self._goal_id = 0
@@ -223,6 +228,8 @@ class Agent:
         if empty is None:
             return  # not in view: no news
         self._partner_empty_frames = self._partner_empty_frames + 1 if empty else 0
+        if empty is False:
+            self._partner_occupied_s = self.now
         if self._partner_empty_frames >= self.c.partner_gone_frames:
             self.partner_xy_m = None
             self.partner_gone_s = self.now
@@ -371,21 +378,25 @@ class Agent:
         r = np.asarray(scan.ranges_m)
         return r, scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
 
-    def _laser_turn_sign(self) -> float:
-        """+1 (CCW) or -1: towards the nearest narrow laser return, CCW if there is none."""
+    def _narrow_return(self) -> tuple[float, float] | None:
+        """(beam angle rad CCW from ahead, range m) of the nearest narrow laser return within
+        ``laser_search_max_m`` (a thin upright object, much nearer than the beams a few
+        either side), None if there is none."""
         if self.laser is None:
-            return 1.0
+            return None
         r, ang = self._scan_arrays()
         valid = (r > self.c.laser_self_m) & (r < self.c.laser_search_max_m)
         best = None
         for i in np.flatnonzero(valid):
-            # A narrow object: much nearer than both neighbours a few beams away.
             lo, hi = max(0, i - 6), min(len(r) - 1, i + 6)
             if r[lo] - r[i] > 0.15 and r[hi] - r[i] > 0.15 and (best is None or r[i] < r[best]):
                 best = i
-        if best is None:
-            return 1.0
-        return 1.0 if ang[best] >= 0.0 else -1.0
+        return None if best is None else (float(ang[best]), float(r[best]))
+
+    def _laser_turn_sign(self) -> float:
+        """+1 (CCW) or -1: towards the nearest narrow laser return, CCW if there is none."""
+        n = self._narrow_return()
+        return 1.0 if n is None or n[0] >= 0.0 else -1.0
 
     # -- the control tick -----------------------------------------------------------------
     def step(self, now: float, dt_s: float) -> Output:
@@ -396,7 +407,7 @@ class Agent:
         if spec.timeout_s is not None and now - self.phase_since > spec.timeout_s:
             self._timeout(now)
         want, err = getattr(self, f"_run_{self.phase}")(now)
-        want = self._keep_clear(want)
+        want = self._glance(self._keep_clear(want))
         twist = self.limiter(*want, dt_s)
         out = Output(twist=twist, error=err)
         if self._pending_goal is not None:
@@ -433,6 +444,35 @@ class Agent:
         v = v + toward * away
         self._kept_clear_s = self.now
         return (float(c * v[0] + s * v[1]), float(-s * v[0] + c * v[1]), w)
+
+    def _glance(self, want: tuple[float, float, float]) -> tuple[float, float, float]:
+        """youBot_2 held back by :meth:`_keep_clear` for ``glance_after_s``: turn to face the
+        place where youBot_1 stood, so that the depth image can show whether it is still
+        there (:meth:`on_depth`); the phase's own control resumes once the place is seen
+        empty, seen occupied, or after ``glance_timeout_s``. No new glance for
+        ``glance_pause_s`` after one that did not free the place."""
+        c, now = self.c, self.now
+        if self.partner_xy_m is None or self.odom is None or self.phase not in AFTER_LEFT:
+            self._blocked_since = self._glancing_since = None
+            return want
+        if self._glancing_since is None:
+            if self._kept_clear_s != now:
+                self._blocked_since = None
+                return want
+            if self._blocked_since is None:
+                self._blocked_since = now
+            if now - self._blocked_since < c.glance_after_s or now < self._no_glance_until:
+                return want
+            self._glancing_since = now
+        if now - self._glancing_since > c.glance_timeout_s or \
+                self._partner_occupied_s >= self._glancing_since:
+            self._glancing_since = self._blocked_since = None
+            self._no_glance_until = now + c.glance_pause_s
+            return want
+        pose = self.odom.pose
+        rel = self.partner_xy_m - np.array([pose.x_m, pose.y_m])
+        bearing = math.remainder(math.atan2(rel[1], rel[0]) - pose.yaw_rad, 2 * math.pi)
+        return (0.0, 0.0, max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * bearing)))
 
     def _note_partner(self, end_base: np.ndarray) -> None:
         """At the take: youBot_1's base in the odometry frame, after its retreat."""
@@ -511,7 +551,31 @@ class Agent:
         if self._stage == 1 and now - self.phase_since > turn_s:
             self._send_goal("approach", None, now)  # second turn: look at the near floor
             self._stage = 2
+        if self._stage == 2 and now - self.phase_since > 2.0 * turn_s:
+            self._send_goal("search", None, now)  # too far to see: drive towards the laser's
+            self._stage = 3  # narrow return, looking ahead
+        if self._stage == 3:
+            twist = self._towards_narrow_return()
+            if twist is not None:
+                return twist, {}
         return (0.0, 0.0, self._turn_sign * c.search_omega_radps), {}
+
+    def _towards_narrow_return(self) -> tuple[float, float, float] | None:
+        """Turn to the laser's nearest narrow return, then drive at it while it is farther
+        than ``object_drive_stop_m`` and nothing else is nearer ahead; None without one (or
+        once there)."""
+        c = self.c
+        n = self._narrow_return()
+        if n is None or n[1] < c.object_drive_stop_m:
+            return None
+        bearing, rng = n
+        omega = max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * bearing))
+        if abs(bearing) > c.home_heading_tol_rad:
+            return (0.0, 0.0, omega)
+        ahead = self._laser_ahead_m()
+        if ahead is None or ahead < rng - 0.05:
+            return None  # something else in the way
+        return (c.back_off_speed_mps, 0.0, omega)
 
     def _approach(self, now, target_x_m: float, next_phase: str, stop_px: tuple[float, float]):
         c = self.c

@@ -64,6 +64,9 @@ class ServoConfig(BaseModel):
     laser_self_m: float = 0.08
     """Laser returns nearer than this are the robot's own chassis."""
     laser_search_max_m: float = 3.0
+    object_drive_stop_m: float = 1.0
+    """search_object, after two turns without the blob: drive at the laser's nearest narrow
+    return until it is this near (m from the laser), where the search pose sees the floor."""
     back_off_m: float = 0.35
     back_off_speed_mps: float = 0.12
     explore_step_m: float = 0.5
@@ -151,6 +154,14 @@ class ServoConfig(BaseModel):
     partner_gone_frames: int = 3
     """... in this many frames in a row: then youBot_2 no longer keeps clear of it."""
 
+    glance_after_s: float = 2.0
+    """Held back by the keep-clear rule this long, youBot_2 turns to look at youBot_1's place
+    (so that the depth check can see it) ..."""
+    glance_timeout_s: float = 8.0
+    """... for at most this long (or until it sees the place empty or occupied) ..."""
+    glance_pause_s: float = 10.0
+    """... and not again for this long after a glance that did not free the place."""
+
     # youBot_2: the place
     place_marker: str = "place"
     place_align_distance_m: float = 1.6
@@ -169,7 +180,7 @@ class ServoConfig(BaseModel):
     # timeouts (sim s)
     arm_timeout_s: float = 20.0
     align_wall_timeout_s: float = 25.0
-    search_timeout_s: float = 35.0
+    search_timeout_s: float = 60.0
     search_partner_timeout_s: float = 70.0
     approach_timeout_s: float = 45.0
     grasp_timeout_s: float = 40.0
