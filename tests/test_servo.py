@@ -411,3 +411,17 @@ def test_losing_the_object_after_present_fails_the_later_phases():
     agent.step(0.3, 1 / 30)
     assert agent.phase == "failed" and "object lost" in agent.failure
     assert agent.failure.startswith("search_partner:")
+
+
+def test_the_approach_does_not_drive_into_something_near_ahead():
+    c = ServoConfig()
+    agent = agent_in("look_down")
+    agent._stage = 1  # the approach pose reached: creeping on
+    agent.on_laser(scan_with_post(0.0, 3.0, background_m=3.0))
+    for i in range(30):
+        out = agent.step(i / 30, 1 / 30)
+    assert out.twist[0] > 0.0
+    agent.on_laser(scan_with_post(0.0, 3.0, background_m=c.bump_guard_m - 0.05))  # a wall
+    for i in range(30):
+        out = agent.step(1.0 + i / 30, 1 / 30)
+    assert out.twist[0] == pytest.approx(0.0, abs=1e-9)

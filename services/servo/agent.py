@@ -56,7 +56,8 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           "rotate about z (direction from the laser's nearest narrow return); after two "
           "turns drive at that return in the search pose",
           "blob seen in 2 frames", c.search_timeout_s, "failed"),
-        P("approach_far", "blob seen (search pose)", "v_t = PD(e_x), v_l = PD(e_y)",
+        P("approach_far", "blob seen (search pose)",
+          "v_t = PD(e_x), v_l = PD(e_y) (no driving on into a laser return near ahead)",
           "object within handover range of the approach pose", c.approach_timeout_s, "failed"),
         P("look_down", "arm goal 'approach'", "base still, then creep ahead (odometry)",
           "arm goal done and the blob in view", c.arm_timeout_s, "failed"),
@@ -601,7 +602,15 @@ class Agent:
 
     def _run_approach_far(self, now):
         c = self.c
-        return self._approach(now, c.far_handover_x_m, "look_down", (c.far_tol_px, c.far_tol_px))
+        (v_l, v_t, w), err = self._approach(now, c.far_handover_x_m, "look_down",
+                                            (c.far_tol_px, c.far_tol_px))
+        return (self._bump_guard(v_l), v_t, w), err
+
+    def _bump_guard(self, v_l: float) -> float:
+        """youBot_1 on its way to the object (still over 0.8 m ahead): no driving on while
+        the laser shows anything within ``bump_guard_m`` ahead (youBot_2, a wall)."""
+        ahead = self._laser_ahead_m()
+        return min(v_l, 0.0) if ahead is not None and ahead < self.c.bump_guard_m else v_l
 
     def _run_look_down(self, now):
         """Arm to the approach pose; then creep straight on (odometry) until the blob shows.
@@ -629,7 +638,7 @@ class Agent:
             self._send_goal("search", None, now)
             self._enter("search_object", now)
             return (0.0, 0.0, 0.0), {}
-        return (c.creep_speed_mps, 0.0, 0.0), {}
+        return (self._bump_guard(c.creep_speed_mps), 0.0, 0.0), {}
 
     def _run_approach_near(self, now):
         c = self.c

@@ -64,6 +64,9 @@ class ServoConfig(BaseModel):
     laser_self_m: float = 0.08
     """Laser returns nearer than this are the robot's own chassis."""
     laser_search_max_m: float = 3.0
+    bump_guard_m: float = 0.4
+    """approach_far and look_down's creep stop driving on when the laser sees anything this
+    near ahead (m from the laser; the object is farther there)."""
     object_drive_stop_m: float = 1.0
     """search_object, after two turns without the blob: drive at the laser's nearest narrow
     return until it is this near (m from the laser), where the search pose sees the floor."""
