@@ -233,7 +233,7 @@ def test_align_place_turns_to_square_up_then_approaches_to_the_arms_reach():
     stop_depth = C.place_reach_x_m + C.place_spot_from_board_m - cam_x
     agent.on_markers(place_marker(t, stop_depth + 0.3))
     out = agent.step(t + DT, DT)
-    assert out.twist[0] > 0 and out.twist[1] == 0.0  # longitudinal only (Figure 15)
+    assert out.twist[0] > 0 and abs(out.twist[1]) < 1e-3  # longitudinal (Figure 15)
     assert out.error["e_z_m"] == pytest.approx(0.3, abs=1e-6)
     t += DT
     while agent.phase == "approach_place" and t < 10.0:
@@ -245,6 +245,24 @@ def test_align_place_turns_to_square_up_then_approaches_to_the_arms_reach():
     assert out.arm_goal.name == "place"
     np.testing.assert_allclose(out.arm_goal.target_base_m, (C.place_reach_x_m, 0.0, 0.0),
                                atol=0.01)
+
+
+def test_approach_place_corrects_a_lateral_offset_of_the_spot():
+    agent = agent_in("youbot2", "approach_place")
+    cam_x = float(T_CAM[0, 3])
+    stop_depth = C.place_reach_x_m + C.place_spot_from_board_m - cam_x
+    t = 0.0
+    for _ in range(60):  # the code (and the spot) 58 px right of the centre at the reach
+        t += DT
+        agent.on_markers(place_marker(t, stop_depth, cx=217.5))
+        out = agent.step(t, DT)
+    assert agent.phase == "approach_place"  # not at the spot yet: it is off to the right
+    assert out.twist[1] < 0.0 and out.error["e_z_m"] == pytest.approx(0.0, abs=0.01)
+    while agent.phase == "approach_place" and t < 5.0:
+        t += DT
+        agent.on_markers(place_marker(t, stop_depth))
+        agent.step(t, DT)
+    assert agent.phase == "place"
 
 
 def test_after_the_place_youbot2_leaves_and_stows():

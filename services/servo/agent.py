@@ -111,7 +111,9 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           "|e_d| < tol and |e_x| < tol for hold_s", c.align_place_timeout_s, "failed"),
         P("approach_place", "aligned",
           "v_l = PD(e_z), e_z: the spot's distance (from the code's depth) - the arm's reach; "
-          "v_a = PD(e_d)", f"|e_z| < {c.place_depth_tol_m} m for hold_s",
+          "v_t = P(the spot's lateral offset); v_a = PD(e_d)",
+          f"|e_z| < {c.place_depth_tol_m} m and the offset < {c.place_lateral_tol_m} m for "
+          "hold_s",
           c.approach_place_timeout_s, "failed"),
         P("place", "target: the spot from the code's pose", "arm goal 'place'",
           "arm goal done (object down, gripper open, raised)", c.place_timeout_s, "failed"),
@@ -1030,7 +1032,9 @@ class Agent:
         return (v_l, v_t, omega), {"e_x_px": e_x, "e_d_m": e_d}
 
     def _run_approach_place(self, now):
-        """The longitudinal law on the code's depth (Figure 15); no lateral control."""
+        """The longitudinal law on the code's depth (Figure 15), and (not in the paper) a
+        lateral one on the spot's offset, which the arm's reach for a straight-down set-down
+        does not allow beyond a few cm (the alignment leaves up to 12 px of e_x)."""
         c = self.c
         self._check_holding(now)
         mk = self._track_marker(c.place_marker, now, "search_place")
@@ -1042,13 +1046,17 @@ class Agent:
         if spot is None:
             return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d}
         e_z = float(spot[0]) - c.place_reach_x_m
+        e_lat = float(spot[1])
         v_l = self.ch_zp.update(e_z, t)
+        v_t = max(-c.place_lateral_max_mps, min(c.place_lateral_max_mps,
+                                                c.place_lateral_kp * e_lat))
         omega = self.ch_dp.update(e_d, t) if e_d is not None else 0.0
-        if self._held_for(abs(e_z) < c.place_depth_tol_m, now, c.hold_s):
+        ok = abs(e_z) < c.place_depth_tol_m and abs(e_lat) < c.place_lateral_tol_m
+        if self._held_for(ok, now, c.hold_s):
             self._place_marker = mk
             self._enter("place", now)
             return (0.0, 0.0, 0.0), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
-        return (v_l, 0.0, omega), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
+        return (v_l, v_t, omega), {"e_x_px": e_x, "e_d_m": e_d, "e_z_m": e_z}
 
     def place_spot_base(self, mk: m.Marker) -> np.ndarray | None:
         """The set-down spot in base_link: ``place_spot_from_board_m`` in front of the code's

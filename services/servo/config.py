@@ -176,6 +176,11 @@ class ServoConfig(BaseModel):
     """The task's convention: the set-down spot is this far in front of the place code, on the
     floor, straight below its centre line."""
     place_depth_tol_m: float = 0.01
+    place_lateral_kp: float = 0.8
+    """approach_place: the spot's lateral offset (m) -> v_t (m/s) ..."""
+    place_lateral_max_mps: float = 0.06
+    place_lateral_tol_m: float = 0.02
+    """... until it is under this (the arm sets down straight ahead of its shoulder)."""
     explore_free_depth_m: float = 1.2
     """search_place steps ahead after a full turn when the lowest image rows show the floor
     at least this far (nothing closer ahead)."""
