@@ -388,12 +388,12 @@ def test_eval_passes_the_link_faults_to_the_servos_only():
     assert sum(p.service == "servo" for p in PROCESS_TABLE) == 2
 
 
-INTEGRATION_SEEDS = [3]
-"""Seeds whose whole task succeeds (bench/bench_eval.py, README): seed 3 did in all three
-runs measured, alone and after seeds 1-2. (Seed 10 succeeded in the bench but failed alone:
-runs of one seed are not bit-identical across runs of the whole task; README.)"""
-IMPAIRED_SEED = 3
-"""A seed that succeeds with --link-loss 0.3 --link-delay 0.2 (both runs measured)."""
+INTEGRATION_SEEDS = [6, 7]
+"""Seeds whose whole task succeeds (bench/bench_eval.py --seeds 1-20, README), the two
+shortest: lockstep runs are bit-identical, so a seed that succeeded succeeds again."""
+IMPAIRED_SEED = 7
+"""A seed that succeeds with --link-loss 0.3 --link-delay 0.2 (the link's impairment is
+seeded by the sim's seed, so it too runs the same every time)."""
 
 
 def assert_whole_task(episodes, log_path) -> None:

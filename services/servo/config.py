@@ -95,6 +95,8 @@ class ServoConfig(BaseModel):
     """search_partner: the circle about youBot_1's base centre that the object held out in
     the present pose sweeps when it turns (its far end 0.51 m out, and a margin); a laser
     return inside it: step away from it before turning on ..."""
+    sweep_margin_m: float = 0.05
+    """... until the circle is this much wider free."""
     home_tol_m: float = 0.15
     """search_partner goes back to where youBot_1 started (youBot_2 faces that place) after
     its first full turn: within this of it (odometry) it is there ..."""
@@ -103,8 +105,6 @@ class ServoConfig(BaseModel):
     self_margin_m: float = 0.03
     """Laser returns within the chassis footprint (wheels included) and this margin are
     youBot_1's own body."""
-    sweep_margin_m: float = 0.05
-    """... until the circle is this much wider free."""
 
     # youBot_2: the take
     gains_x_take: PdGains = PdGains(kp=0.0020, kd=0.0003, u_max=0.10)
