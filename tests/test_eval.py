@@ -408,6 +408,7 @@ def assert_whole_task(episodes, log_path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # two episodes of about 2 min of sim time each
 def test_the_whole_handover_succeeds(tmp_path):
     """The six services and the sim as processes, lockstep: the whole task."""
     log = tmp_path / "children.log"
@@ -415,6 +416,7 @@ def test_the_whole_handover_succeeds(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_the_whole_handover_survives_a_lossy_slow_link(tmp_path):
     """30 % of the words and acks lost, each delayed 0.2-0.3 s: resends carry the task."""
     log = tmp_path / "children.log"
