@@ -247,12 +247,10 @@ class Agent:
         have a return."""
         if self.odom is None or self.info is None or self.joints is None:
             return None
-        c, i, pose = self.c, self.info, self.odom.pose
+        c, i = self.c, self.info
         if depth_mm.shape != (i.height, i.width):
             return None
-        rel = self.partner_xy_m - np.array([pose.x_m, pose.y_m])
-        cy, sy = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
-        centre = np.array([cy * rel[0] + sy * rel[1], -sy * rel[0] + cy * rel[1]])
+        centre = self._in_base(self.partner_xy_m)
         g = np.linspace(-c.partner_box_half_m, c.partner_box_half_m, 7)
         gx, gy, gz = np.meshgrid(g, g, np.asarray(c.partner_box_heights_m), indexing="ij")
         pts = np.c_[gx.ravel() + centre[0], gy.ravel() + centre[1], gz.ravel(),
@@ -355,6 +353,36 @@ class Agent:
             return None
         return math.hypot(self.odom.pose.x_m - self._odom_start.x_m,
                           self.odom.pose.y_m - self._odom_start.y_m)
+
+    def _in_base(self, xy_odom) -> np.ndarray:
+        """An odometry-frame point (m) in base_link (m), by the latest odometry."""
+        pose = self.odom.pose
+        rel = np.asarray(xy_odom, dtype=float) - np.array([pose.x_m, pose.y_m])
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        return np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
+
+    def _bearing_to(self, xy_odom) -> float:
+        """Bearing (rad, CCW from ahead, in (-pi, pi]) of an odometry-frame point."""
+        pose = self.odom.pose
+        return math.remainder(math.atan2(xy_odom[1] - pose.y_m, xy_odom[0] - pose.x_m)
+                              - pose.yaw_rad, 2 * math.pi)
+
+    def _turn_rate(self, bearing_rad: float) -> float:
+        """The yaw rate (rad/s) that turns the base towards ``bearing_rad`` (CCW from ahead):
+        proportional, within the search turn rate."""
+        c = self.c
+        return max(-c.search_omega_radps,
+                   min(c.search_omega_radps, c.heading_gain_per_s * bearing_rad))
+
+    def _turn_then_drive(self, bearing_rad: float, way_free: bool
+                         ) -> tuple[float, float, float] | None:
+        """Turn on the spot towards ``bearing_rad`` until heading within
+        ``home_heading_tol_rad``, then drive ahead (steering on) while ``way_free``; None when
+        facing it and the way is not free."""
+        omega = self._turn_rate(bearing_rad)
+        if abs(bearing_rad) > self.c.home_heading_tol_rad:
+            return (0.0, 0.0, omega)
+        return (self.c.back_off_speed_mps, 0.0, omega) if way_free else None
 
     def _project_base(self, p_base: np.ndarray) -> tuple[float, float] | None:
         """Pixel (u, v) of a base-frame point in the current camera pose."""
@@ -472,10 +500,7 @@ class Agent:
             self._glancing_since = self._blocked_since = None
             self._no_glance_until = now + c.glance_pause_s
             return want
-        pose = self.odom.pose
-        rel = self.partner_xy_m - np.array([pose.x_m, pose.y_m])
-        bearing = math.remainder(math.atan2(rel[1], rel[0]) - pose.yaw_rad, 2 * math.pi)
-        return (0.0, 0.0, max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * bearing)))
+        return (0.0, 0.0, self._turn_rate(self._bearing_to(self.partner_xy_m)))
 
     def _note_partner(self, end_base: np.ndarray) -> None:
         """At the take: youBot_1's base in the odometry frame, after its retreat."""
@@ -572,13 +597,8 @@ class Agent:
         if n is None or n[1] < c.object_drive_stop_m:
             return None
         bearing, rng = n
-        omega = max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * bearing))
-        if abs(bearing) > c.home_heading_tol_rad:
-            return (0.0, 0.0, omega)
-        ahead = self._laser_ahead_m()
-        if ahead is None or ahead < rng - 0.05:
-            return None  # something else in the way
-        return (c.back_off_speed_mps, 0.0, omega)
+        ahead = self._laser_ahead_m()  # nothing else nearer in the way
+        return self._turn_then_drive(bearing, ahead is not None and ahead >= rng - 0.05)
 
     def _approach(self, now, target_x_m: float, next_phase: str, stop_px: tuple[float, float]):
         c = self.c
@@ -728,17 +748,11 @@ class Agent:
         c = self.c
         if self.odom is None:
             return None
-        pose = self.odom.pose
-        dist = math.hypot(pose.x_m, pose.y_m)
+        dist = math.hypot(self.odom.pose.x_m, self.odom.pose.y_m)
         if dist < c.home_tol_m:
             return None
-        err = math.remainder(math.atan2(-pose.y_m, -pose.x_m) - pose.yaw_rad, 2 * math.pi)
-        omega = max(-c.search_omega_radps, min(c.search_omega_radps, 1.5 * err))
-        if abs(err) > c.home_heading_tol_rad:
-            return (0.0, 0.0, omega)
-        if ahead_m is None or ahead_m < min(dist, c.explore_free_m):
-            return None
-        return (c.back_off_speed_mps, 0.0, omega)
+        return self._turn_then_drive(self._bearing_to((0.0, 0.0)),
+                                     ahead_m is not None and ahead_m >= min(dist, c.explore_free_m))
 
     def _sweep_guard(self) -> tuple[float, float, float] | None:
         """youBot_1 turning with the object held out: the twist that steps straight away from

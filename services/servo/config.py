@@ -97,6 +97,9 @@ class ServoConfig(BaseModel):
     return inside it: step away from it before turning on ..."""
     sweep_margin_m: float = 0.05
     """... until the circle is this much wider free."""
+    heading_gain_per_s: float = 1.5
+    """Turning towards a bearing (home, the laser's thin return, youBot_1's place): yaw rate
+    (rad/s) per rad of bearing, within ``search_omega_radps``."""
     home_tol_m: float = 0.15
     """search_partner goes back to where youBot_1 started (youBot_2 faces that place) after
     its first full turn: within this of it (odometry) it is there ..."""
