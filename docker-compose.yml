@@ -110,3 +110,18 @@ services:
     depends_on:
       - "router"
     restart: "on-failure"
+  dashboard:
+    image: "youbot-handover:latest"
+    command:
+      - "handover"
+      - "dashboard"
+    environment:
+      HANDOVER_ZENOH_MODE: "client"
+      HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
+      HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_DASHBOARD_HOST: "0.0.0.0"
+    depends_on:
+      - "router"
+    restart: "on-failure"
+    ports:
+      - "127.0.0.1:8080:8080"

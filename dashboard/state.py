@@ -9,7 +9,9 @@ the words and acks on the link, and the processes' liveliness, and keeps, per ep
   error, e_y (px; Figures 9, 13) or e_z (m, from a QR code's depth; Figure 15);
 - the protocol timeline: every word said, resent and acknowledged, with its sim times;
 - the outcome (a robot's failure, or both done);
-- which processes are alive.
+- which processes are alive;
+- the latest ground truth, and each robot's path on the floor from it (Figures 11 and 16);
+- each robot's latest perception results and servo error (drawn on its camera image).
 
 A new episode (the clock's episode counter moves on) starts everything but liveliness afresh.
 """
@@ -50,6 +52,13 @@ class RobotView:
     phases: list[tuple[str, float]] = field(default_factory=list)
     """(phase, sim time it began), in order."""
     failure: str | None = None
+    path_m: list[tuple[float, float]] = field(default_factory=list)
+    """The base's positions on the floor (world frame, ground truth), one every
+    ``path_step_m`` of travel."""
+    obj: m.PerceptionObject | None = None
+    markers: m.PerceptionMarkers | None = None
+    error: m.ServoError | None = None
+    """The latest perception results and servo error."""
     t_s: deque[float] = field(default_factory=deque)
     series: dict[str, deque[float]] = field(
         default_factory=lambda: {k: deque() for k in SERIES})
@@ -63,13 +72,18 @@ class RobotView:
 class DashboardState:
     """The dashboard's model of the running system, fed message by message.
 
-    ``max_points`` bounds each robot's error series (the oldest points go first).
+    ``max_points`` bounds each robot's error series and path (the oldest points go first);
+    a path gains a point every ``path_step_m`` of travel.
     """
 
-    def __init__(self, max_points: int = 20_000) -> None:
+    def __init__(self, max_points: int = 20_000, path_step_m: float = 0.02) -> None:
         if max_points < 2:
             raise ValueError(f"max_points must be at least 2, got {max_points}")
+        if not (math.isfinite(path_step_m) and path_step_m > 0.0):
+            raise ValueError(f"path_step_m must be > 0, got {path_step_m}")
         self.max_points = max_points
+        self.path_step_m = path_step_m
+        self.truth: m.TruthWorld | None = None
         self.status: m.SimStatus | None = None
         self.sim_time_s: float | None = None
         self.episode: int | None = None
@@ -79,6 +93,7 @@ class DashboardState:
 
     def _new_episode(self, episode: int | None) -> None:
         self.episode = episode
+        self.truth = None
         self.robots = {r: RobotView() for r in ROBOTS}
         self.timeline: list[LinkEvent] = []
         self._said: set[tuple[str, int]] = set()
@@ -111,6 +126,7 @@ class DashboardState:
 
     def on_error(self, robot: str, err: m.ServoError) -> None:
         view = self.robots[robot]
+        view.error = err
         if view.t_s and err.stamp < view.t_s[-1]:
             return  # an old sample (a repeated tick): the series stays in time order
         view.t_s.append(err.stamp)
@@ -121,6 +137,23 @@ class DashboardState:
             view.t_s.popleft()
             for k in SERIES:
                 view.series[k].popleft()
+
+    def on_truth(self, truth: m.TruthWorld) -> None:
+        self._episode(truth.episode)
+        self.truth = truth
+        for r, t in truth.robots.items():
+            path = self.robots[r].path_m
+            xy = (t.base.x_m, t.base.y_m)
+            if not path or math.dist(path[-1], xy) >= self.path_step_m:
+                path.append(xy)
+                if len(path) > self.max_points:
+                    del path[0]
+
+    def on_object(self, robot: str, msg: m.PerceptionObject) -> None:
+        self.robots[robot].obj = msg
+
+    def on_markers(self, robot: str, msg: m.PerceptionMarkers) -> None:
+        self.robots[robot].markers = msg
 
     def on_link(self, sender: str, receiver: str, msg: m.LinkWord) -> None:
         if msg.kind == "ack":

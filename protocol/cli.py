@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "servo": ("services.servo.service",
               "a robot's task sequence, the PD visual-servo law (eq. 4-5) and wheel speeds"),
     "arm": ("services.arm.service", "a robot's arm: named goals -> IK joint motions, gripper"),
+    "dashboard": ("dashboard.server",
+                  "the viser web page: both robots in 3D, cameras, error plots, protocol state"),
     "eval": ("sim_server.evaluate",
              "headless lockstep episodes per seed, milestones judged from ground truth"),
     "up": ("protocol.cli", "embedded router + every process of the table, until Ctrl-C"),
@@ -67,6 +69,8 @@ def _up_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="episode seed passed to the sim")
     p.add_argument("--sim-mode", choices=["lockstep", "realtime"], default="realtime",
                    help="sim clock mode (default %(default)s)")
+    p.add_argument("--dashboard-port", type=int, default=8080, metavar="PORT",
+                   help="the dashboard's web port on 127.0.0.1 (default %(default)s)")
     from .launcher import add_link_arguments
 
     add_link_arguments(p)
@@ -84,7 +88,8 @@ def _up_run(args: argparse.Namespace) -> int:
         cfg = UpConfig(listen=tuple(args.listen or (DEFAULT_ENDPOINT,)),
                        config_file=args.config, root=args.root, duration_s=args.duration,
                        headless=args.headless, child_args={"sim": sim_args},
-                       link_loss=args.link_loss, link_delay_s=args.link_delay)
+                       link_loss=args.link_loss, link_delay_s=args.link_delay,
+                       dashboard_port=args.dashboard_port)
     except ValueError as exc:
         raise SystemExit(f"handover up: {exc}") from None
     return run_up(cfg)

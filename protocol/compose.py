@@ -10,6 +10,7 @@ ZENOH_IMAGE = "eclipse/zenoh:1.10.2"
 """Router image, pinned to the eclipse-zenoh version the project is tested with."""
 PROJECT_IMAGE = "youbot-handover:latest"
 ROUTER_ENDPOINT = "tcp/router:7447"
+DASHBOARD_PORT = 8080
 
 
 def compose_dict() -> dict:
@@ -35,6 +36,11 @@ def compose_dict() -> dict:
             "depends_on": ["router"],
             "restart": "on-failure",
         }
+        if spec.name == "dashboard":
+            # In its container the page must listen on every interface to be published; the
+            # host publishes it on its loopback only, as `handover up` serves it.
+            svc["environment"]["HANDOVER_DASHBOARD_HOST"] = "0.0.0.0"
+            svc["ports"] = [f"127.0.0.1:{DASHBOARD_PORT}:{DASHBOARD_PORT}"]
         if i == 0:
             svc["build"] = {"context": ".", "dockerfile": "Dockerfile"}
         services[spec.name] = svc

@@ -22,6 +22,8 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from . import codec
+from . import messages as m
 from .keys import Keys
 from .processes import PROCESS_TABLE, ProcessSpec
 from .router import open_router
@@ -45,11 +47,21 @@ class UpConfig:
     """Probability that a message on the robots' link is lost, 0 <= P < 1 (to the servos)."""
     link_delay_s: float = 0.0
     """Delay of every message on the robots' link, s >= 0 (to the servos)."""
+    dashboard_port: int = 8080
+    """The dashboard's web port (it binds to 127.0.0.1 and allows the controls)."""
 
     def __post_init__(self) -> None:
         link_fault_args(self.link_loss, self.link_delay_s)  # ValueError when out of range
+        if not 1 <= self.dashboard_port <= 65535:
+            raise ValueError(f"--dashboard-port must be in 1..65535, got {self.dashboard_port}")
+
+    @property
+    def dashboard_url(self) -> str:
+        return f"http://127.0.0.1:{self.dashboard_port}"
 
 
+DASHBOARD = "dashboard"
+"""The dashboard's process name: `up` gives it ``--allow-control --port <dashboard_port>``."""
 LINK_SERVICE = "servo"
 """The service that owns the link between the robots and takes the link-fault flags."""
 
@@ -94,6 +106,8 @@ def child_extra_args(spec: ProcessSpec, config: UpConfig) -> tuple[str, ...]:
     extra = tuple(config.child_args.get(spec.name, ()))
     if spec.service == LINK_SERVICE:
         extra += link_fault_args(config.link_loss, config.link_delay_s)
+    if spec.name == DASHBOARD:
+        extra += ("--allow-control", "--port", str(config.dashboard_port))
     return extra
 
 
@@ -102,12 +116,67 @@ def child_command(spec: ProcessSpec, config: UpConfig) -> list[str]:
     return handover_command([*spec.argv, *child_extra_args(spec, config)])
 
 
-def _pump(name: str, stream, width: int, lock: threading.Lock, sink) -> None:
+class Console:
+    """The terminal of `handover up`: the children's prefixed lines, and below them one
+    progress line (:meth:`progress`) that is redrawn in place on a terminal; elsewhere (a pipe,
+    a log file) the progress is printed as an ordinary line when the phases change, and at
+    most every ``every_s`` seconds otherwise."""
+
+    def __init__(self, sink=None, *, tty: bool | None = None, every_s: float = 10.0) -> None:
+        self.sink = sink if sink is not None else sys.stdout
+        self.tty = bool(getattr(self.sink, "isatty", lambda: False)()) if tty is None else tty
+        self.every_s = every_s
+        self.lock = threading.Lock()
+        self._status = ""
+        self._printed: tuple[str, float] = ("", -math.inf)
+
+    def line(self, text: str) -> None:
+        with self.lock:
+            if self.tty and self._status:
+                self.sink.write("\r\x1b[K")
+            self.sink.write(text + "\n")
+            if self.tty and self._status:
+                self.sink.write(self._status)
+            self.sink.flush()
+
+    def progress(self, text: str, key: str = "") -> None:
+        """Show ``text`` as the progress line; ``key`` (e.g. the phases) marks a change that
+        is printed at once off a terminal."""
+        with self.lock:
+            self._status = text
+            if self.tty:
+                self.sink.write("\r\x1b[K" + text)
+                self.sink.flush()
+                return
+            now = time.monotonic()
+            if key != self._printed[0] or now - self._printed[1] >= self.every_s:
+                self._printed = (key, now)
+                self.sink.write(text + "\n")
+                self.sink.flush()
+
+    def close(self) -> None:
+        with self.lock:
+            if self.tty and self._status:
+                self.sink.write("\n")
+                self.sink.flush()
+            self._status = ""
+
+
+def progress_line(status: m.SimStatus) -> tuple[str, str]:
+    """(the progress line, its phases key) of a sim status: each robot's phase, sim time,
+    real-time factor."""
+    phases = " · ".join(f"{a.robot} {a.phase}" + (" (failed)" if a.failure else "")
+                        for a in status.agents) or "no robot phase yet"
+    paused = " · paused" if status.paused else ""
+    return (f"progress | {phases} · sim {status.stamp:.1f} s · RTF "
+            f"{status.real_time_factor:.2f} · episode {status.episode} seed {status.seed}"
+            f"{paused}", phases)
+
+
+def _pump(name: str, stream, width: int, console: Console) -> None:
     for raw in iter(stream.readline, b""):
         line = raw.decode(errors="replace").rstrip("\n")
-        with lock:
-            sink.write(f"{name:<{width}} | {line}\n")
-            sink.flush()
+        console.line(f"{name:<{width}} | {line}")
     stream.close()
 
 
@@ -125,25 +194,23 @@ def child_env(connect: Sequence[str], root: str) -> dict[str, str]:
 class Children:
     """Child processes with prefixed output; stopped (SIGTERM, then SIGKILL) on exit."""
 
-    def __init__(self, env: dict[str, str], *, sink=None, width: int = 16) -> None:
+    def __init__(self, env: dict[str, str], *, sink=None, width: int = 16,
+                 console: Console | None = None) -> None:
         self.env = env
-        self.sink = sink if sink is not None else sys.stdout
+        self.console = console if console is not None else Console(sink, tty=False)
         self.width = width
-        self.lock = threading.Lock()
         self.procs: list[tuple[ProcessSpec, subprocess.Popen]] = []
 
     def say(self, msg: str) -> None:
-        with self.lock:
-            self.sink.write(f"{'up':<{self.width}} | {msg}\n")
-            self.sink.flush()
+        self.console.line(f"{'up':<{self.width}} | {msg}")
 
     def start(self, spec: ProcessSpec, extra: Sequence[str] = ()) -> subprocess.Popen:
         cmd = handover_command([*spec.argv, *extra])
         proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
-        threading.Thread(target=_pump, args=(spec.name, proc.stdout, self.width, self.lock,
-                                             self.sink), daemon=True).start()
+        threading.Thread(target=_pump, args=(spec.name, proc.stdout, self.width, self.console),
+                         daemon=True).start()
         self.procs.append((spec, proc))
         self.say(f"started {spec.name} (pid {proc.pid}): handover {' '.join(cmd[3:])}")
         return proc
@@ -172,7 +239,7 @@ class Children:
         self.stop()
 
 
-def run_up(config: UpConfig) -> int:
+def run_up(config: UpConfig, sink=None) -> int:
     """Run the system until stopped; return the exit code (0 unless a child failed)."""
     specs = selected(config)
     width = max(len(s.name) for s in [*specs, ProcessSpec("up", ())])
@@ -183,13 +250,24 @@ def run_up(config: UpConfig) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
+    keys = Keys(config.root)
+    console = Console(sink)
+    latest: list[bytes] = []  # the latest sim status, kept by the subscriber's callback
+
+    def on_status(sample) -> None:  # no Zenoh calls here: keep the bytes for the loop
+        latest[:] = [sample.payload.to_bytes()]
+
     try:
         with open_router(config.listen, config_file=config.config_file) as router, \
-                router.liveliness().declare_token(Keys(config.root).alive("router", "router")), \
-                Children(child_env(config.listen, config.root), width=width) as children:
+                router.liveliness().declare_token(keys.alive("router", "router")), \
+                router.declare_subscriber(keys.status, on_status), \
+                Children(child_env(config.listen, config.root), width=width,
+                         console=console) as children:
             children.say(f"router listening on {', '.join(config.listen)}")
             for spec in specs:
                 children.start(spec, child_extra_args(spec, config))
+            if any(s.name == DASHBOARD for s in specs):
+                children.say(f"dashboard: {config.dashboard_url}")
             deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
             while not stop.is_set():
                 if deadline is not None and time.monotonic() >= deadline:
@@ -199,7 +277,13 @@ def run_up(config: UpConfig) -> int:
                     children.say(f"{spec.name} exited with code {rc}; stopping everything")
                     code = rc or 1
                     stop.set()
+                if latest:
+                    try:
+                        console.progress(*progress_line(codec.decode(m.SimStatus, latest.pop())))
+                    except (codec.DecodeError, IndexError):
+                        pass  # a bad status is the sim's problem; the progress line waits
                 stop.wait(0.2)
+            console.close()
             children.say("stopping")
     finally:
         for s, handler in previous.items():

@@ -23,6 +23,8 @@ NonNegFinite = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="sim time, s")]
 Tick = Annotated[int, Field(ge=0, description="sim tick counter since the episode reset")]
 RobotField = Literal["youbot1", "youbot2"]
+MAX_CONTOUR_POINTS = 64
+"""Most points of a blob contour on the wire (the perception simplifies it to fit)."""
 
 
 
@@ -315,6 +317,9 @@ class BlobDetection(BaseModel):
     area_px: NonNegFinite
     bbox_px: tuple[int, int, int, int] = Field(description="x, y, width, height")
     depth_m: NonNegFinite | None = Field(description="depth at the centroid, None when invalid")
+    contour_px: Annotated[list[tuple[Finite, Finite]], Field(max_length=MAX_CONTOUR_POINTS)] = \
+        Field(default_factory=list, description="the blob's outer contour, simplified to within "
+                                                "1 px (u, v), for display")
 
 
 class PerceptionObject(Message):
@@ -361,6 +366,10 @@ class ServoError(Message):
     e_d_m: Finite | None = Field(description="depth difference p2 - p1, m")
     e_z_m: Finite | None = Field(default=None,
                                  description="distance error from a QR code's depth, m")
+    ref_u_px: Finite | None = Field(default=None,
+                                    description="the image reference C_xd of e_x this tick, px")
+    ref_v_px: Finite | None = Field(default=None,
+                                    description="the image reference C_yd of e_y this tick, px")
 
 
 class AgentState(Message):

@@ -44,5 +44,9 @@ def _robot_services() -> tuple[ProcessSpec, ...]:
 PROCESS_TABLE: tuple[ProcessSpec, ...] = (
     ProcessSpec("sim", ("sim",), robot="sim", service="sim"),
     *_robot_services(),
+    ProcessSpec("dashboard", ("dashboard",), gui=True, robot="dashboard", service="dashboard"),
 )
 """Every process but the router, in start order."""
+
+HEADLESS_TABLE: tuple[ProcessSpec, ...] = tuple(p for p in PROCESS_TABLE if not p.gui)
+"""The processes without a GUI: what eval and `handover up --headless` run."""

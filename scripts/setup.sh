@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Set up everything the project needs on a fresh Debian/Ubuntu machine:
-# the EGL/Mesa libraries for pybullet's headless renderer, zbar (compared with zxing-cpp), and a virtual environment in .venv
-# with the project installed (editable) and its test extra.
+# the EGL/Mesa libraries for pybullet's headless renderer, zbar (compared with zxing-cpp),
+# Chromium (the dashboard's browser tests drive it with playwright; never `playwright install`),
+# and a virtual environment in .venv with the project installed (editable) and its test extra.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-SYSTEM_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libzbar0)
+SYSTEM_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libzbar0 chromium)
 if command -v apt-get >/dev/null; then
   missing=()
   for p in "${SYSTEM_PACKAGES[@]}"; do
@@ -18,7 +19,8 @@ if command -v apt-get >/dev/null; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
   fi
 else
-  echo "setup: no apt-get here; install EGL (libegl1, Mesa) yourself or the sim uses TinyRenderer"
+  echo "setup: no apt-get here; install EGL (libegl1, Mesa) yourself or the sim uses TinyRenderer,"
+  echo "       and Chromium at /usr/bin/chromium for the dashboard's browser tests"
 fi
 
 PYTHON="${PYTHON:-python3}"

@@ -71,7 +71,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS, Keys
 from protocol.launcher import Children, add_link_arguments, child_env, link_fault_args
-from protocol.processes import PROCESS_TABLE, ProcessSpec
+from protocol.processes import HEADLESS_TABLE, ProcessSpec
 from protocol.router import free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
@@ -488,7 +488,7 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
     link_fault_args(link_loss, link_delay_s)
     keys = Keys(root)
     endpoint = free_loopback_endpoint()
-    responders = [p.lockstep_responder for p in PROCESS_TABLE if p.lockstep_responder]
+    responders = [p.lockstep_responder for p in HEADLESS_TABLE if p.lockstep_responder]
     if log_path is None:
         fd, log_path = tempfile.mkstemp(prefix="handover-eval-", suffix=".log")
         os.close(fd)
@@ -497,7 +497,7 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
     with open(log_path, "w") as log, open_router([endpoint]), \
             open(trace_path or os.devnull, "w") as trace, \
             Children(child_env([endpoint], root), sink=log) as children:
-        for spec in PROCESS_TABLE:
+        for spec in HEADLESS_TABLE:
             children.start(spec, child_args(spec, seed=seeds[0], camera_size=camera_size,
                                             responders=responders, link_loss=link_loss,
                                             link_delay_s=link_delay_s))
@@ -533,7 +533,7 @@ def _agent_keys(keys: Keys) -> dict[str, str]:
 
 
 def _wait_alive(session, keys: Keys, children: Children, progress, timeout_s: float = 90.0):
-    want = {keys.alive(p.robot, p.service) for p in PROCESS_TABLE if p.robot}
+    want = {keys.alive(p.robot, p.service) for p in HEADLESS_TABLE if p.robot}
     deadline = time.monotonic() + timeout_s
     while True:
         alive = {str(r.ok.key_expr) for r in session.liveliness().get(keys.alive_all, timeout=2)

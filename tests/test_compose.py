@@ -40,7 +40,15 @@ def test_compose_declares_exactly_the_process_table():
     up = selected(UpConfig(listen=("tcp/127.0.0.1:7447",)))
     assert [p.name for p in up] == [p.name for p in PROCESS_TABLE]
     for spec in up:
-        assert child_command(spec, UpConfig(listen=()))[3:] == list(spec.argv)
+        cmd = child_command(spec, UpConfig(listen=()))[3:]
+        if spec.name == "dashboard":  # up adds its port and the controls after the command
+            assert cmd == [*spec.argv, "--allow-control", "--port", "8080"]
+        else:
+            assert cmd == list(spec.argv)
+    # The dashboard is published on the host's loopback only, and listens in its container.
+    dash = services["dashboard"]
+    assert dash["ports"] == ["127.0.0.1:8080:8080"]
+    assert dash["environment"]["HANDOVER_DASHBOARD_HOST"] == "0.0.0.0"
 
 
 def test_dockerfile_installs_the_project():

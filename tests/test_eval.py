@@ -12,7 +12,7 @@ from dataclasses import asdict
 import pytest
 
 from protocol import messages as m
-from protocol.processes import PROCESS_TABLE
+from protocol.processes import HEADLESS_TABLE, PROCESS_TABLE
 from protocol.robot import urdf_xml
 from sim_server.evaluate import (
     FINGER_LINKS,
@@ -370,11 +370,11 @@ def test_eval_flags_are_validated():
 
 
 def test_eval_passes_the_link_faults_to_the_servos_only():
-    responders = [p.lockstep_responder for p in PROCESS_TABLE if p.lockstep_responder]
+    responders = [p.lockstep_responder for p in HEADLESS_TABLE if p.lockstep_responder]
     for loss, delay, faults in [(0.2, 0.05, ["--link-loss", "0.2", "--link-delay", "0.05"]),
                                 (0.0, 0.5, ["--link-loss", "0.0", "--link-delay", "0.5"]),
                                 (0.0, 0.0, [])]:
-        for spec in PROCESS_TABLE:
+        for spec in HEADLESS_TABLE:
             args = child_args(spec, seed=4, camera_size="320x240", responders=responders,
                               link_loss=loss, link_delay_s=delay)
             if spec.name == "sim":

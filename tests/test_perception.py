@@ -95,6 +95,20 @@ def test_rectangle_exact_and_the_largest_blob_wins():
     assert b.area_px == 30 * 50
     assert b.centroid_px == pytest.approx((214.5, 64.5), abs=1e-9)
     assert b.bbox_px == (200, 40, 30, 50)
+    # Its contour (for display) runs through the boundary pixels' centres.
+    assert sorted(b.contour_px) == [(200, 40), (200, 89), (229, 40), (229, 89)]
+
+
+def test_a_round_blob_contour_is_simplified_to_fit_the_message():
+    from protocol.messages import MAX_CONTOUR_POINTS
+
+    u, v, r = 160.0, 120.0, 100.0
+    b = detect_blob(paint(grey_background(), disc_mask(u, v, r)), None, CFG)
+    assert 8 <= len(b.contour_px) <= MAX_CONTOUR_POINTS
+    for x, y in b.contour_px:  # every point on the disc's edge, within the simplification
+        assert abs(math.hypot(x - u, y - v) - r) < 3.0
+    m.BlobDetection(centroid_px=b.centroid_px, area_px=b.area_px, bbox_px=b.bbox_px,
+                    depth_m=None, contour_px=list(b.contour_px))  # fits the wire model
 
 
 def test_no_blue_no_blob():

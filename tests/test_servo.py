@@ -141,10 +141,27 @@ def run_approach(obj_xy, start=(0.0, 0.0, 0.0), seconds: float = 40.0):
         y += (math.sin(yaw) * v_l + math.cos(yaw) * v_t) * dt
         yaw += w * dt
         history.append((now, agent.phase, out.error.get("e_x_px"), out.error.get("e_y_px"),
-                        (x, y, yaw)))
+                        (x, y, yaw), out.ref_px, blob))
         if agent.phase != "approach_near":
             break
     return agent, history
+
+
+def test_the_servo_reports_its_image_reference_with_the_errors():
+    """The dashboard draws (C_xd, C_yd): each error is the reference minus the blob's
+    centroid, and the reference is the same point from tick to tick of one approach."""
+    _, hist = run_approach((0.75, 0.12), seconds=3.0)
+    refs = set()
+    for _, _, e_x, e_y, _, ref, blob in hist:
+        if e_x is None or blob is None:
+            continue
+        assert ref[0] - blob.centroid_px[0] == pytest.approx(e_x, abs=1e-6)
+        assert ref[1] - blob.centroid_px[1] == pytest.approx(e_y, abs=1e-6)
+        refs.add((round(ref[0], 6), round(ref[1], 6)))
+    assert len(refs) == 1
+    # A phase without an image reference reports none.
+    agent = agent_in("search_object")
+    assert agent.step(0.0, 1 / 30).ref_px == (None, None)
 
 
 def test_approach_converges_to_the_paper_stop_without_overshoot():

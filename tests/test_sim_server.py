@@ -20,7 +20,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS
 from protocol.launcher import UpConfig, child_command, child_extra_args
-from protocol.processes import PROCESS_TABLE
+from protocol.processes import HEADLESS_TABLE, PROCESS_TABLE
 from protocol.session import ZenohSettings, open_session, wait_matching
 from sim_server.config import SimConfig
 from sim_server.server import serve
@@ -280,10 +280,12 @@ def test_up_passes_the_link_faults_to_the_servos_only():
             assert cmd == [*spec.argv, "--link-loss", "0.25", "--link-delay", "0.1"]
         elif spec.name == "sim":
             assert cmd == ["sim", "--seed", "3"]
+        elif spec.name == "dashboard":
+            assert cmd == [*spec.argv, "--allow-control", "--port", "8080"]
         else:
             assert cmd == list(spec.argv)
     # A perfect link (the default) adds nothing.
-    assert all(child_extra_args(p, UpConfig(listen=())) == () for p in PROCESS_TABLE)
+    assert all(child_extra_args(p, UpConfig(listen=())) == () for p in HEADLESS_TABLE)
     for loss, delay, what in [(1.0, 0.0, "--link-loss"), (-0.5, 0.0, "--link-loss"),
                               (math.nan, 0.0, "--link-loss"), (0.0, -1.0, "--link-delay"),
                               (0.0, math.inf, "--link-delay")]:
@@ -319,7 +321,7 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                 time.sleep(0.005)
             alive = {str(r.ok.key_expr) for r in s.liveliness().get("coop/alive/**", timeout=2)}
         assert alive == {"coop/alive/router/router"} | {
-            f"coop/alive/{p.robot}/{p.service}" for p in PROCESS_TABLE}
+            f"coop/alive/{p.robot}/{p.service}" for p in HEADLESS_TABLE}
         assert len(seen["clock"]) >= 10, seen
         assert seen["clock"] == sorted(seen["clock"]) and seen["clock"][-1] > seen["clock"][0]
         assert seen["joints"] == {"youbot1", "youbot2"} and seen["odom"] == seen["joints"]

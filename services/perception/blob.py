@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from protocol.messages import MAX_CONTOUR_POINTS
+
 from .config import PerceptionConfig
 
 MM_PER_M = 1000.0
@@ -30,6 +32,9 @@ class Blob:
     area_px: int
     bbox_px: tuple[int, int, int, int]
     depth_m: float | None
+    contour_px: tuple[tuple[float, float], ...] = ()
+    """The outer contour (u, v), simplified to within 1 px and to at most
+    ``MAX_CONTOUR_POINTS`` points: for display only."""
 
 
 def _hsv_bounds(c: PerceptionConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -99,4 +104,24 @@ def detect_blob(rgb: np.ndarray, depth_mm: np.ndarray | None,
     win = window(mask.shape, u, v, config.depth_window_px) if depth_mm is not None else None
     if win is not None:
         depth = median_depth_m(depth_mm[win], labels[win] == best)
-    return Blob((u, v), area, (x0, y0, bw, bh), depth)
+    return Blob((u, v), area, (x0, y0, bw, bh), depth,
+                contour(labels[y0:y0 + bh, x0:x0 + bw] == best, (x0, y0)))
+
+
+def contour(region: np.ndarray, offset_px: tuple[int, int] = (0, 0),
+            max_points: int = MAX_CONTOUR_POINTS) -> tuple[tuple[float, float], ...]:
+    """The outer contour of the largest region of a boolean mask, through its boundary pixels'
+    centres, simplified (Douglas-Peucker, from 1 px up) to at most ``max_points`` points,
+    shifted by ``offset_px``."""
+    found, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                cv2.CHAIN_APPROX_SIMPLE)
+    if not found:
+        return ()
+    c = max(found, key=cv2.contourArea)
+    eps = 1.0
+    simple = cv2.approxPolyDP(c, eps, True)
+    while len(simple) > max_points:
+        eps *= 1.5
+        simple = cv2.approxPolyDP(c, eps, True)
+    ox, oy = offset_px
+    return tuple((float(u + ox), float(v + oy)) for u, v in simple[:, 0, :])

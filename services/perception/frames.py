@@ -136,7 +136,8 @@ def blob_detection(blob: Blob | None) -> m.BlobDetection | None:
     if blob is None:
         return None
     return m.BlobDetection(centroid_px=blob.centroid_px, area_px=float(blob.area_px),
-                           bbox_px=blob.bbox_px, depth_m=blob.depth_m)
+                           bbox_px=blob.bbox_px, depth_m=blob.depth_m,
+                           contour_px=list(blob.contour_px))
 
 
 def marker(mk: QrMarker) -> m.Marker:

@@ -133,6 +133,9 @@ class Output:
     arm_goal: m.ArmGoal | None = None
     words: list[str] = field(default_factory=list)
     error: dict[str, float | None] = field(default_factory=dict)
+    ref_px: tuple[float | None, float | None] = (None, None)
+    """The image reference (C_xd, C_yd) px the errors were taken against this tick, None
+    where the phase has none."""
 
 
 class Agent:
@@ -437,10 +440,11 @@ class Agent:
         spec = self.phases[self.phase]
         if spec.timeout_s is not None and now - self.phase_since > spec.timeout_s:
             self._timeout(now)
+        self._ref_px: tuple[float | None, float | None] = (None, None)
         want, err = getattr(self, f"_run_{self.phase}")(now)
         want = self._glance(self._keep_clear(want))
         twist = self.limiter(*want, dt_s)
-        out = Output(twist=twist, error=err)
+        out = Output(twist=twist, error=err, ref_px=self._ref_px)
         if self._pending_goal is not None:
             out.arm_goal, self._pending_goal = self._pending_goal, None
         if self._words_out:
@@ -613,6 +617,7 @@ class Agent:
         if ref is None:
             return (0.0, 0.0, 0.0), {}
         cx, cy = blob.centroid_px
+        self._ref_px = (float(ref[0]), float(ref[1]))
         e_x, e_y = ref[0] - cx, ref[1] - cy
         t = self.obj.stamp
         v_t = self.ch_x.update(e_x, t)
@@ -933,6 +938,7 @@ class Agent:
         if ref is None:
             return (0.0, 0.0, 0.0), {}
         x, y, w, hgt = blob.bbox_px
+        self._ref_px = (float(ref[0]), float(ref[1]))
         e_x = ref[0] - (x + (w - 1) / 2.0)
         e_y = ref[1] - (y + hgt - 0.5)
         t = self.obj.stamp
@@ -1022,7 +1028,9 @@ class Agent:
         TR, BR, BL: e_d = depth(TR) - depth(TL), p2 - p1 of eq. 4, the top edge's two
         corners being the decoder's most precise (finder patterns)."""
         left, right = mk.corner_depth_m[0], mk.corner_depth_m[1]
-        e_x = (self.info.width / 2.0 - 0.5 if self.info else 159.5) - mk.centroid_px[0]
+        ref_u = self.info.width / 2.0 - 0.5 if self.info else 159.5
+        self._ref_px = (ref_u, None)
+        e_x = ref_u - mk.centroid_px[0]
         e_d = None if left is None or right is None else float(right - left)
         depths = [d for d in mk.corner_depth_m if d is not None]
         return e_x, e_d, (float(np.mean(depths)) if depths else None)

@@ -225,7 +225,8 @@ class ServoService:
         node.publish(k.servo_error(r), m.ServoError(
             stamp=clock.stamp, phase=a.phase, e_x_px=out.error.get("e_x_px"),
             e_y_px=out.error.get("e_y_px"), e_z_px2=out.error.get("e_z_px2"),
-            e_d_m=out.error.get("e_d_m"), e_z_m=out.error.get("e_z_m")))
+            e_d_m=out.error.get("e_d_m"), e_z_m=out.error.get("e_z_m"),
+            ref_u_px=out.ref_px[0], ref_v_px=out.ref_px[1]))
         node.publish(k.agent_state(r), m.AgentState(
             stamp=clock.stamp, robot=r, phase=a.phase, phase_since=a.phase_since,
             failure=a.failure))

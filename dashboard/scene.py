@@ -1,0 +1,153 @@
+"""The dashboard's 3D scene in viser: the room, both youBots, the cylinder, paths and frustums.
+
+The robots are the same URDF as the sim's (:func:`protocol.robot.urdf.urdf_xml`), loaded with
+``yourdfpy`` and shown with :class:`viser.extras.ViserUrdf`; each is posed from ground truth
+(its base pose, arm angles and finger travel). The room is drawn from the sim's world constants
+(:mod:`sim_server.world`: the dashboard shows the simulated world, so it may know its layout).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.transforms as tf
+import yourdfpy
+from viser.extras import ViserUrdf
+
+from protocol import messages as m
+from protocol.robot import sensors, urdf
+from sim_server import qr, world
+
+ROBOT_COLORS = {"youbot1": (230, 120, 20), "youbot2": (30, 140, 220)}
+"""Each robot's colour for its path, frustum and label (RGB 0-255)."""
+CAMERA_LINK = "camera_optical"
+FRUSTUM_SCALE_M = 0.15
+
+# Image frames (viser: x right, y down, seen along +z) of the two QR codes, in their parents:
+R_BOARD_FACING_PLUS_X = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""youBot_2's board: the code faces +x of the qr_board link (seen along -x, right = +y)."""
+R_BOARD_FACING_MINUS_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""The place board: the code faces -x of the world (seen along +x, right = -y)."""
+
+
+def _wxyz(R: np.ndarray) -> np.ndarray:
+    return tf.SO3.from_matrix(R).wxyz
+
+
+def _qr_image(text: str) -> np.ndarray:
+    return qr.texture_image(qr.encode(text), 256)
+
+
+class RobotModel:
+    """One youBot in the scene: its URDF under ``/<robot>``, a label, a path and a frustum."""
+
+    def __init__(self, server: viser.ViserServer, robot: str, directory: Path) -> None:
+        self.robot = robot
+        path = directory / f"{robot}.urdf"
+        path.write_text(urdf.urdf_xml(robot))
+        self.urdf = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=True)
+        self.root = server.scene.add_frame(f"/{robot}", show_axes=False)
+        self.model = ViserUrdf(server, self.urdf, root_node_name=f"/{robot}")
+        self.joint_names = self.model.get_actuated_joint_names()
+        color = ROBOT_COLORS[robot]
+        server.scene.add_label(f"/{robot}/label", robot, position=(0.0, 0.0, 0.75))
+        self.path = server.scene.add_line_segments(
+            f"/paths/{robot}", np.zeros((1, 2, 3)), color, thickness=0.012, visible=False)
+        cam = sensors.XTION
+        self.frustum = server.scene.add_camera_frustum(
+            f"/frustums/{robot}", fov=cam.vfov_rad, aspect=cam.width_px / cam.height_px,
+            scale=FRUSTUM_SCALE_M, color=color, thickness=0.004)
+        if robot == "youbot2":  # the code on its pedestal, as the sim textures it
+            T = self.urdf.get_transform("qr_board", "base_link")
+            server.scene.add_image(
+                f"/{robot}/qr", _qr_image("youbot2"), sensors.QR_BOARD_SIDE_M,
+                sensors.QR_BOARD_SIDE_M, wxyz=_wxyz(T[:3, :3] @ R_BOARD_FACING_PLUS_X),
+                position=T[:3, 3] + T[:3, 0] * 0.002)
+
+    def configuration(self, t: m.RobotTruth) -> np.ndarray:
+        """The URDF's actuated joints' values (in its order) from the truth: arm angles
+        (the URDF's joints are the DH angles), finger travel; wheels at 0 (decoration)."""
+        values = {f"arm_joint_{i + 1}": q for i, q in enumerate(t.arm_q_rad)}
+        values["gripper_finger_joint_l"], values["gripper_finger_joint_r"] = t.finger_position_m
+        return np.array([values.get(n, 0.0) for n in self.joint_names])
+
+    def update(self, t: m.RobotTruth, path_m: list[tuple[float, float]]) -> None:
+        b = t.base
+        self.root.position = (b.x_m, b.y_m, 0.0)
+        self.root.wxyz = tf.SO3.from_z_radians(b.yaw_rad).wxyz
+        self.model.update_cfg(self.configuration(t))
+        T_world_base = np.eye(4)
+        c, s = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
+        T_world_base[:2, :2] = [[c, -s], [s, c]]
+        T_world_base[:2, 3] = (b.x_m, b.y_m)
+        T = T_world_base @ self.urdf.get_transform(CAMERA_LINK, "base_link")
+        self.frustum.position = T[:3, 3]
+        self.frustum.wxyz = _wxyz(T[:3, :3])
+        if len(path_m) >= 2:
+            xy = np.asarray(path_m, float)
+            pts = np.concatenate([xy, np.full((len(xy), 1), 0.005)], axis=1)
+            self.path.points = np.stack([pts[:-1], pts[1:]], axis=1)
+            self.path.visible = True
+        else:
+            self.path.visible = False
+
+
+class SceneView:
+    """The whole 3D scene; :meth:`update` poses it from a ``TruthWorld``."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.server = server
+        self._tmp = tempfile.TemporaryDirectory(prefix="handover-dashboard-")
+        sc = server.scene
+        sc.set_up_direction("+z")
+        # No environment map: its set-up blocks a software-rendered page (no GPU) for ~7 s.
+        sc.configure_environment_map(hdri=None)
+        sc.configure_default_lights(cast_shadow=False)
+        h = world.ROOM_HALF_SIZE_M
+        sc.add_grid("/room/floor", width=2 * h, height=2 * h, plane="xy", cell_size=0.5,
+                    section_size=1.0)
+        t, wh = world.WALL_THICKNESS_M, world.WALL_HEIGHT_M
+        for name, dims, pos in (
+                ("px", (t, 2 * h + 2 * t, wh), (h + t / 2, 0.0, wh / 2)),
+                ("mx", (t, 2 * h + 2 * t, wh), (-h - t / 2, 0.0, wh / 2)),
+                ("py", (2 * h + 2 * t, t, wh), (0.0, h + t / 2, wh / 2)),
+                ("my", (2 * h + 2 * t, t, wh), (0.0, -h - t / 2, wh / 2))):
+            sc.add_box(f"/room/wall_{name}", color=(210, 210, 210), dimensions=dims,
+                       position=pos, opacity=0.5)
+        side = world.PLACE_BOARD_SIDE_M
+        board_x = world.PLACE_WALL_X_M - world.PLACE_BOARD_THICKNESS_M
+        sc.add_box("/room/place_board", color=(240, 240, 240),
+                   dimensions=(world.PLACE_BOARD_THICKNESS_M, side, side),
+                   position=(board_x + world.PLACE_BOARD_THICKNESS_M / 2,
+                             world.PLACE_BOARD_Y_M, world.PLACE_BOARD_CENTRE_Z_M))
+        sc.add_image("/room/place_code", _qr_image("place"), side, side,
+                     wxyz=_wxyz(R_BOARD_FACING_MINUS_X),
+                     position=(board_x - 0.002, world.PLACE_BOARD_Y_M,
+                               world.PLACE_BOARD_CENTRE_Z_M))
+        self.spot = sc.add_cylinder("/room/place_spot", radius=world.PLACE_MARK_RADIUS_M,
+                                    height=0.004, color=(242, 140, 25),
+                                    position=(*world.place_spot_xy(), 0.002))
+        self.cylinder = sc.add_cylinder(
+            "/workpiece", radius=world.CYLINDER_RADIUS_M, height=world.CYLINDER_HEIGHT_M,
+            color=(13, 38, 217), position=(0.0, 0.0, world.CYLINDER_HEIGHT_M / 2))
+        directory = Path(self._tmp.name)
+        self.robots = {r: RobotModel(server, r, directory) for r in ("youbot1", "youbot2")}
+
+    def update(self, truth: m.TruthWorld, paths: dict[str, list[tuple[float, float]]]) -> None:
+        for r, model in self.robots.items():
+            if r in truth.robots:
+                model.update(truth.robots[r], paths.get(r, []))
+        x, y, z, w = truth.workpiece.orientation_xyzw
+        self.cylinder.position = truth.workpiece.position_m
+        self.cylinder.wxyz = (w, x, y, z)
+        self.spot.position = (*truth.place_spot_m, 0.002)
+
+    def close(self) -> None:
+        self._tmp.cleanup()
+
+
+__all__ = ["SceneView", "RobotModel", "ROBOT_COLORS"]
