@@ -102,6 +102,8 @@ class Bus:
         """Latest (payload, attachment) of each robot's RGB camera."""
         self.session: zenoh.Session | None = None
         self.attempts = 0
+        self.dropped = 0
+        """Samples dropped because the page thread fell ``inbox_max`` behind."""
         self.last_sim_wall: float | None = None
         self._lock = threading.Lock()
         k = self.keys
@@ -123,6 +125,8 @@ class Bus:
             return
         if key in self._sim_keys:
             self.last_sim_wall = time.monotonic()
+        if len(self.inbox) == self.inbox.maxlen:
+            self.dropped += 1  # the page thread is behind: the oldest sample goes
         self.inbox.append(_Raw(key, sample.payload.to_bytes(), str(sample.encoding)))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -279,8 +283,9 @@ class Dashboard:
                         ({"label": "sim time (s)"},
                          {"label": f"{name} ({unit})", "stroke": color, "width": 0,
                           "scale": "y", "points": {"show": True, "size": 3, "fill": color}},
-                         {"label": "phase #", "stroke": "#999999", "dash": [4, 4],
-                          "scale": "phase"}),
+                         {"label": "phase #", "stroke": "#999999", "width": 0,
+                          "scale": "phase", "points": {"show": True, "size": 2,
+                                                       "fill": "#999999"}}),
                         title=f"{r}: {title}", aspect=2.0, visible=False,
                         scales={"x": {"time": False}, "y": {"auto": True},
                                 "phase": {"auto": True}},
@@ -323,6 +328,8 @@ class Dashboard:
         self.md_timeline.content = text.timeline(s)
         extra = f"  \ninvalid messages refused: {sum(self.invalid.values())}" \
             if self.invalid else ""
+        if self.bus.dropped:
+            extra += f"  \nmessages dropped (the page fell behind): {self.bus.dropped}"
         self.md_health.content = text.health(s, expected_processes(self.keys)) + extra
         if s.truth is not None:
             self.scene.update(s.truth, {r: v.path_m for r, v in s.robots.items()})
@@ -335,8 +342,8 @@ class Dashboard:
 
     def _render_plots(self) -> None:
         for (r, ch), handle in self.plots.items():
-            t, v, phase, measured = text.plot_data(self.state, r, ch, self.config.plot_points)
-            if measured < 2:
+            t, v, phase = text.plot_data(self.state, r, ch, self.config.plot_points)
+            if len(t) < 2:
                 handle.visible = False
                 continue
             handle.data = (t, v, phase)

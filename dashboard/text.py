@@ -109,22 +109,22 @@ def health(s: DashboardState, expected: list[str]) -> str:
 
 
 def plot_data(s: DashboardState, robot: str, channel: str, max_points: int = 1500
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """(sim time s, the channel's values, phase number, how many samples were measured),
-    thinned evenly to at most ``max_points`` samples. Values are NaN where the channel was not
-    measured (the plot draws its samples as dots, so an unmeasured stretch is a gap). The
-    phase number (1 = the first phase seen) steps at every phase boundary; the plot draws it
-    on its own axis."""
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sim time s, the channel's values, phase number) of the samples where the channel was
+    measured, thinned evenly to at most ``max_points``. The phase number (1 = the first phase
+    seen) steps at every phase boundary; the plot draws it on its own axis. Both are drawn as
+    dots, so a stretch where the channel was not measured is a gap (uPlot takes no NaN)."""
     view = s.robots[robot]
     t = np.fromiter(view.t_s, float, len(view.t_s))
     v = np.fromiter(view.series[channel], float, len(view.series[channel]))
-    measured = int(np.count_nonzero(~np.isnan(v)))
+    keep = ~np.isnan(v)
+    t, v = t[keep], v[keep]
     if len(t) > max_points:
         idx = np.linspace(0, len(t) - 1, max_points).round().astype(int)
         t, v = t[idx], v[idx]
     starts = [since for _, since in view.phases]
     phase = np.array([max(1, bisect_right(starts, x)) for x in t], float)
-    return t, v, phase, measured
+    return t, v, phase
 
 
 def phase_legend(s: DashboardState, robot: str) -> str:

@@ -64,13 +64,12 @@ def test_panel_text_and_plot_data():
     for i in range(10, 20):
         s.on_error("youbot1", m.ServoError(stamp=i * 0.1, phase="search_object", e_x_px=None,
                                            e_y_px=None, e_z_px2=None, e_d_m=0.0))
-    t, v, phase, measured = text.plot_data(s, "youbot1", "e_d_m")
-    assert len(t) == 20 and measured == 20 and v[0] == pytest.approx(0.1)
+    t, v, phase = text.plot_data(s, "youbot1", "e_d_m")
+    assert len(t) == 20 and v[0] == pytest.approx(0.1)
     assert list(phase[:10]) == [1] * 10 and list(phase[10:]) == [2] * 10  # the boundary at 1 s
-    t, v, phase, measured = text.plot_data(s, "youbot1", "e_d_m", max_points=5)
-    assert len(t) == 5 and t[0] == 0.0 and t[-1] == pytest.approx(1.9) and measured == 20
-    t, v, _, measured = text.plot_data(s, "youbot1", "e_x_px")
-    assert measured == 0 and len(t) == 20 and np.isnan(v).all()  # never measured: all gap
+    t, v, phase = text.plot_data(s, "youbot1", "e_d_m", max_points=5)
+    assert len(t) == 5 and t[0] == 0.0 and t[-1] == pytest.approx(1.9)
+    assert len(text.plot_data(s, "youbot1", "e_x_px")[0]) == 0  # never measured
     assert "1 align_wall 0.0 s · 2 search_object 1.0 s" == text.phase_legend(s, "youbot1")
     assert "`search_object` since 1.0 s" in text.robot_phases(s, "youbot1")
     assert "no phase yet" in text.robot_phases(s, "youbot2")
