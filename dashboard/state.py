@@ -13,7 +13,10 @@ the words and acks on the link, and the processes' liveliness, and keeps, per ep
 - the latest ground truth, and each robot's path on the floor from it (Figures 11 and 16);
 - each robot's latest perception results and servo error (drawn on its camera image).
 
-A new episode (the clock's episode counter moves on) starts everything but liveliness afresh.
+A new episode (the clock's episode counter moves on) starts everything but liveliness afresh;
+the first episode number seen is adopted without clearing what came before it. Messages
+without an episode number (phases, errors, words) that overtake the clock of a new episode are
+lost with the old one, but the servo republishes its phase and errors every tick.
 """
 
 from __future__ import annotations
@@ -99,7 +102,12 @@ class DashboardState:
         self._said: set[tuple[str, int]] = set()
 
     def _episode(self, episode: int) -> None:
-        if episode != self.episode:
+        if self.episode is None:
+            # The first episode number seen (a dashboard started, or joining, mid-episode):
+            # what came before it (from keys without an episode number, on other subscriber
+            # threads) belongs to this episode.
+            self.episode = episode
+        elif episode != self.episode:
             self._new_episode(episode)
 
     # -- inputs ---------------------------------------------------------------------------

@@ -110,3 +110,12 @@ def test_a_late_joiner_learns_the_phases_from_the_sim_status():
                 m.AgentSummary(robot="youbot2", phase="wait_view")]))
     assert s.robots["youbot1"].phase == "align_partner"
     assert s.phase_boundaries("youbot2") == [(42.0, "wait_view")]
+
+
+def test_the_first_episode_seen_keeps_what_came_before_it():
+    s = DashboardState()
+    s.on_agent(agent("youbot2", "wait_view", 2.0))  # overtook the first clock
+    s.on_clock(clock(3.0, episode=4))
+    assert s.episode == 4 and s.robots["youbot2"].phase == "wait_view"
+    s.on_clock(clock(0.0, episode=5))  # a real new episode clears it
+    assert s.robots["youbot2"].phase is None
