@@ -211,6 +211,10 @@ class Dashboard:
         self._build_panel()
         self._last_plot = 0.0
         self._last_image = 0.0
+        self._drawn_truth: m.TruthWorld | None = None
+        self._drawn_plots: dict[tuple[str, str], tuple] = {}
+        """What each plot last showed: (samples, last sample time, phases) - unchanged plots
+        are not sent again."""
 
     # -- decoding -------------------------------------------------------------------------
     def _build_dispatch(self) -> dict[str, tuple[type[BaseModel], object]]:
@@ -331,7 +335,8 @@ class Dashboard:
         if self.bus.dropped:
             extra += f"  \nmessages dropped (the page fell behind): {self.bus.dropped}"
         self.md_health.content = text.health(s, expected_processes(self.keys)) + extra
-        if s.truth is not None:
+        if s.truth is not None and s.truth is not self._drawn_truth:
+            self._drawn_truth = s.truth
             self.scene.update(s.truth, {r: v.path_m for r, v in s.robots.items()})
         if now - self._last_plot >= 1.0 / self.config.plot_hz:
             self._last_plot = now
@@ -342,6 +347,11 @@ class Dashboard:
 
     def _render_plots(self) -> None:
         for (r, ch), handle in self.plots.items():
+            view = self.state.robots[r]
+            mark = (len(view.t_s), view.t_s[-1] if view.t_s else None, len(view.phases))
+            if self._drawn_plots.get((r, ch)) == mark:
+                continue
+            self._drawn_plots[(r, ch)] = mark
             t, v, phase = text.plot_data(self.state, r, ch, self.config.plot_points)
             if len(t) < 2:
                 handle.visible = False
