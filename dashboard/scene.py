@@ -47,6 +47,8 @@ class RobotModel:
 
     def __init__(self, server: viser.ViserServer, robot: str, directory: Path) -> None:
         self.robot = robot
+        self._drawn: m.RobotTruth | None = None
+        self._path_mark: tuple | None = None
         path = directory / f"{robot}.urdf"
         path.write_text(urdf.urdf_xml(robot))
         self.urdf = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=True)
@@ -76,6 +78,15 @@ class RobotModel:
         return np.array([values.get(n, 0.0) for n in self.joint_names])
 
     def update(self, t: m.RobotTruth, path_m: list[tuple[float, float]]) -> None:
+        if t != self._drawn:  # a robot standing still costs nothing
+            self._drawn = t
+            self._pose(t)
+        mark = (len(path_m), path_m[-1] if path_m else None)
+        if mark != self._path_mark:
+            self._path_mark = mark
+            self._path(path_m)
+
+    def _pose(self, t: m.RobotTruth) -> None:
         b = t.base
         self.root.position = (b.x_m, b.y_m, 0.0)
         self.root.wxyz = tf.SO3.from_z_radians(b.yaw_rad).wxyz
@@ -87,6 +98,8 @@ class RobotModel:
         T = T_world_base @ self.urdf.get_transform(CAMERA_LINK, "base_link")
         self.frustum.position = T[:3, 3]
         self.frustum.wxyz = _wxyz(T[:3, :3])
+
+    def _path(self, path_m: list[tuple[float, float]]) -> None:
         if len(path_m) >= 2:
             xy = np.asarray(path_m, float)
             pts = np.concatenate([xy, np.full((len(xy), 1), 0.005)], axis=1)

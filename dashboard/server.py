@@ -7,7 +7,8 @@ Three threads:
   camera images as the latest frame per robot only. Its callbacks only store bytes: the
   dashboard never holds a publisher up.
 - **page** (:meth:`Dashboard.run`, the main thread): ``ui_hz`` times a second it decodes the
-  inbox into the :class:`~dashboard.state.DashboardState` and updates the page: the 3D scene,
+  inbox into the :class:`~dashboard.state.DashboardState` and, while a browser is connected,
+  updates the page: the 3D scene,
   the panels' text, the plots (``plot_hz``) and the camera images (``image_hz``, JPEG). viser
   coalesces an update with the next one of the same element while the browser is behind, so
   a slow browser sees fewer frames, never a backlog.
@@ -380,7 +381,8 @@ class Dashboard:
         while not stop.is_set():
             t0 = time.monotonic()
             self.drain()
-            self.render(t0)
+            if self.server.get_clients():  # nobody watching: keep the state, draw nothing
+                self.render(t0)
             stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
     def close(self) -> None:
