@@ -5,9 +5,10 @@ services:
   router:
     image: "eclipse/zenoh:1.10.2"
     command:
-      - "--listen"
-      - "tcp/0.0.0.0:7447"
-      - "--no-multicast-scouting"
+      - "-c"
+      - "/etc/zenoh/zenoh-router.json5"
+    volumes:
+      - "./deploy:/etc/zenoh:ro"
     ports:
       - "7447:7447"
     restart: "unless-stopped"
@@ -20,6 +21,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "sim"
+      HANDOVER_ZENOH_PASSWORD: "sim-demo"
     depends_on:
       - "router"
     restart: "on-failure"
@@ -37,6 +40,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "youbot1"
+      HANDOVER_ZENOH_PASSWORD: "youbot1-demo"
     depends_on:
       - "router"
     restart: "on-failure"
@@ -51,6 +56,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "youbot1"
+      HANDOVER_ZENOH_PASSWORD: "youbot1-demo"
     depends_on:
       - "router"
     restart: "on-failure"
@@ -65,6 +72,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "youbot1"
+      HANDOVER_ZENOH_PASSWORD: "youbot1-demo"
     depends_on:
       - "router"
     restart: "on-failure"
@@ -79,6 +88,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "youbot2"
+      HANDOVER_ZENOH_PASSWORD: "youbot2-demo"
     depends_on:
       - "router"
     restart: "on-failure"
@@ -93,6 +104,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "youbot2"
+      HANDOVER_ZENOH_PASSWORD: "youbot2-demo"
     depends_on:
       - "router"
     restart: "on-failure"
@@ -107,6 +120,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "youbot2"
+      HANDOVER_ZENOH_PASSWORD: "youbot2-demo"
     depends_on:
       - "router"
     restart: "on-failure"
@@ -119,6 +134,8 @@ services:
       HANDOVER_ZENOH_MODE: "client"
       HANDOVER_ZENOH_CONNECT: "tcp/router:7447"
       HANDOVER_ZENOH_CONNECT_TIMEOUT_S: "60"
+      HANDOVER_ZENOH_USER: "dashboard"
+      HANDOVER_ZENOH_PASSWORD: "dashboard-demo"
       HANDOVER_DASHBOARD_HOST: "0.0.0.0"
     depends_on:
       - "router"

@@ -24,6 +24,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from protocol import codec  # noqa: E402
 from protocol import messages as m  # noqa: E402
+from protocol.access import credentials  # noqa: E402
 from protocol.router import free_loopback_endpoint  # noqa: E402
 from protocol.session import ZenohSettings, open_session  # noqa: E402
 
@@ -74,7 +75,8 @@ def run(seconds: float, seed: int, dashboard: bool, browse: bool) -> dict:
     rtf: list[tuple[float, float]] = []
     stamp = 0.0
     try:
-        with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=30)) as s:
+        with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=30,
+                                        **credentials("observer"))) as s:
             sub = s.declare_subscriber("coop/sim/status")
             if browse:
                 from playwright.sync_api import sync_playwright

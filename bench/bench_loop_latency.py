@@ -23,6 +23,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from protocol import codec  # noqa: E402
 from protocol import messages as m  # noqa: E402
+from protocol.access import credentials  # noqa: E402
 from protocol.router import free_loopback_endpoint  # noqa: E402
 from protocol.session import ZenohSettings, open_session  # noqa: E402
 
@@ -43,7 +44,8 @@ def main() -> None:
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     events: queue.Queue[tuple[float, str, float]] = queue.Queue()
     try:
-        with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=30)) as session:
+        with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=30,
+                                        **credentials("observer"))) as session:
             def on(sample) -> None:
                 now = time.perf_counter()
                 key = str(sample.key_expr)

@@ -27,9 +27,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
                   "the viser web page: both robots in 3D, cameras, error plots, protocol state"),
     "eval": ("sim_server.evaluate",
              "headless lockstep episodes per seed, milestones judged from ground truth"),
+    "record": ("protocol.record",
+               "write every message on <root>/** to an MCAP file (Foxglove opens it)"),
+    "report": ("dashboard.report",
+               "the paper's Figures 7-16 from an MCAP recording, as PNG files and an index page"),
     "up": ("protocol.cli", "embedded router + every process of the table, until Ctrl-C"),
     "schema": ("protocol.cli", "print the JSON Schema of every message with its key"),
-    "compose": ("protocol.cli", "print docker-compose.yml generated from the process table"),
+    "compose": ("protocol.cli", "print docker-compose.yml generated from the process table "
+                                "(--write DIR: also the router's config)"),
 }
 
 
@@ -71,6 +76,11 @@ def _up_args(p: argparse.ArgumentParser) -> None:
                    help="sim clock mode (default %(default)s)")
     p.add_argument("--dashboard-port", type=int, default=8080, metavar="PORT",
                    help="the dashboard's web port on 127.0.0.1 (default %(default)s)")
+    p.add_argument("--record", default=None, metavar="FILE",
+                   help="also record every message to FILE (MCAP, `handover record`)")
+    p.add_argument("--no-access-control", dest="access_control", action="store_false",
+                   help="let any session in and do anything (default: the router authenticates "
+                        "every process and applies protocol/access.py's rules)")
     from .launcher import add_link_arguments
 
     add_link_arguments(p)
@@ -81,15 +91,17 @@ def _up_run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise SystemExit("--duration must be > 0")
-    sim_args: tuple[str, ...] = ("--mode", args.sim_mode)
+    sim_args: tuple[str, ...] = ()
     if args.seed is not None:
         sim_args += ("--seed", str(args.seed))
     try:
         cfg = UpConfig(listen=tuple(args.listen or (DEFAULT_ENDPOINT,)),
                        config_file=args.config, root=args.root, duration_s=args.duration,
                        headless=args.headless, child_args={"sim": sim_args},
+                       sim_mode=args.sim_mode,
                        link_loss=args.link_loss, link_delay_s=args.link_delay,
-                       dashboard_port=args.dashboard_port)
+                       dashboard_port=args.dashboard_port,
+                       access_control=args.access_control, record_path=args.record)
     except ValueError as exc:
         raise SystemExit(f"handover up: {exc}") from None
     return run_up(cfg)
@@ -115,13 +127,27 @@ def _schema_run(args: argparse.Namespace) -> int:
 
 
 def _compose_args(p: argparse.ArgumentParser) -> None:
-    pass
+    p.add_argument("--write", default=None, metavar="DIR",
+                   help="write docker-compose.yml and deploy/ (the router's config and users) "
+                        "under DIR instead of printing the compose file")
 
 
 def _compose_run(args: argparse.Namespace) -> int:
-    from .compose import compose_yaml
+    from pathlib import Path
 
-    sys.stdout.write(compose_yaml())
+    from .compose import compose_yaml, deploy_files
+
+    if args.write is None:
+        sys.stdout.write(compose_yaml())
+        return 0
+    root = Path(args.write)
+    if not root.is_dir():
+        raise SystemExit(f"handover compose: --write {args.write}: not a directory")
+    for rel, text in deploy_files().items():
+        path = root / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        print(f"wrote {path}")
     return 0
 
 

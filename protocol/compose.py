@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import json
 
+from .access import identity_env, router_json5, users_text
 from .processes import PROCESS_TABLE
 
 ZENOH_IMAGE = "eclipse/zenoh:1.10.2"
 """Router image, pinned to the eclipse-zenoh version the project is tested with."""
 PROJECT_IMAGE = "youbot-handover:latest"
 ROUTER_ENDPOINT = "tcp/router:7447"
+DEPLOY_DIR = "deploy"
+"""The router's config files, next to docker-compose.yml (mounted read-only)."""
+ROUTER_CONFIG = "zenoh-router.json5"
+USERS_FILE = "zenoh-users.txt"
+ROUTER_CONFIG_DIR = "/etc/zenoh"
 DASHBOARD_PORT = 8080
 
 
@@ -18,7 +24,9 @@ def compose_dict() -> dict:
     services: dict[str, dict] = {
         "router": {
             "image": ZENOH_IMAGE,
-            "command": ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"],
+            # zenohd with the repository's config: listen, no scouting, access control.
+            "command": ["-c", f"{ROUTER_CONFIG_DIR}/{ROUTER_CONFIG}"],
+            "volumes": [f"./{DEPLOY_DIR}:{ROUTER_CONFIG_DIR}:ro"],
             "ports": ["7447:7447"],
             "restart": "unless-stopped",
         }
@@ -32,6 +40,7 @@ def compose_dict() -> dict:
                 "HANDOVER_ZENOH_CONNECT": ROUTER_ENDPOINT,
                 # The router may start after us: keep retrying instead of failing at once.
                 "HANDOVER_ZENOH_CONNECT_TIMEOUT_S": "60",
+                **identity_env(spec.identity),
             },
             "depends_on": ["router"],
             "restart": "on-failure",
@@ -72,3 +81,12 @@ def compose_yaml() -> str:
         "# tests/test_compose.py checks that this file matches the process table.",
     ]
     return "\n".join([*header, *_yaml(compose_dict())]) + "\n"
+
+
+def deploy_files() -> dict[str, str]:
+    """Every generated deployment file (path relative to the repository root -> text)."""
+    return {
+        "docker-compose.yml": compose_yaml(),
+        f"{DEPLOY_DIR}/{ROUTER_CONFIG}": router_json5(f"{ROUTER_CONFIG_DIR}/{USERS_FILE}"),
+        f"{DEPLOY_DIR}/{USERS_FILE}": users_text(),
+    }

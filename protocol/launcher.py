@@ -17,6 +17,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Sequence
@@ -24,7 +25,8 @@ from dataclasses import dataclass, field
 
 from . import codec
 from . import messages as m
-from .keys import Keys
+from .access import identity_env, users_text
+from .keys import ROBOTS, Keys
 from .processes import PROCESS_TABLE, ProcessSpec
 from .router import open_router
 from .session import ENV
@@ -49,9 +51,19 @@ class UpConfig:
     """Delay of every message on the robots' link, s >= 0 (to the servos)."""
     dashboard_port: int = 8080
     """The dashboard's web port (it binds to 127.0.0.1 and allows the controls)."""
+    sim_mode: str = "realtime"
+    """The sim's clock: "realtime", or "lockstep" (the sim then awaits the servos' and arms'
+    acks every tick, and every robot service runs with ``--lockstep``)."""
+    access_control: bool = True
+    """The embedded router authenticates every session and applies the access-control list
+    of :mod:`protocol.access`; each child gets its identity's credentials."""
+    record_path: str | None = None
+    """Also run ``handover record <record_path>`` (every message to MCAP)."""
 
     def __post_init__(self) -> None:
         link_fault_args(self.link_loss, self.link_delay_s)  # ValueError when out of range
+        if self.sim_mode not in ("realtime", "lockstep"):
+            raise ValueError(f"--sim-mode must be realtime or lockstep, got {self.sim_mode!r}")
         if not 1 <= self.dashboard_port <= 65535:
             raise ValueError(f"--dashboard-port must be in 1..65535, got {self.dashboard_port}")
 
@@ -104,6 +116,14 @@ def handover_command(argv: Sequence[str]) -> list[str]:
 def child_extra_args(spec: ProcessSpec, config: UpConfig) -> tuple[str, ...]:
     """The arguments `up` adds to ``spec.argv``: its ``child_args``, the servos' link faults."""
     extra = tuple(config.child_args.get(spec.name, ()))
+    if spec.name == "sim":
+        extra = ("--mode", config.sim_mode, *extra)
+        if config.sim_mode == "lockstep":
+            for p in PROCESS_TABLE:
+                if p.lockstep_responder:
+                    extra += ("--lockstep-responder", p.lockstep_responder)
+    elif config.sim_mode == "lockstep" and spec.robot in ROBOTS:
+        extra += ("--lockstep",)
     if spec.service == LINK_SERVICE:
         extra += link_fault_args(config.link_loss, config.link_delay_s)
     if spec.name == DASHBOARD:
@@ -204,9 +224,11 @@ class Children:
     def say(self, msg: str) -> None:
         self.console.line(f"{'up':<{self.width}} | {msg}")
 
-    def start(self, spec: ProcessSpec, extra: Sequence[str] = ()) -> subprocess.Popen:
+    def start(self, spec: ProcessSpec, extra: Sequence[str] = (),
+              env: dict[str, str] | None = None) -> subprocess.Popen:
+        """Start ``spec`` with ``extra`` arguments; ``env`` adds to the children's env."""
         cmd = handover_command([*spec.argv, *extra])
-        proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE,
+        proc = subprocess.Popen(cmd, env={**self.env, **(env or {})}, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
         threading.Thread(target=_pump, args=(spec.name, proc.stdout, self.width, self.console),
@@ -242,7 +264,7 @@ class Children:
 def run_up(config: UpConfig, sink=None) -> int:
     """Run the system until stopped; return the exit code (0 unless a child failed)."""
     specs = selected(config)
-    width = max(len(s.name) for s in [*specs, ProcessSpec("up", ())])
+    width = max(len(s.name) for s in [*specs, ProcessSpec("record", ())])
     stop = threading.Event()
 
     def on_signal(signum, _frame):
@@ -257,15 +279,26 @@ def run_up(config: UpConfig, sink=None) -> int:
     def on_status(sample) -> None:  # no Zenoh calls here: keep the bytes for the loop
         latest[:] = [sample.payload.to_bytes()]
 
+    tmp = tempfile.TemporaryDirectory(prefix="handover-up-")
+    users_file = None
+    if config.access_control:
+        users_file = os.path.join(tmp.name, "zenoh-users.txt")
+        with open(users_file, "w") as f:
+            f.write(users_text())
+    if config.record_path is not None:
+        specs = [*specs, ProcessSpec("record", ("record", config.record_path))]
     try:
-        with open_router(config.listen, config_file=config.config_file) as router, \
+        with tmp, open_router(config.listen, config_file=config.config_file,
+                              users_file=users_file, keys=keys) as router, \
                 router.liveliness().declare_token(keys.alive("router", "router")), \
                 router.declare_subscriber(keys.status, on_status), \
                 Children(child_env(config.listen, config.root), width=width,
                          console=console) as children:
-            children.say(f"router listening on {', '.join(config.listen)}")
+            acl = "with access control" if users_file else "without access control"
+            children.say(f"router listening on {', '.join(config.listen)} ({acl})")
             for spec in specs:
-                children.start(spec, child_extra_args(spec, config))
+                children.start(spec, child_extra_args(spec, config),
+                               identity_env(spec.identity) if users_file else None)
             if any(s.name == DASHBOARD for s in specs):
                 children.say(f"dashboard: {config.dashboard_url}")
             deadline = None if config.duration_s is None else time.monotonic() + config.duration_s

@@ -27,6 +27,12 @@ class ProcessSpec:
     """For robot services: the liveliness key is ``alive/<robot>/<service>``."""
 
     @property
+    def identity(self) -> str:
+        """Who it is to the router's access control (:mod:`protocol.access`): the sim, a
+        robot's services, the dashboard; anything else is an observer."""
+        return self.robot if self.robot in ("sim", *ROBOTS, "dashboard") else "observer"
+
+    @property
     def lockstep_responder(self) -> str | None:
         """``robot/service`` if the sim awaits this process's ack in lockstep."""
         if self.robot and self.service in ("servo", "arm"):

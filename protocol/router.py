@@ -8,6 +8,8 @@ import socket
 
 import zenoh
 
+from .access import router_settings
+from .keys import Keys
 from .session import DEFAULT_ENDPOINT
 
 log = logging.getLogger(__name__)
@@ -18,20 +20,28 @@ class RouterError(RuntimeError):
 
 
 def router_config(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
-                  config_file: str | None = None) -> zenoh.Config:
-    """Router config: the file first, then the listen endpoints, multicast scouting off."""
+                  config_file: str | None = None, users_file: str | None = None,
+                  keys: Keys | None = None) -> zenoh.Config:
+    """Router config: the file first, then the listen endpoints, multicast scouting off, and,
+    with ``users_file``, access control (:mod:`protocol.access`) for the root of ``keys``."""
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if users_file is not None:
+        for path, value in router_settings(users_file, keys).items():
+            conf.insert_json5(path, json.dumps(value))
     return conf
 
 
 def open_router(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
-                config_file: str | None = None) -> zenoh.Session:
-    """Start a router session listening on ``listen``; close it to stop the router."""
+                config_file: str | None = None, users_file: str | None = None,
+                keys: Keys | None = None) -> zenoh.Session:
+    """Start a router session listening on ``listen``; close it to stop the router. With
+    ``users_file`` (``user:password`` lines) it applies the project's access control."""
     try:
-        return zenoh.open(router_config(listen, config_file=config_file))
+        return zenoh.open(router_config(listen, config_file=config_file,
+                                        users_file=users_file, keys=keys))
     except zenoh.ZError as exc:
         raise RouterError(f"cannot start the Zenoh router on {', '.join(listen)}: {exc}") from None
 

@@ -31,6 +31,8 @@ ENV = {
     "root": "HANDOVER_KEY_ROOT",
     "scouting": "HANDOVER_ZENOH_MULTICAST_SCOUTING",
     "connect_timeout": "HANDOVER_ZENOH_CONNECT_TIMEOUT_S",
+    "user": "HANDOVER_ZENOH_USER",
+    "password": "HANDOVER_ZENOH_PASSWORD",
 }
 
 Mode = Literal["client", "peer", "router"]
@@ -51,6 +53,10 @@ class ZenohSettings:
     root: str = "coop"
     multicast_scouting: bool = False
     connect_timeout_s: float = 10.0
+    user: str | None = None
+    """User name for the router's access control (``usrpwd`` authentication), with
+    ``password``; None: connect without credentials."""
+    password: str | None = None
     extra: dict[str, object] = field(default_factory=dict)
 
     @property
@@ -66,6 +72,9 @@ class ZenohSettings:
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        if self.user is not None:
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password or ""))
         for key, value in self.extra.items():
             conf.insert_json5(key, json.dumps(value))
         return conf
@@ -99,6 +108,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: Mode = "cli
     g.add_argument("--multicast-scouting", action=argparse.BooleanOptionalAction,
                    default=env.get(ENV["scouting"], "false").lower() in ("1", "true", "yes"),
                    help=f"zenoh multicast scouting [{ENV['scouting']}] (default off)")
+    g.add_argument("--user", default=env.get(ENV["user"]),
+                   help=f"user name for the router's access control [{ENV['user']}]; the "
+                        f"password comes from {ENV['password']} (default: no credentials)")
     g.add_argument("--connect-timeout", type=float,
                    default=float(env.get(ENV["connect_timeout"], "10")), metavar="S",
                    help="seconds to keep trying to reach the router (default %(default)s)")
@@ -116,7 +128,8 @@ def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
     return ZenohSettings(
         mode=args.zenoh_mode, connect=connect, listen=listen, config_file=args.config,
         root=args.root, multicast_scouting=args.multicast_scouting,
-        connect_timeout_s=args.connect_timeout,
+        connect_timeout_s=args.connect_timeout, user=args.user or None,
+        password=env.get(ENV["password"]) if args.user else None,
     )
 
 
@@ -134,10 +147,12 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
+                who = f" as {settings.user!r}" if settings.user else " without credentials"
                 raise RouterUnreachable(
                     f"no Zenoh router answered at {', '.join(settings.connect) or '(none)'} "
                     f"after {attempt} attempts in {settings.connect_timeout_s:.0f} s "
-                    f"(start one with `handover router` or `handover up`): {exc}"
+                    f"(start one with `handover up`; a router with access control also "
+                    f"refuses a session{who} it does not know): {exc}"
                 ) from None
             if attempt == 1:
                 log.info("waiting for a Zenoh router at %s ...", ", ".join(settings.connect))

@@ -69,6 +69,7 @@ import zenoh
 
 from protocol import codec
 from protocol import messages as m
+from protocol.access import credentials, identity_env, users_text
 from protocol.keys import ROBOTS, Keys
 from protocol.launcher import Children, add_link_arguments, child_env, link_fault_args
 from protocol.processes import HEADLESS_TABLE, ProcessSpec
@@ -494,14 +495,20 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
         os.close(fd)
     progress.write(f"eval: children's output in {log_path}\n")
     results: list[Episode] = []
-    with open(log_path, "w") as log, open_router([endpoint]), \
+    # The router applies the same access control as `handover up`'s: the whole task runs
+    # under it, and eval itself reads and resets as an observer.
+    with tempfile.TemporaryDirectory(prefix="handover-eval-") as tmp, \
+            open(log_path, "w") as log, \
+            open_router([endpoint], users_file=_users_file(tmp), keys=keys), \
             open(trace_path or os.devnull, "w") as trace, \
             Children(child_env([endpoint], root), sink=log) as children:
         for spec in HEADLESS_TABLE:
             children.start(spec, child_args(spec, seed=seeds[0], camera_size=camera_size,
                                             responders=responders, link_loss=link_loss,
-                                            link_delay_s=link_delay_s))
-        settings = ZenohSettings(connect=(endpoint,), root=root, connect_timeout_s=30)
+                                            link_delay_s=link_delay_s),
+                           identity_env(spec.identity))
+        settings = ZenohSettings(connect=(endpoint,), root=root, connect_timeout_s=30,
+                                 **credentials("observer"))
         with open_session(settings) as session:
             inbox: queue.Queue[zenoh.Sample] = queue.Queue()
             wanted = {keys.clock, keys.truth_world, *_links(keys), *_agent_keys(keys)}
@@ -520,6 +527,13 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
                                         trace if trace_path else None))
     progress.write("\n")
     return results
+
+
+def _users_file(directory: str) -> str:
+    path = os.path.join(directory, "zenoh-users.txt")
+    with open(path, "w") as f:
+        f.write(users_text())
+    return path
 
 
 def _links(keys: Keys) -> dict[str, tuple[str, str]]:

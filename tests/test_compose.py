@@ -43,6 +43,8 @@ def test_compose_declares_exactly_the_process_table():
         cmd = child_command(spec, UpConfig(listen=()))[3:]
         if spec.name == "dashboard":  # up adds its port and the controls after the command
             assert cmd == [*spec.argv, "--allow-control", "--port", "8080"]
+        elif spec.name == "sim":  # ... and the sim's clock mode
+            assert cmd == [*spec.argv, "--mode", "realtime"]
         else:
             assert cmd == list(spec.argv)
     # The dashboard is published on the host's loopback only, and listens in its container.
@@ -51,9 +53,42 @@ def test_compose_declares_exactly_the_process_table():
     assert dash["environment"]["HANDOVER_DASHBOARD_HOST"] == "0.0.0.0"
 
 
-def test_dockerfile_installs_the_project():
+def test_dockerfile_installs_what_pyproject_lists():
+    """Docker cannot run here: the Dockerfile is checked by parsing it against pyproject.toml
+    (its packages, its readme) and setup.sh (the EGL libraries)."""
+    import re
+
+    import tomllib
+
     text = (ROOT / "Dockerfile").read_text()
-    assert text.startswith("# ") and "FROM python:3.11-slim" in text
-    for pkg in ("protocol", "services", "sim_server", "dashboard"):
-        assert f"COPY {pkg} ./{pkg}" in text
-    assert "pip install --no-cache-dir ." in text and "libegl1" in text
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    assert lines[0] == "FROM python:3.11-slim"
+    copied = {part for ln in lines if ln.startswith("COPY ") for part in ln.split()[1:-1]}
+    packages = {p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]}
+    assert packages <= copied, f"not copied into the image: {packages - copied}"
+    assert {"pyproject.toml", project["project"]["readme"]} <= copied
+    # `pip install .` installs the project with every dependency pyproject.toml lists.
+    assert any(re.fullmatch(r"RUN pip install --no-cache-dir \.", ln) for ln in lines)
+    setup = (ROOT / "scripts" / "setup.sh").read_text()
+    egl = re.search(r"SYSTEM_PACKAGES=\(([^)]*)\)", setup).group(1).split()
+    wanted = [p for p in egl if p.startswith(("libegl", "libgl"))]
+    assert wanted and all(p in text for p in wanted), wanted
+
+
+def test_compose_router_uses_the_repository_config_and_every_process_its_identity():
+    from protocol.access import DEMO_CREDENTIALS
+
+    services = load_compose()["services"]
+    router = services["router"]
+    assert router["image"].startswith("eclipse/zenoh:1.")  # pinned, never :latest
+    assert router["command"] == ["-c", "/etc/zenoh/zenoh-router.json5"]
+    assert router["volumes"] == ["./deploy:/etc/zenoh:ro"]
+    assert (ROOT / "deploy" / "zenoh-router.json5").exists()
+    for spec in PROCESS_TABLE:
+        env = services[spec.name]["environment"]
+        assert env["HANDOVER_ZENOH_USER"] == spec.identity
+        assert env["HANDOVER_ZENOH_PASSWORD"] == DEMO_CREDENTIALS[spec.identity]
+        assert env["HANDOVER_ZENOH_CONNECT_TIMEOUT_S"] == "60"  # retries while the router starts
+        assert services[spec.name]["restart"] == "on-failure"
+    assert {p.name: p.identity for p in PROCESS_TABLE}["servo-youbot2"] == "youbot2"

@@ -18,10 +18,11 @@ from _support import ROOT, free_port
 
 from protocol import codec
 from protocol import messages as m
+from protocol.access import PASSWORD_ENV, USER_ENV, identity_env
 from protocol.keys import ROBOTS
 from protocol.launcher import UpConfig, child_command, child_extra_args
 from protocol.processes import HEADLESS_TABLE, PROCESS_TABLE
-from protocol.session import ZenohSettings, open_session, wait_matching
+from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
 from sim_server.config import SimConfig
 from sim_server.server import serve
 
@@ -279,13 +280,26 @@ def test_up_passes_the_link_faults_to_the_servos_only():
         if spec in servos:
             assert cmd == [*spec.argv, "--link-loss", "0.25", "--link-delay", "0.1"]
         elif spec.name == "sim":
-            assert cmd == ["sim", "--seed", "3"]
+            assert cmd == ["sim", "--mode", "realtime", "--seed", "3"]
         elif spec.name == "dashboard":
             assert cmd == [*spec.argv, "--allow-control", "--port", "8080"]
         else:
             assert cmd == list(spec.argv)
+    # In lockstep the sim awaits every servo's and arm's ack, and every robot service acks.
+    lock = UpConfig(listen=(), sim_mode="lockstep")
+    for spec in PROCESS_TABLE:
+        cmd = child_command(spec, lock)[3:]
+        if spec.name == "sim":
+            assert cmd == ["sim", "--mode", "lockstep", *[
+                x for r in ("youbot1/servo", "youbot1/arm", "youbot2/servo", "youbot2/arm")
+                for x in ("--lockstep-responder", r)]]
+        elif spec.robot in ROBOTS:
+            assert cmd == [*spec.argv, "--lockstep"]
+    with pytest.raises(ValueError, match="--sim-mode"):
+        UpConfig(listen=(), sim_mode="fast")
     # A perfect link (the default) adds nothing.
-    assert all(child_extra_args(p, UpConfig(listen=())) == () for p in HEADLESS_TABLE)
+    assert all(child_extra_args(p, UpConfig(listen=())) == () for p in HEADLESS_TABLE
+               if p.name != "sim")
     for loss, delay, what in [(1.0, 0.0, "--link-loss"), (-0.5, 0.0, "--link-loss"),
                               (math.nan, 0.0, "--link-loss"), (0.0, -1.0, "--link-delay"),
                               (0.0, math.inf, "--link-delay")]:
@@ -303,7 +317,10 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
         stderr=subprocess.STDOUT, text=True)
     try:
         seen: dict[str, list] = {"clock": [], "joints": set(), "odom": set()}
-        with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=20)) as s:
+        observer = identity_env("observer")
+        with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=20,
+                                        user=observer[USER_ENV],
+                                        password=observer[PASSWORD_ENV])) as s:
             subs = [s.declare_subscriber(k) for k in ("coop/sim/clock", "coop/*/joints/state",
                                                        "coop/*/base/odom")]
             deadline = time.monotonic() + 90
@@ -320,6 +337,9 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                     seen["odom"].add(str(o.key_expr).split("/")[1])
                 time.sleep(0.005)
             alive = {str(r.ok.key_expr) for r in s.liveliness().get("coop/alive/**", timeout=2)}
+            # The embedded router applies access control: no credentials, no session.
+            with pytest.raises(RouterUnreachable):
+                open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=0.5))
         assert alive == {"coop/alive/router/router"} | {
             f"coop/alive/{p.robot}/{p.service}" for p in HEADLESS_TABLE}
         assert len(seen["clock"]) >= 10, seen

@@ -1,0 +1,101 @@
+"""Access control on the embedded router: who may connect, publish and subscribe to what."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import zenoh
+from _support import ROOT
+
+from protocol.access import DEMO_CREDENTIALS, IDENTITIES, users_text
+from protocol.compose import deploy_files
+from protocol.keys import Keys
+from protocol.router import free_loopback_endpoint, open_router
+from protocol.session import RouterUnreachable, ZenohSettings, open_session
+
+K = Keys()
+
+
+def settings(endpoint: str, user: str | None, password: str | None = None) -> ZenohSettings:
+    pw = DEMO_CREDENTIALS.get(user or "") if password is None else password
+    return ZenohSettings(connect=(endpoint,), connect_timeout_s=0.5 if password else 5.0,
+                         user=user, password=pw)
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory):
+    users = tmp_path_factory.mktemp("acl") / "users.txt"
+    users.write_text(users_text())
+    endpoint = free_loopback_endpoint()
+    with open_router([endpoint], users_file=str(users)):
+        yield endpoint
+
+
+def test_the_committed_router_config_and_users_match_the_code():
+    for rel, text in deploy_files().items():
+        assert (ROOT / rel).read_text() == text, f"{rel} is stale: run `handover compose --write .`"
+    assert set(DEMO_CREDENTIALS) == set(IDENTITIES)
+
+
+def test_a_session_without_valid_credentials_is_refused(router):
+    for user, password in [(None, None), ("youbot1", "wrong"), ("nobody", "x")]:
+        with pytest.raises(RouterUnreachable, match="refuses a session"):
+            open_session(ZenohSettings(connect=(router,), connect_timeout_s=0.5, user=user,
+                                       password=password))
+
+
+def deliveries(endpoint: str, writes: list[tuple[str, str]], listen_as: str = "sim",
+               listen_on: str = "coop/**") -> set[tuple[str, str]]:
+    """Each (identity, key) of ``writes`` put once; which arrived at a subscriber of
+    ``listen_as`` on ``listen_on``."""
+    got: list[tuple[str, str]] = []
+    sessions = {who: open_session(settings(endpoint, who)) for who, _ in writes}
+    try:
+        with open_session(settings(endpoint, listen_as)) as listener:
+            listener.declare_subscriber(listen_on, lambda s: got.append(
+                (s.payload.to_bytes().decode(), str(s.key_expr))))
+            time.sleep(0.5)  # the subscription reaches the router
+            for who, key in writes:
+                sessions[who].put(key, who.encode())  # the payload says who wrote it
+            time.sleep(0.5)
+    finally:
+        for s in sessions.values():
+            s.close()
+    return {w for w in writes if w in got}
+
+
+def test_each_robot_publishes_only_its_own_keys_and_words(router):
+    allowed = [("youbot1", K.base_cmd("youbot1")), ("youbot1", K.arm_goal("youbot1")),
+               ("youbot1", K.link("youbot1", "youbot2")), ("youbot1", K.ack("youbot1", "servo")),
+               ("youbot2", K.gripper_cmd("youbot2")), ("youbot2", K.agent_state("youbot2")),
+               ("sim", K.camera_info("youbot1")), ("sim", K.truth_world),
+               ("observer", K.control), ("dashboard", K.control)]
+    denied = [("youbot2", K.base_cmd("youbot1")),  # the other robot's commands
+              ("youbot1", K.link("youbot2", "youbot1")),  # a word in the partner's name
+              ("youbot1", K.ack("youbot2", "arm")), ("youbot1", K.control),
+              ("youbot1", K.camera_info("youbot1")),  # sensors: the sim's only
+              ("youbot2", K.joints_state("youbot2")), ("youbot1", K.clock),
+              ("youbot2", K.truth_world), ("observer", K.base_cmd("youbot1")),
+              ("dashboard", K.link("youbot1", "youbot2")), ("observer", K.status)]
+    got = deliveries(router, allowed + denied)
+    assert got == set(allowed), (f"denied but should pass: {set(allowed) - got}; "
+                                 f"passed but should be denied: {got - set(allowed)}")
+
+
+@pytest.mark.parametrize("who, sees", [("youbot1", False), ("youbot2", False),
+                                       ("dashboard", True), ("observer", True)])
+def test_services_may_not_subscribe_to_ground_truth(router, who, sees):
+    got = deliveries(router, [("sim", K.truth_world)], listen_as=who,
+                     listen_on=K.truth_all)
+    assert bool(got) == sees
+    # The same robot still gets its own sensors.
+    if not sees:
+        assert deliveries(router, [("sim", K.joints_state(who))], listen_as=who,
+                          listen_on=K.joints_state(who))
+
+
+def test_a_router_without_access_control_takes_anyone():
+    endpoint = free_loopback_endpoint()
+    with open_router([endpoint]), open_session(ZenohSettings(connect=(endpoint,))) as s:
+        assert isinstance(s, zenoh.Session)
