@@ -119,8 +119,13 @@ def decode_image(payload: bytes, attachment: bytes | None) -> Image:
     return Image(header, pixels)
 
 
-def put_image(session: zenoh.Session, key: str, header: ImageHeader, pixels: np.ndarray) -> None:
-    """Publish an image: raw pixels as the payload, the JSON header as the attachment."""
+def put_image(session: zenoh.Session, key: str, header: ImageHeader, pixels: np.ndarray, *,
+              block: bool = False) -> None:
+    """Publish an image: raw pixels as the payload, the JSON header as the attachment.
+
+    ``block``: wait for room in a full transmission queue instead of dropping the image
+    (Zenoh's default for a put), as the sim does in lockstep."""
     payload, attachment = encode_image(header, pixels)
+    cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
     session.put(key, payload, encoding=RGB8 if header.encoding == "rgb8" else MONO16,
-                attachment=attachment)
+                attachment=attachment, congestion_control=cc)

@@ -61,7 +61,7 @@ def test_the_bus_feeds_the_page_over_zenoh():
                 rgb = np.full((24, 32, 3), 200, np.uint8)
                 header = m.ImageHeader(stamp=3.0, seq=1, tick=90, width=32, height=24,
                                        encoding="rgb8", frame="youbot2/camera_optical")
-                codec.put_image(s, k.camera_rgb("youbot2"), header, rgb)
+                codec.put_image(s, k.camera_rgb("youbot2"), header, rgb, block=True)
 
                 def fed() -> bool:
                     dash.drain()

@@ -455,10 +455,12 @@ def test_service_on_zenoh_publishes_per_frame_and_ignores_malformed_input(client
             stamp = tick / 30.0
             common = dict(stamp=stamp, seq=seq, tick=tick, width=W, height=H,
                           frame=f"{robot}/camera_optical")
+            # Blocking: on a loaded machine a full queue would drop an image (Zenoh's
+            # default for a put), and its frame would never give a result.
             codec.put_image(sim_side, keys.camera_rgb(robot),
-                            m.ImageHeader(encoding=rgb_enc, **common), rgb_px)
+                            m.ImageHeader(encoding=rgb_enc, **common), rgb_px, block=True)
             codec.put_image(sim_side, keys.camera_depth(robot),
-                            m.ImageHeader(encoding="mono16", **common), depth_px)
+                            m.ImageHeader(encoding="mono16", **common), depth_px, block=True)
             if not skip_info:
                 codec.put_json(sim_side, keys.camera_info(robot), info(seq, tick, stamp))
 
