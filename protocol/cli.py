@@ -47,6 +47,14 @@ def _router_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--root", default="coop", help="key expression root (default %(default)s)")
 
 
+def _router_only_args(p: argparse.ArgumentParser) -> None:
+    _router_args(p)
+    p.add_argument("--users", default=None, metavar="FILE",
+                   help="authenticate sessions against FILE (user:password lines, e.g. "
+                        "deploy/zenoh-users.txt) and apply protocol/access.py's access control "
+                        "(default: none)")
+
+
 def _router_run(args: argparse.Namespace) -> int:
     import signal
     import threading
@@ -58,7 +66,10 @@ def _router_run(args: argparse.Namespace) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
     listen = tuple(args.listen or (DEFAULT_ENDPOINT,))
-    with open_router(listen, config_file=args.config) as router, \
+    if args.users is not None and not os.path.isfile(args.users):
+        raise SystemExit(f"handover router: --users {args.users}: no such file")
+    with open_router(listen, config_file=args.config, users_file=args.users,
+                     keys=Keys(args.root)) as router, \
             router.liveliness().declare_token(Keys(args.root).alive("router", "router")):
         logging.getLogger("router").info("listening on %s", ", ".join(listen))
         stop.wait()
@@ -156,7 +167,7 @@ def _compose_run(args: argparse.Namespace) -> int:
 
 
 _LOCAL = {
-    "router": (_router_args, _router_run),
+    "router": (_router_only_args, _router_run),
     "up": (_up_args, _up_run),
     "schema": (_schema_args, _schema_run),
     "compose": (_compose_args, _compose_run),

@@ -63,7 +63,13 @@ from . import codec
 from . import messages as m
 from .catalog import Entry, model_for_key
 from .keys import DEFAULT_ROOT, Keys
-from .session import ZenohSettings, add_zenoh_args, open_session, settings_from_args
+from .session import (
+    ZenohSettings,
+    add_zenoh_args,
+    declare_alive,
+    open_session,
+    settings_from_args,
+)
 
 log = logging.getLogger("record")
 
@@ -76,6 +82,8 @@ BYTES_PER_PIXEL = {"rgb8": 3, "mono16": 2}
 INVALID_SUFFIX = " (invalid)"
 """Topic suffix of the channel that keeps the samples of a catalogued key that failed
 validation."""
+LIVELINESS_ROLE = "observer"
+"""The recorder's liveliness key is ``<root>/alive/observer/record``."""
 PROGRESS_PERIOD_S = 5.0
 CHUNK_SIZE_BYTES = 4 * 1024 * 1024
 """MCAP chunk size before compression: about a dozen base64 camera frames of 320 x 240."""
@@ -372,6 +380,7 @@ def record(config: RecordConfig, stop: threading.Event) -> McapRecorder | None:
             rec = McapRecorder(stream, settings.keys, metadata={
                 "connect": ",".join(settings.connect), "started_wall_ns": str(time.time_ns())})
             sub = session.declare_subscriber(settings.keys.everything, inbox.on_sample)
+            token = declare_alive(session, settings.keys, LIVELINESS_ROLE, "record")
             start = time.monotonic()
             end = None if config.duration_s is None else start + config.duration_s
             log.info("recording %s to %s", settings.keys.everything, config.path)
@@ -391,6 +400,7 @@ def record(config: RecordConfig, stop: threading.Event) -> McapRecorder | None:
                                  now - start, len(inbox))
             finally:
                 sub.undeclare()
+                token.undeclare()
                 inbox.drain(rec, 0.0, None)
                 rec.finish({"stopped_by": reason,
                             "duration_s": f"{time.monotonic() - start:.3f}"})

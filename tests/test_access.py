@@ -99,3 +99,25 @@ def test_a_router_without_access_control_takes_anyone():
     endpoint = free_loopback_endpoint()
     with open_router([endpoint]), open_session(ZenohSettings(connect=(endpoint,))) as s:
         assert isinstance(s, zenoh.Session)
+
+
+def test_handover_router_applies_access_control_with_users(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    endpoint = free_loopback_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "protocol", "router", "--listen", endpoint,
+                             "--users", str(ROOT / "deploy" / "zenoh-users.txt")], cwd=ROOT,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with open_session(settings(endpoint, "observer")) as s:  # retries while it starts
+            assert isinstance(s, zenoh.Session)
+        with pytest.raises(RouterUnreachable):
+            open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=0.5))
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out

@@ -21,7 +21,7 @@ def load_compose() -> dict:
 
 def test_committed_compose_file_is_generated_from_the_table():
     assert (ROOT / "docker-compose.yml").read_text() == compose_yaml(), (
-        "docker-compose.yml is stale: run `handover compose > docker-compose.yml`")
+        "docker-compose.yml is stale: run `handover compose --write .`")
 
 
 def test_compose_validates_against_the_compose_spec():

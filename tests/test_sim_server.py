@@ -313,7 +313,8 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, "-m", "protocol", "up", "--headless", "--listen", endpoint,
-         "--duration", "60"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+         "--duration", "60", "--record", str(tmp_path / "run.mcap")], cwd=ROOT, env=env,
+        stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     try:
         seen: dict[str, list] = {"clock": [], "joints": set(), "odom": set()}
@@ -336,12 +337,19 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                     codec.decode_sample(m.Odometry, o)
                     seen["odom"].add(str(o.key_expr).split("/")[1])
                 time.sleep(0.005)
-            alive = {str(r.ok.key_expr) for r in s.liveliness().get("coop/alive/**", timeout=2)}
+            want = {"coop/alive/router/router", "coop/alive/observer/record"} | {
+                f"coop/alive/{p.robot}/{p.service}" for p in HEADLESS_TABLE}
+            deadline = time.monotonic() + 30
+            while True:  # every child declares its token once it is up
+                alive = {str(r.ok.key_expr)
+                         for r in s.liveliness().get("coop/alive/**", timeout=2)}
+                if alive >= want or time.monotonic() > deadline:
+                    break
+                time.sleep(0.2)
             # The embedded router applies access control: no credentials, no session.
             with pytest.raises(RouterUnreachable):
                 open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=0.5))
-        assert alive == {"coop/alive/router/router"} | {
-            f"coop/alive/{p.robot}/{p.service}" for p in HEADLESS_TABLE}
+        assert alive == want
         assert len(seen["clock"]) >= 10, seen
         assert seen["clock"] == sorted(seen["clock"]) and seen["clock"][-1] > seen["clock"][0]
         assert seen["joints"] == {"youbot1", "youbot2"} and seen["odom"] == seen["joints"]
@@ -350,3 +358,8 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
         out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0, out
     assert "sim " in out and "router listening" in out and "stopping" in out
+    # --record: one more child, recording as an observer; the file is finished on Ctrl-C.
+    from protocol.record import read_recording
+
+    recorded = {key for key, _, _ in read_recording(tmp_path / "run.mcap")}
+    assert {"coop/sim/clock", "coop/youbot1/joints/state", "coop/youbot2/base/odom"} <= recorded
