@@ -38,7 +38,8 @@ def banner(c: Connection) -> str:
     """One line on top of the page: is there a system to show?"""
     if not c.connected:
         return (f"**No system running**: no Zenoh router answers at `{c.router}` "
-                f"({c.attempts} tries). Waiting for one; start it with `handover up`.")
+                f"({c.attempts} tries; a router with access control also turns away unknown "
+                "credentials). Waiting for one; start it with `handover up`.")
     if c.sim_silent_s is None:
         return (f"**No system running**: connected to `{c.router}`, but no simulation publishes "
                 "(no `sim/clock` yet). Waiting for `handover sim`.")

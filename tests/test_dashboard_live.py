@@ -170,13 +170,13 @@ def test_a_dashboard_with_no_system_says_so_and_keeps_waiting():
     try:
         wait_http(port, proc)
         with browser_page(f"http://127.0.0.1:{port}/") as page:
-            tries = int(wait_text(page, r"No system running.*\((\d+) tries\)", 30).group(1))
+            tries = int(wait_text(page, r"No system running.*\((\d+) tries", 30).group(1))
             # Started without --allow-control: no controls on the page.
             assert "Controls" not in page_text(page)
             assert page.get_by_role("button", name="Reset episode").count() == 0
             # It keeps trying ...
-            later = wait_text(page, r"No system running.*\((\d+) tries\)", 10)
-            wait_until(lambda: int(wait_text(page, r"\((\d+) tries\)", 5).group(1)) > tries, 15,
+            later = wait_text(page, r"No system running.*\((\d+) tries", 10)
+            wait_until(lambda: int(wait_text(page, r"\((\d+) tries", 5).group(1)) > tries, 15,
                        "more connection attempts")
             assert later
             # ... and connects once a router comes: the page then waits for a simulation.
