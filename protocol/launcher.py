@@ -207,6 +207,9 @@ def child_env(connect: Sequence[str], root: str) -> dict[str, str]:
     env[ENV["connect"]] = ",".join(e.replace("0.0.0.0", "127.0.0.1") for e in connect)
     env[ENV["root"]] = root
     env.pop(ENV["listen"], None)
+    # Each child's identity is given by `up` (or none): never the caller's own credentials.
+    env.pop(ENV["user"], None)
+    env.pop(ENV["password"], None)
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 

@@ -121,3 +121,19 @@ def test_handover_router_applies_access_control_with_users(tmp_path):
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
+
+
+def test_up_gives_each_child_its_identity_never_the_callers(monkeypatch):
+    from protocol.access import PASSWORD_ENV, USER_ENV, identity_env
+    from protocol.launcher import child_env
+    from protocol.processes import PROCESS_TABLE
+
+    monkeypatch.setenv(USER_ENV, "observer")  # the README's export for tools
+    monkeypatch.setenv(PASSWORD_ENV, "observer-demo")
+    env = child_env(["tcp/127.0.0.1:7447"], "coop")
+    assert USER_ENV not in env and PASSWORD_ENV not in env
+    ids = {p.name: identity_env(p.identity)[USER_ENV] for p in PROCESS_TABLE}
+    assert ids["sim"] == "sim" and ids["arm-youbot1"] == "youbot1"
+    assert ids["perception-youbot2"] == "youbot2" and ids["dashboard"] == "dashboard"
+    with pytest.raises(ValueError, match="unknown identity"):
+        identity_env("intruder")
