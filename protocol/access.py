@@ -10,8 +10,9 @@ access-control list by user name. The identities:
   keys only (commands, arm goal and status, perception, servo error, phase), the words from
   their own robot (``link/<robot>/*``) and their own lockstep acks; they may not subscribe to
   ``<root>/sim/truth/**``;
-- ``dashboard`` and ``observer`` (tools: ``zenoh`` CLI, ``handover record``, tests): they
-  publish nothing but ``<root>/sim/control``, and may read everything.
+- ``dashboard`` and ``observer`` (tools: ``zenoh`` CLI, ``handover record``, tests): of the
+  system's keys they may publish only ``<root>/sim/control`` (no robot, link, ack, sensor or
+  truth key), and may read everything.
 
 The default permission is "allow"; the list denies what the rules above forbid (Zenoh applies a
 matching deny before the default). Liveliness tokens and queries are left to the default.
