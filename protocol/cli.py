@@ -103,9 +103,12 @@ def _up_run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise SystemExit("--duration must be > 0")
-    if args.record is not None and os.path.exists(args.record):  # before anything starts
-        raise SystemExit(f"handover up: --record {args.record}: the file exists; "
-                         "choose another name or remove it")
+    if args.record is not None:  # refused before anything starts, as `record` would
+        if not args.record.endswith(".mcap"):
+            raise SystemExit(f"handover up: --record {args.record}: the name must end in .mcap")
+        if os.path.exists(args.record):
+            raise SystemExit(f"handover up: --record {args.record}: the file exists; "
+                             "choose another name or remove it")
     sim_args: tuple[str, ...] = ()
     if args.seed is not None:
         sim_args += ("--seed", str(args.seed))

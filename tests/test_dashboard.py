@@ -217,3 +217,13 @@ def test_up_progress_line_in_place_on_a_terminal_and_as_lines_elsewhere():
     c.progress(line, key)  # same phases, too soon: not repeated
     c.progress(line.replace("wait_view", "approach"), "changed")
     assert pipe.getvalue().count("progress |") == 2
+
+
+def test_up_refuses_a_record_file_it_could_not_write_before_starting(tmp_path):
+    from protocol.cli import main
+
+    existing = tmp_path / "old.mcap"
+    existing.write_bytes(b"")
+    for path, msg in [(tmp_path / "run.txt", "must end in .mcap"), (existing, "file exists")]:
+        with pytest.raises(SystemExit, match=msg):
+            main(["up", "--record", str(path), "--listen", "tcp/127.0.0.1:1"])
