@@ -26,7 +26,6 @@ import collections
 import dataclasses
 import logging
 import os
-import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -47,6 +46,7 @@ from protocol.session import (
     declare_alive,
     open_session,
     settings_from_args,
+    stop_on_signals,
 )
 
 from . import text
@@ -424,9 +424,7 @@ def config_from_args(args: argparse.Namespace) -> DashboardConfig:
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     settings = settings_from_args(args)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     bus = Bus(settings, config)
     try:
         dash = Dashboard(config, bus)

@@ -24,6 +24,7 @@ compose (``deploy/zenoh-users.txt``): replace them for anything but a lab machin
 from __future__ import annotations
 
 import json
+import os
 
 from .keys import ROBOTS, Keys
 
@@ -94,6 +95,15 @@ def users_text(credentials: dict[str, str] | None = None) -> str:
     """The router's ``usrpwd`` dictionary file: ``user:password`` per line."""
     creds = DEMO_CREDENTIALS if credentials is None else credentials
     return "".join(f"{u}:{p}\n" for u, p in creds.items())
+
+
+def write_users_file(directory: str) -> str:
+    """Write the demonstration users file into ``directory``; return its path (for a router
+    started in this process: ``up``'s, ``eval``'s)."""
+    path = os.path.join(directory, "zenoh-users.txt")
+    with open(path, "w") as f:
+        f.write(users_text())
+    return path
 
 
 def router_settings(users_file: str, keys: Keys | None = None) -> dict[str, object]:

@@ -56,15 +56,11 @@ def _router_only_args(p: argparse.ArgumentParser) -> None:
 
 
 def _router_run(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from .keys import Keys
     from .router import open_router
+    from .session import stop_on_signals
 
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
+    stop = stop_on_signals()
     listen = tuple(args.listen or (DEFAULT_ENDPOINT,))
     if args.users is not None and not os.path.isfile(args.users):
         raise SystemExit(f"handover router: --users {args.users}: no such file")
@@ -104,11 +100,14 @@ def _up_run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         raise SystemExit("--duration must be > 0")
     if args.record is not None:  # refused before anything starts, as `record` would
-        if not args.record.endswith(".mcap"):
-            raise SystemExit(f"handover up: --record {args.record}: the name must end in .mcap")
-        if os.path.exists(args.record):
-            raise SystemExit(f"handover up: --record {args.record}: the file exists; "
-                             "choose another name or remove it")
+        from pathlib import Path
+
+        from .record import check_path
+
+        try:
+            check_path(Path(args.record))
+        except ValueError as exc:
+            raise SystemExit(f"handover up: --record: {exc}") from None
     sim_args: tuple[str, ...] = ()
     if args.seed is not None:
         sim_args += ("--seed", str(args.seed))

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 from . import codec
 from . import messages as m
-from .access import identity_env, users_text
+from .access import identity_env, write_users_file
 from .keys import ROBOTS, Keys
 from .processes import PROCESS_TABLE, ProcessSpec
 from .router import open_router
@@ -283,11 +283,7 @@ def run_up(config: UpConfig, sink=None) -> int:
         latest[:] = [sample.payload.to_bytes()]
 
     tmp = tempfile.TemporaryDirectory(prefix="handover-up-")
-    users_file = None
-    if config.access_control:
-        users_file = os.path.join(tmp.name, "zenoh-users.txt")
-        with open(users_file, "w") as f:
-            f.write(users_text())
+    users_file = write_users_file(tmp.name) if config.access_control else None
     if config.record_path is not None:
         specs = [*specs, ProcessSpec("record", ("record", config.record_path))]
     try:

@@ -127,6 +127,23 @@ class TruncatedRecording(RecordingError):
         self.messages = messages
 
 
+def check_path(path: Path, *, overwrite: bool = False) -> None:
+    """Raise ``ValueError`` unless a recording can be written at ``path``: a name ending in
+    ``.mcap``, not a directory, not an existing file (unless ``overwrite``), in a writable
+    directory. ``handover up --record`` checks it too, before it starts anything."""
+    if path.suffix != ".mcap":
+        raise ValueError(f"{path}: the file name must end in .mcap")
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory")
+    if path.exists() and not overwrite:
+        raise ValueError(f"{path}: the file exists (--overwrite replaces it)")
+    parent = path.parent
+    if not parent.is_dir():
+        raise ValueError(f"no directory {parent} to write {path.name} in")
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"cannot write in {parent}")
+
+
 @dataclass(frozen=True)
 class RecordConfig:
     """What ``handover record`` does, built once from the command line."""
@@ -144,17 +161,7 @@ class RecordConfig:
     def __post_init__(self) -> None:
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"--duration must be > 0 s, got {self.duration_s:g}")
-        if self.path.suffix != ".mcap":
-            raise ValueError(f"{self.path}: the file name must end in .mcap")
-        if self.path.is_dir():
-            raise ValueError(f"{self.path} is a directory")
-        if self.path.exists() and not self.overwrite:
-            raise ValueError(f"{self.path} exists (--overwrite replaces it)")
-        parent = self.path.parent
-        if not parent.is_dir():
-            raise ValueError(f"no directory {parent} to write {self.path.name} in")
-        if not os.access(parent, os.W_OK):
-            raise ValueError(f"cannot write in {parent}")
+        check_path(self.path, overwrite=self.overwrite)
         if self.progress_period_s <= 0:
             raise ValueError("the progress period must be > 0 s")
 

@@ -12,6 +12,8 @@ import argparse
 import json
 import logging
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -157,6 +159,15 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
             if attempt == 1:
                 log.info("waiting for a Zenoh router at %s ...", ", ".join(settings.connect))
             time.sleep(0.25)
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT (Ctrl-C) or SIGTERM: a process's main loop runs until it is set.
+    Call it from the main thread (Python delivers signals there)."""
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    return stop
 
 
 def declare_alive(session: zenoh.Session, keys: Keys, robot_or_role: str,

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import signal
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,6 +35,7 @@ from protocol.session import (
     declare_alive,
     open_session,
     settings_from_args,
+    stop_on_signals,
     wait_matching,
 )
 
@@ -177,9 +177,7 @@ def run_node(args: argparse.Namespace, service: str,
     ``build`` registers handlers and returns an optional idle callback.
     """
     settings: ZenohSettings = settings_from_args(args)
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
+    stop = stop_on_signals()
     with open_session(settings) as session:
         node = Node(session, settings.keys, args.robot, service)
         idle = build(node, args)

@@ -69,7 +69,7 @@ import zenoh
 
 from protocol import codec
 from protocol import messages as m
-from protocol.access import credentials, identity_env, users_text
+from protocol.access import credentials, identity_env, write_users_file
 from protocol.keys import ROBOTS, Keys
 from protocol.launcher import Children, add_link_arguments, child_env, link_fault_args
 from protocol.processes import HEADLESS_TABLE, ProcessSpec
@@ -499,7 +499,7 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
     # under it, and eval itself reads and resets as an observer.
     with tempfile.TemporaryDirectory(prefix="handover-eval-") as tmp, \
             open(log_path, "w") as log, \
-            open_router([endpoint], users_file=_users_file(tmp), keys=keys), \
+            open_router([endpoint], users_file=write_users_file(tmp), keys=keys), \
             open(trace_path or os.devnull, "w") as trace, \
             Children(child_env([endpoint], root), sink=log) as children:
         for spec in HEADLESS_TABLE:
@@ -527,13 +527,6 @@ def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
                                         trace if trace_path else None))
     progress.write("\n")
     return results
-
-
-def _users_file(directory: str) -> str:
-    path = os.path.join(directory, "zenoh-users.txt")
-    with open(path, "w") as f:
-        f.write(users_text())
-    return path
 
 
 def _links(keys: Keys) -> dict[str, tuple[str, str]]:

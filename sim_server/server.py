@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import signal
 import threading
 import time
 from collections import deque
@@ -37,6 +36,7 @@ from protocol.session import (
     declare_alive,
     open_session,
     settings_from_args,
+    stop_on_signals,
 )
 
 from .config import SimConfig, add_sim_arguments, config_from_args
@@ -347,8 +347,5 @@ def serve(config: SimConfig, settings: ZenohSettings, stop: threading.Event) -> 
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     settings = settings_from_args(args)
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
-    serve(config, settings, stop)
+    serve(config, settings, stop_on_signals())
     return 0
