@@ -28,5 +28,5 @@ if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv with $($PYTHON --version)"
   "$PYTHON" -m venv .venv
 fi
-.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -m pip install -q -c constraints.txt -e '.[test,cluster]'
 echo "setup: done ($(.venv/bin/python -c 'from importlib.metadata import version as v; print("eclipse-zenoh", v("eclipse-zenoh"), "pybullet", v("pybullet"))'))"

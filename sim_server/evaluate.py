@@ -60,9 +60,10 @@ import signal
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 
 import zenoh
@@ -73,7 +74,7 @@ from protocol.access import credentials, identity_env, write_users_file
 from protocol.keys import ROBOTS, Keys
 from protocol.launcher import Children, add_link_arguments, child_env, link_fault_args
 from protocol.processes import HEADLESS_TABLE, ProcessSpec
-from protocol.router import free_loopback_endpoint, open_router
+from protocol.router import RouterError, free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
 CYLINDER_RADIUS_M = 0.015
@@ -196,6 +197,8 @@ class Episode:
     """Once placed: the axis's angle from vertical, deg."""
     phases: dict[str, list[tuple[str, float]]] = field(default_factory=dict)
     """Per robot, each phase it entered and when (sim s), in order."""
+    trace_file: str | None = None
+    """With ``--html DIR``: a failed episode's trace, relative to DIR."""
 
 
 @dataclass(frozen=True)
@@ -383,10 +386,20 @@ class Judge:
 # -- command line -------------------------------------------------------------------------------
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", required=True, help="seeds to run: A-B, N, or a comma list")
-    p.add_argument("--json", dest="json_path", metavar="FILE", help="write the episodes here")
+    p.add_argument("--json", dest="json_path", metavar="FILE",
+                   help="write the episodes and what produced them (results.py) here")
     p.add_argument("--max-sim-time", type=float, default=DEFAULT_MAX_SIM_TIME_S, metavar="S",
                    help="give an episode up after S of sim time (default %(default)s)")
     p.add_argument("--camera-size", default="320x240", metavar="WxH")
+    p.add_argument("--jobs", default="1", metavar="N",
+                   help="episodes at once, each with its own router, sim and services; 'auto': "
+                        f"one per {CORES_PER_EPISODE:g} cores (default %(default)s)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run the episodes as Ray tasks on the cluster at ADDRESS ('auto': the "
+                        "one this machine belongs to, 'local': start one here); needs the "
+                        "[cluster] extra")
+    p.add_argument("--html", metavar="DIR",
+                   help="also write a results page (and each failed episode's trace) to DIR")
     p.add_argument("--trace", metavar="FILE",
                    help="write every tick's ground truth and the phases as JSON lines (to see "
                         "how an episode went, e.g. where an object fell)")
@@ -396,29 +409,72 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_link_arguments(p)
 
 
+CORES_PER_EPISODE = 1.5
+"""CPU cores one headless lockstep episode keeps busy (bench/profile_episode.py measured 1.46
+at 320 x 240 on the 2-core development machine): ``--jobs auto`` runs cores / this at once."""
+
+
+def parse_jobs(text: str, cores: int | None = None) -> int:
+    """``--jobs``: a whole number >= 1, or 'auto' (one episode per ``CORES_PER_EPISODE``)."""
+    if text == "auto":
+        return max(1, int((cores or os.cpu_count() or 1) / CORES_PER_EPISODE))
+    if not re.fullmatch(r"[1-9]\d*", text):
+        raise ValueError(f"--jobs must be a whole number >= 1 or 'auto', got {text!r}")
+    return int(text)
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         seeds = parse_seeds(args.seeds)
         link_fault_args(args.link_loss, args.link_delay)
+        jobs = parse_jobs(args.jobs)
+        parse_camera_size(args.camera_size)
     except ValueError as exc:
         raise SystemExit(f"handover eval: {exc}") from None
     if not args.max_sim_time > 0:
         raise SystemExit("handover eval: --max-sim-time must be > 0")
+    if args.ray is not None and args.jobs != "1":
+        raise SystemExit("handover eval: --ray and --jobs exclude each other (Ray schedules "
+                         "by the cluster's CPUs)")
+    if args.html is not None and os.path.isfile(args.html):
+        raise SystemExit(f"handover eval: --html {args.html}: is a file, not a directory")
+    config = EvalConfig(max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
+                        root=args.root, link_loss=args.link_loss, link_delay_s=args.link_delay,
+                        trace=args.trace is not None or args.html is not None)
+    stop = threading.Event()
 
-    def interrupted(signum, _frame):  # unwind, so the children are stopped on the way out
+    def interrupted(signum, _frame):  # stop every episode; the finished ones are still written
         for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal must not cut that short
             signal.signal(sig, signal.SIG_IGN)
-        raise SystemExit(128 + signum)
+        stop.set()
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, interrupted)
-    episodes = evaluate(seeds, max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
-                        log_path=args.log, root=args.root, link_loss=args.link_loss,
-                        link_delay_s=args.link_delay, trace_path=args.trace)
+    runs = run_episodes(seeds, config, jobs=jobs, ray_address=args.ray, log_path=args.log,
+                        stop=stop)
+    episodes = [r.episode for r in runs]
+    if args.trace:
+        with open(args.trace, "w") as f:
+            f.writelines(r.trace for r in runs)
+    prov = provenance(config, jobs=jobs if args.ray is None else None, ray=args.ray)
+    if args.html is not None:
+        from .results import Results, write_html
+
+        os.makedirs(os.path.join(args.html, "traces"), exist_ok=True)
+        for r in runs:
+            if not r.episode.success:
+                r.episode.trace_file = f"traces/seed-{r.episode.seed}.jsonl"
+                with open(os.path.join(args.html, r.episode.trace_file), "w") as f:
+                    f.write(r.trace)
+        page = write_html(Results(prov, [asdict(e) for e in episodes]), args.html)
+        print(f"eval: results page {page}", file=sys.stderr)
     if args.json_path:
-        with open(args.json_path, "w") as f:
-            json.dump([asdict(e) for e in episodes], f, indent=2)
+        write_results(args.json_path, episodes, prov)
     print(report(episodes))
+    if stop.is_set():
+        print(f"eval: interrupted; {len(episodes)} of {len(seeds)} episodes finished",
+              file=sys.stderr)
+        return 130
     return 0
 
 
@@ -460,7 +516,133 @@ def report(episodes: list[Episode]) -> str:
     return "\n".join(lines)
 
 
+# -- what produced a result ---------------------------------------------------------------------
+RESULTS_FORMAT = "youbot-handover-eval/1"
+LOCKED_PACKAGES = ("eclipse-zenoh", "pybullet", "numpy", "opencv-python-headless", "pydantic",
+                   "zxing-cpp", "viser", "ray")
+"""Packages whose versions go into every result (what the lock pins and the run depends on)."""
+
+
+def effective_configs(config: EvalConfig) -> dict[str, dict]:
+    """Every child's effective configuration, parsed from the very arguments eval gives it by
+    the child's own parser and config builder (so it is what the child runs with)."""
+    from protocol.cli import build_parser
+
+    responders = [p.lockstep_responder for p in HEADLESS_TABLE if p.lockstep_responder]
+    out: dict[str, dict] = {}
+    for spec in HEADLESS_TABLE:
+        argv = [*spec.argv, *child_args(spec, seed=0, camera_size=config.camera_size,
+                                        responders=responders, link_loss=config.link_loss,
+                                        link_delay_s=config.link_delay_s)]
+        args = build_parser(argv).parse_args(argv)
+        if spec.name == "sim":
+            from .config import config_from_args
+            out["sim"] = config_from_args(args).model_dump(mode="json", exclude={"seed"})
+        elif spec.service == "perception":
+            from services.perception.service import config_from_args as perception_config
+            out[spec.name] = perception_config(args).model_dump(mode="json")
+        elif spec.service == "arm":
+            from services.arm.config import config_from_args as arm_config
+            out[spec.name] = arm_config(args).model_dump(mode="json")
+        elif spec.service == "servo":
+            from services.servo.config import ServoConfig
+            from services.servo.service import link_config_from_args
+            out[spec.name] = {"servo": ServoConfig().model_dump(mode="json"),
+                              "link": link_config_from_args(args).model_dump(mode="json")}
+    return out
+
+
+def _git(*argv: str) -> str | None:
+    import subprocess
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        return subprocess.run(["git", *argv], cwd=here, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def provenance(config: EvalConfig, *, jobs: int | None = 1, ray: str | None = None) -> dict:
+    """What produced a result: the revision, every process's configuration, the link, the
+    machine and the package versions, so that two result files can be compared."""
+    import platform
+    from datetime import datetime, timezone
+    from importlib.metadata import PackageNotFoundError, version
+
+    packages = {}
+    for name in LOCKED_PACKAGES:
+        try:
+            packages[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "git_revision": _git("rev-parse", "HEAD"),
+        "git_dirty": None if status is None else bool(status),
+        "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "command": " ".join(["handover", *sys.argv[1:]]) if sys.argv else None,
+        "machine": {"cores": os.cpu_count(), "platform": platform.platform(),
+                    "python": platform.python_version()},
+        "packages": packages,
+        "link": {"loss": config.link_loss, "delay_s": config.link_delay_s},
+        "max_sim_time_s": config.max_sim_time_s,
+        "camera_size": config.camera_size,
+        "jobs": jobs,
+        "ray": ray,
+        "processes": effective_configs(config),
+    }
+
+
+def write_results(path: str, episodes: Sequence[Episode], prov: dict) -> None:
+    """The results file: its format, what produced it, the episodes in seed order."""
+    with open(path, "w") as f:
+        json.dump({"format": RESULTS_FORMAT, "provenance": prov,
+                   "episodes": [asdict(e) for e in episodes]}, f, indent=2)
+
+
 # -- the run ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EvalConfig:
+    """How every episode of an eval runs (the same for each seed)."""
+
+    max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S
+    camera_size: str = "320x240"
+    root: str = "coop"
+    link_loss: float = 0.0
+    link_delay_s: float = 0.0
+    trace: bool = False
+    """Keep every tick's ground truth and the phases (``EpisodeRun.trace``)."""
+
+    def __post_init__(self) -> None:
+        link_fault_args(self.link_loss, self.link_delay_s)  # ValueError when out of range
+        parse_camera_size(self.camera_size)
+        if not self.max_sim_time_s > 0:
+            raise ValueError(f"max_sim_time_s must be > 0, got {self.max_sim_time_s!r}")
+
+
+def parse_camera_size(text: str) -> tuple[int, int]:
+    """'320x240' -> (320, 240); ValueError otherwise."""
+    m_ = re.fullmatch(r"(\d+)x(\d+)", text)
+    if not m_:
+        raise ValueError(f"--camera-size must be WxH (e.g. 320x240), got {text!r}")
+    return int(m_.group(1)), int(m_.group(2))
+
+
+@dataclass
+class EpisodeRun:
+    """One finished episode: the judged outcome, its trace (JSON lines, '' unless traced) and
+    its children's output."""
+
+    episode: Episode
+    trace: str = ""
+    log: str = ""
+
+
+class Interrupted(Exception):
+    """The eval was stopped (Ctrl-C) while this episode ran."""
+
+
 def child_args(spec: ProcessSpec, *, seed: int, camera_size: str, responders: Sequence[str],
                link_loss: float = 0.0, link_delay_s: float = 0.0) -> list[str]:
     """The arguments after ``spec.argv`` that eval gives the child ``spec``: the sim in
@@ -478,55 +660,109 @@ def child_args(spec: ProcessSpec, *, seed: int, camera_size: str, responders: Se
     return extra
 
 
-def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S,
-             camera_size: str = "320x240", log_path: str | None = None, root: str = "coop",
-             link_loss: float = 0.0, link_delay_s: float = 0.0, trace_path: str | None = None,
-             progress=sys.stderr) -> list[Episode]:
-    """Run one lockstep episode per seed; return the judged episodes.
+Progress = Callable[[int, str], None]
+"""``progress(seed, text)``: what an episode is doing now (its sim time and phases)."""
 
-    ``link_loss`` and ``link_delay_s`` are given to both servos (``--link-loss``,
-    ``--link-delay``); ``ValueError`` when out of range."""
-    link_fault_args(link_loss, link_delay_s)
-    keys = Keys(root)
-    endpoint = free_loopback_endpoint()
+
+def run_episode(seed: int, config: EvalConfig, *, progress: Progress | None = None,
+                stop: threading.Event | None = None) -> EpisodeRun:
+    """One whole episode in processes of its own: a router on a free loopback port (with the
+    access control of ``handover up``), the sim in lockstep with ``seed`` and the six robot
+    services, judged from ground truth; everything is stopped before it returns. Nothing
+    carries over from any other episode, so the same seed gives the same episode wherever and
+    beside whatever it runs. Raises :class:`Interrupted` when ``stop`` is set."""
+    keys = Keys(config.root)
     responders = [p.lockstep_responder for p in HEADLESS_TABLE if p.lockstep_responder]
-    if log_path is None:
-        fd, log_path = tempfile.mkstemp(prefix="handover-eval-", suffix=".log")
-        os.close(fd)
-    progress.write(f"eval: children's output in {log_path}\n")
-    results: list[Episode] = []
-    # The router applies the same access control as `handover up`'s: the whole task runs
-    # under it, and eval itself reads and resets as an observer.
+    stop = stop or threading.Event()
     with tempfile.TemporaryDirectory(prefix="handover-eval-") as tmp, \
-            open(log_path, "w") as log, \
-            open_router([endpoint], users_file=write_users_file(tmp), keys=keys), \
-            open(trace_path or os.devnull, "w") as trace, \
-            Children(child_env([endpoint], root), sink=log) as children:
-        for spec in HEADLESS_TABLE:
-            children.start(spec, child_args(spec, seed=seeds[0], camera_size=camera_size,
-                                            responders=responders, link_loss=link_loss,
-                                            link_delay_s=link_delay_s),
-                           identity_env(spec.identity))
-        settings = ZenohSettings(connect=(endpoint,), root=root, connect_timeout_s=30,
-                                 **credentials("observer"))
-        with open_session(settings) as session:
-            inbox: queue.Queue[zenoh.Sample] = queue.Queue()
-            wanted = {keys.clock, keys.truth_world, *_links(keys), *_agent_keys(keys)}
+            open(os.path.join(tmp, "children.log"), "w+") as log:
+        users_file = write_users_file(tmp)
+        router, endpoint = _open_private_router(users_file, keys)
+        try:
+            with router, Children(child_env([endpoint], config.root), sink=log) as children:
+                for spec in HEADLESS_TABLE:
+                    children.start(spec, child_args(
+                        spec, seed=seed, camera_size=config.camera_size, responders=responders,
+                        link_loss=config.link_loss, link_delay_s=config.link_delay_s),
+                        identity_env(spec.identity))
+                settings = ZenohSettings(connect=(endpoint,), root=config.root,
+                                         connect_timeout_s=30, **credentials("observer"))
+                with open_session(settings) as session:
+                    episode, trace = _judge_episode(session, keys, seed, config, children,
+                                                    progress, stop)
+        finally:
+            log.flush()
+            log.seek(0)
+            text = log.read()
+    return EpisodeRun(episode, trace, text)
 
-            def keep(sample: zenoh.Sample) -> None:  # one ordered subscriber, filtered
-                if str(sample.key_expr) in wanted:
-                    inbox.put(sample)
 
-            session.declare_subscriber(keys.everything, keep)
-            control = session.declare_publisher(keys.control, encoding=codec.JSON)
-            _wait_alive(session, keys, children, progress)
-            wait_matching([control], 30)
-            for i, seed in enumerate(seeds):
-                results.append(_episode(control, inbox, keys, seed, i, len(seeds),
-                                        max_sim_time_s, children, progress,
-                                        trace if trace_path else None))
-    progress.write("\n")
-    return results
+def _open_private_router(users_file: str, keys: Keys, tries: int = 5):
+    """A router on a free loopback port (another episode may take a port between the probe
+    and the bind: then another one)."""
+    for attempt in range(tries):
+        endpoint = free_loopback_endpoint()
+        try:
+            return open_router([endpoint], users_file=users_file, keys=keys), endpoint
+        except RouterError:
+            if attempt == tries - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children: Children,
+                   progress: Progress | None, stop: threading.Event) -> tuple[Episode, str]:
+    # The judge's inputs only, not the cameras: one queue, filled by one subscriber per key.
+    # Arrival order across keys does not matter to the judge (it judges a word at the truth
+    # of the time it was said, from its history).
+    inbox: queue.Queue[zenoh.Sample] = queue.Queue()
+    links, agents = _links(keys), _agent_keys(keys)
+    subs = [session.declare_subscriber(k, inbox.put)
+            for k in (keys.truth_world, *links, *agents)]
+    control = session.declare_publisher(keys.control, encoding=codec.JSON)
+    _wait_alive(session, keys, children, stop, seed, progress)
+    if not wait_matching([control], 30):
+        raise RuntimeError("the sim does not subscribe to the control key")
+    # The sim starts paused in episode 0 with this seed; resume it.
+    codec.put_json(control, None, m.SimControl(command="resume"))
+    t0 = time.monotonic()
+    judge = Judge(seed, 0, config.max_sim_time_s)
+    trace: list[str] = []
+    last_print = 0.0
+    while not judge.done:
+        if stop.is_set():
+            raise Interrupted(f"seed {seed} interrupted at sim {judge.result.sim_time_s:.1f} s")
+        try:
+            s = inbox.get(timeout=1.0)
+        except queue.Empty:
+            if children.exited():
+                raise RuntimeError(f"a child exited: {children.exited()}") from None
+            continue
+        key = str(s.key_expr)
+        try:
+            if key == keys.truth_world:
+                truth = codec.decode_sample(m.TruthWorld, s)
+                judge.on_truth(truth)
+                if config.trace:
+                    trace.append(_trace_line(seed, truth, judge.phase))
+            elif key in links:
+                sender, receiver = links[key]
+                judge.on_word(codec.decode_sample(m.LinkWord, s), 0, sender=sender,
+                              receiver=receiver)
+            elif key in agents:
+                judge.on_agent(codec.decode_sample(m.AgentState, s), 0)
+        except codec.DecodeError:
+            continue
+        now = time.monotonic()
+        if progress is not None and now - last_print > 0.5:
+            last_print = now
+            phases = " ".join(f"{k}:{v}" for k, v in sorted(judge.phase.items()))
+            progress(seed, f"sim {judge.result.sim_time_s:5.1f} s {phases}")
+    codec.put_json(control, None, m.SimControl(command="pause"))
+    judge.result.wall_time_s = time.monotonic() - t0
+    for sub in subs:
+        sub.undeclare()
+    return judge.result, "".join(trace)
 
 
 def _links(keys: Keys) -> dict[str, tuple[str, str]]:
@@ -539,7 +775,8 @@ def _agent_keys(keys: Keys) -> dict[str, str]:
     return {keys.agent_state(r): r for r in ROBOTS}
 
 
-def _wait_alive(session, keys: Keys, children: Children, progress, timeout_s: float = 90.0):
+def _wait_alive(session, keys: Keys, children: Children, stop: threading.Event, seed: int,
+                progress: Progress | None, timeout_s: float = 90.0) -> None:
     want = {keys.alive(p.robot, p.service) for p in HEADLESS_TABLE if p.robot}
     deadline = time.monotonic() + timeout_s
     while True:
@@ -547,12 +784,14 @@ def _wait_alive(session, keys: Keys, children: Children, progress, timeout_s: fl
                  if r.ok is not None}
         if want <= alive:
             return
+        if stop.is_set():
+            raise Interrupted(f"seed {seed} interrupted while starting")
         if children.exited():
             raise RuntimeError(f"a child exited during start-up: {children.exited()}")
         if time.monotonic() > deadline:
             raise RuntimeError(f"processes not alive after {timeout_s:g} s: {want - alive}")
-        progress.write(f"\reval: waiting for {len(want - alive)} processes ...")
-        progress.flush()
+        if progress is not None:
+            progress(seed, f"starting, {len(want - alive)} processes to come")
         time.sleep(0.5)
 
 
@@ -565,57 +804,113 @@ def _trace_line(seed: int, t: m.TruthWorld, phases: dict[str, str]) -> str:
                                  for r, b in t.robots.items()}}) + "\n"
 
 
-def _episode(control, inbox, keys: Keys, seed: int, index: int, total: int,
-             max_sim_time_s: float, children: Children, progress, trace=None) -> Episode:
-    codec.put_json(control, None, m.SimControl(command="reset", seed=seed))
-    codec.put_json(control, None, m.SimControl(command="resume"))
-    t0 = time.monotonic()
-    episode: int | None = None
-    judge: Judge | None = None
-    last_print = 0.0
-    links, agents = _links(keys), _agent_keys(keys)
-    while judge is None or not judge.done:
-        try:
-            s = inbox.get(timeout=1.0)
-        except queue.Empty:
-            if children.exited():
-                raise RuntimeError(f"a child exited: {children.exited()}") from None
-            continue
-        key = str(s.key_expr)
-        try:
-            if key == keys.clock:
-                c = codec.decode_sample(m.Clock, s)
-                # The sim starts in episode 0 (paused); reset number i opens episode i + 1.
-                if episode is None and c.episode == index + 1 and c.seed == seed:
-                    episode = c.episode
-                    judge = Judge(seed, episode, max_sim_time_s)
-            elif judge is None or episode is None:
-                continue
-            elif key == keys.truth_world:
-                truth = codec.decode_sample(m.TruthWorld, s)
-                judge.on_truth(truth)
-                if trace is not None:
-                    trace.write(_trace_line(seed, truth, judge.phase))
-            elif key in links:
-                sender, receiver = links[key]
-                judge.on_word(codec.decode_sample(m.LinkWord, s), episode, sender=sender,
-                              receiver=receiver)
-            elif key in agents:
-                judge.on_agent(codec.decode_sample(m.AgentState, s), episode)
-        except codec.DecodeError:
-            continue
-        now = time.monotonic()
-        if judge is not None and now - last_print > 0.5:
-            last_print = now
-            phases = " ".join(f"{k}:{v}" for k, v in sorted(judge.phase.items()))
-            progress.write(f"\r\x1b[Keval {index + 1}/{total} seed {seed}: "
-                           f"sim {judge.result.sim_time_s:6.1f} s  wall {now - t0:6.1f} s  "
-                           f"{phases}")
-            progress.flush()
-    codec.put_json(control, None, m.SimControl(command="pause"))
-    judge.result.wall_time_s = time.monotonic() - t0
-    r = judge.result
-    progress.write(f"\r\x1b[Keval {index + 1}/{total} seed {seed}: "
-                   f"{'success' if r.success else 'FAILED'} at sim {r.sim_time_s:.1f} s, "
-                   f"wall {r.wall_time_s:.1f} s{'' if r.success else ': ' + str(r.failure)}\n")
-    return r
+class ProgressLine:
+    """The one progress line of a run: finished and successful counts, then every running
+    episode with what it is doing; redrawn in place (``\\r``) at most every 0.5 s."""
+
+    def __init__(self, total: int, stream=sys.stderr) -> None:
+        self.total = total
+        self.stream = stream
+        self.running: dict[int, str] = {}
+        self.finished = 0
+        self.succeeded = 0
+        self._lock = threading.Lock()
+        self._last = 0.0
+
+    def update(self, seed: int, text: str) -> None:
+        with self._lock:
+            self.running[seed] = text
+            now = time.monotonic()
+            if now - self._last >= 0.5:
+                self._last = now
+                self._draw()
+
+    def done(self, run: EpisodeRun) -> None:
+        e = run.episode
+        with self._lock:
+            self.running.pop(e.seed, None)
+            self.finished += 1
+            self.succeeded += e.success
+            self.stream.write(
+                f"\r\x1b[Keval seed {e.seed}: {'success' if e.success else 'FAILED'} at sim "
+                f"{e.sim_time_s:.1f} s, wall {e.wall_time_s:.1f} s"
+                f"{'' if e.success else ': ' + str(e.failure)}\n")
+            self._draw()
+
+    def _draw(self) -> None:
+        running = " | ".join(f"seed {s}: {t}" for s, t in sorted(self.running.items()))
+        self.stream.write(f"\r\x1b[Keval {self.finished}/{self.total} done, "
+                          f"{self.succeeded} ok" + (f" | {running}" if running else ""))
+        self.stream.flush()
+
+    def close(self) -> None:
+        with self._lock:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def run_episodes(seeds: Sequence[int], config: EvalConfig, *, jobs: int = 1,
+                 ray_address: str | None = None, log_path: str | None = None,
+                 stop: threading.Event | None = None, progress=sys.stderr) -> list[EpisodeRun]:
+    """Every seed's episode, ``jobs`` at once (or as Ray tasks on the cluster at
+    ``ray_address``), returned in seed order. The children's output of every episode goes to
+    ``log_path`` (a temporary file when None, named on ``progress``), in seed order. When
+    ``stop`` is set the running episodes are stopped and the finished ones returned."""
+    if log_path is None:
+        fd, log_path = tempfile.mkstemp(prefix="handover-eval-", suffix=".log")
+        os.close(fd)
+    progress.write(f"eval: children's output in {log_path}\n")
+    stop = stop or threading.Event()
+    line = ProgressLine(len(seeds), progress)
+    if ray_address is not None:
+        from .cluster import run_on_ray
+
+        runs = run_on_ray(seeds, config, ray_address, line, stop)
+    else:
+        runs = _run_local(seeds, config, jobs, line, stop)
+    line.close()
+    runs.sort(key=lambda r: seeds.index(r.episode.seed))
+    with open(log_path, "w") as log:
+        for r in runs:
+            log.write(f"===== seed {r.episode.seed} =====\n{r.log}")
+    return runs
+
+
+def _run_local(seeds: Sequence[int], config: EvalConfig, jobs: int, line: ProgressLine,
+               stop: threading.Event) -> list[EpisodeRun]:
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    runs: list[EpisodeRun] = []
+    todo = list(seeds)
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        running: set = set()
+        while (todo and not stop.is_set()) or running:
+            while todo and len(running) < jobs and not stop.is_set():
+                running.add(pool.submit(run_episode, todo.pop(0), config,
+                                        progress=line.update, stop=stop))
+            finished, running = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
+            for f in finished:
+                try:
+                    run = f.result()
+                except Interrupted:
+                    continue
+                runs.append(run)
+                line.done(run)
+    return runs
+
+
+def evaluate(seeds: list[int], *, max_sim_time_s: float = DEFAULT_MAX_SIM_TIME_S,
+             camera_size: str = "320x240", log_path: str | None = None, root: str = "coop",
+             link_loss: float = 0.0, link_delay_s: float = 0.0, trace_path: str | None = None,
+             jobs: int = 1, progress=sys.stderr) -> list[Episode]:
+    """Run one lockstep episode per seed (``jobs`` at once); return the judged episodes in
+    seed order. ``link_loss`` and ``link_delay_s`` are given to both servos (``--link-loss``,
+    ``--link-delay``); ``ValueError`` when out of range."""
+    config = EvalConfig(max_sim_time_s=max_sim_time_s, camera_size=camera_size, root=root,
+                        link_loss=link_loss, link_delay_s=link_delay_s,
+                        trace=trace_path is not None)
+    runs = run_episodes(seeds, config, jobs=jobs, log_path=log_path, progress=progress)
+    if trace_path is not None:
+        with open(trace_path, "w") as f:
+            f.writelines(r.trace for r in runs)
+    return [r.episode for r in runs]

@@ -45,6 +45,21 @@ class Simulation:
 
     def __init__(self, config: SimConfig) -> None:
         self.config = config
+        self.client: int | None = None
+        self._assets: tempfile.TemporaryDirectory | None = None
+        self._camera_specs = {r: camera_spec(mounts(r).camera, config) for r in ROBOTS}
+        self._camera_every = self._every(config.camera_hz)
+        self._laser_every = self._every(config.laser_hz)
+        self.episode = -1
+        self.reset(config.seed)
+
+    def _build(self, seed: int) -> None:
+        """A fresh pybullet client with the world and both robots of ``seed``'s layout.
+
+        Every episode gets its own client: re-posing the bodies of the last one would carry
+        its solver and contact caches over (a seed run after another diverged from the same
+        seed run alone by 1e-11 m after 25 s, and chaos did the rest)."""
+        config = self.config
         self.client = p.connect(p.DIRECT)
         # The renderer comes first: the EGL plugin draws only bodies created after it loads.
         self.renderer = render.Renderer(self.client, config.renderer)
@@ -52,8 +67,9 @@ class Simulation:
         assets = Path(self._assets.name)
         configure_physics(self.client, dt_s=1.0 / config.physics_hz)
         p.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=self.client)
-        self.layout = world.sample_layout(config.seed)
+        self.layout = world.sample_layout(seed)
         self.world = world.build_world(self.client, layout=self.layout, asset_dir=assets)
+        rng = np.random.default_rng(seed)
         self.robots: dict[str, SimRobot] = {}
         for name in ROBOTS:
             xml = urdf_xml(name)
@@ -62,17 +78,13 @@ class Simulation:
             pose = getattr(self.layout, name)
             self.robots[name] = SimRobot(
                 self.client, name, (pose.x_m, pose.y_m, pose.yaw_rad), q_arm_rad=INITIAL_ARM_Q_RAD,
-                opening_m=OPEN_GAP_M, rng=np.random.default_rng(), deadman_s=config.deadman_s,
-                wheel_noise_fraction=config.odom_noise, urdf_text=xml)
+                opening_m=OPEN_GAP_M, rng=np.random.default_rng(rng.integers(2**63)),
+                deadman_s=config.deadman_s, wheel_noise_fraction=config.odom_noise,
+                urdf_text=xml)
         bot2 = self.robots["youbot2"]
         world.apply_qr_texture(self.client, bot2.body_id, bot2.link_index("qr_board"), "youbot2",
                                asset_dir=assets)
         self._names = self._body_names()
-        self._camera_specs = {r: camera_spec(mounts(r).camera, config) for r in ROBOTS}
-        self._camera_every = self._every(config.camera_hz)
-        self._laser_every = self._every(config.laser_hz)
-        self.episode = -1
-        self.reset(config.seed)
 
     # -- episode --------------------------------------------------------------------------
     def _every(self, rate_hz: float) -> int | None:
@@ -84,19 +96,13 @@ class Simulation:
     def reset(self, seed: int) -> None:
         """Start a new episode: the layout of ``seed``, arms tucked, grippers open, time 0.
 
-        Bodies are re-posed, not rebuilt (EGL keeps its textures); the only placement of
-        bodies the sim ever does.
-        """
+        The world is built anew in a fresh pybullet client (:meth:`_build`), so an episode is
+        the same whatever ran before it in this process."""
         if not 0 <= seed <= 2**31 - 1:
             raise ValueError(f"seed {seed} outside [0, 2^31 - 1]")
+        self._disconnect()
         self.seed = seed
-        self.layout = world.sample_layout(seed)
-        rng = np.random.default_rng(seed)
-        for name, robot in self.robots.items():
-            pose = getattr(self.layout, name)
-            robot.reset((pose.x_m, pose.y_m, pose.yaw_rad), q_arm_rad=INITIAL_ARM_Q_RAD,
-                        opening_m=OPEN_GAP_M, rng=np.random.default_rng(rng.integers(2**63)))
-        world.place_cylinder(self.client, self.world.cylinder_id, self.layout.cylinder_xy_m)
+        self._build(seed)
         self.episode += 1
         self.tick = 0
         self.time_s = 0.0
@@ -246,8 +252,14 @@ class Simulation:
             angle_increment_rad=spec.angle_increment_rad, range_min_m=spec.range_min_m,
             range_max_m=spec.range_max_m, ranges_m=[float(v) for v in ranges])
 
-    def close(self) -> None:
+    def _disconnect(self) -> None:
         if self.client is not None and p.isConnected(self.client):
             self.renderer.close()
             p.disconnect(self.client)
-        self._assets.cleanup()
+        self.client = None
+        if self._assets is not None:
+            self._assets.cleanup()
+            self._assets = None
+
+    def close(self) -> None:
+        self._disconnect()

@@ -67,9 +67,12 @@ def test_dockerfile_installs_what_pyproject_lists():
     copied = {part for ln in lines if ln.startswith("COPY ") for part in ln.split()[1:-1]}
     packages = {p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]}
     assert packages <= copied, f"not copied into the image: {packages - copied}"
-    assert {"pyproject.toml", project["project"]["readme"]} <= copied
-    # `pip install .` installs the project with every dependency pyproject.toml lists.
-    assert any(re.fullmatch(r"RUN pip install --no-cache-dir \.", ln) for ln in lines)
+    assert {"pyproject.toml", project["project"]["readme"], "constraints.txt"} <= copied
+    # `pip install .` installs the project with every dependency pyproject.toml lists, at the
+    # versions of the lock (the same file setup.sh and CI install with).
+    assert any(re.fullmatch(r"RUN pip install --no-cache-dir -c constraints\.txt \.", ln)
+               for ln in lines)
+    assert "-c constraints.txt" in (ROOT / "scripts" / "setup.sh").read_text()
     setup = (ROOT / "scripts" / "setup.sh").read_text()
     egl = re.search(r"SYSTEM_PACKAGES=\(([^)]*)\)", setup).group(1).split()
     wanted = [p for p in egl if p.startswith(("libegl", "libgl"))]
@@ -92,3 +95,28 @@ def test_compose_router_uses_the_repository_config_and_every_process_its_identit
         assert env["HANDOVER_ZENOH_CONNECT_TIMEOUT_S"] == "60"  # retries while the router starts
         assert services[spec.name]["restart"] == "on-failure"
     assert {p.name: p.identity for p in PROCESS_TABLE}["servo-youbot2"] == "youbot2"
+
+
+def test_the_lock_pins_every_dependency_pyproject_lists():
+    """constraints.txt pins (==) every package the project and its test and cluster extras
+    name, so setup.sh, CI and the image install the same versions."""
+    import re
+
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    wanted = [*project["dependencies"], *project["optional-dependencies"]["test"],
+              *project["optional-dependencies"]["cluster"]]
+
+    def norm(name: str) -> str:
+        return re.sub(r"[-_.]+", "-", name).lower()
+
+    pins = {}
+    for ln in (ROOT / "constraints.txt").read_text().splitlines():
+        if ln.strip() and not ln.startswith("#"):
+            name, sep, ver = ln.partition("==")
+            assert sep and ver, f"not a pin: {ln!r}"
+            pins[norm(name)] = ver
+    for req in wanted:
+        name = norm(re.match(r"[A-Za-z0-9_.\-]+", req).group(0))
+        assert name in pins, f"{req} is not pinned in constraints.txt"
