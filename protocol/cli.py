@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                   "the viser web page: both robots in 3D, cameras, error plots, protocol state"),
     "eval": ("sim_server.evaluate",
              "headless lockstep episodes per seed, milestones judged from ground truth"),
+    "compare": ("sim_server.compare",
+                "per seed, what changed between two `handover eval --json` result files"),
     "record": ("protocol.record",
                "write every message on <root>/** to an MCAP file (Foxglove opens it)"),
     "report": ("dashboard.report",

@@ -77,6 +77,8 @@ from protocol.processes import HEADLESS_TABLE, ProcessSpec
 from protocol.router import RouterError, free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
+from .results import FORMAT
+
 CYLINDER_RADIUS_M = 0.015
 CYLINDER_HEIGHT_M = 0.09
 """The workpiece's size, as in :mod:`sim_server.world` (tests/test_eval.py checks them against
@@ -460,6 +462,7 @@ def run(args: argparse.Namespace) -> int:
     if args.html is not None:
         from .results import Results, write_html
 
+
         os.makedirs(os.path.join(args.html, "traces"), exist_ok=True)
         for r in runs:
             if not r.episode.success:
@@ -517,7 +520,6 @@ def report(episodes: list[Episode]) -> str:
 
 
 # -- what produced a result ---------------------------------------------------------------------
-RESULTS_FORMAT = "youbot-handover-eval/1"
 LOCKED_PACKAGES = ("eclipse-zenoh", "pybullet", "numpy", "opencv-python-headless", "pydantic",
                    "zxing-cpp", "viser", "ray")
 """Packages whose versions go into every result (what the lock pins and the run depends on)."""
@@ -597,7 +599,7 @@ def provenance(config: EvalConfig, *, jobs: int | None = 1, ray: str | None = No
 def write_results(path: str, episodes: Sequence[Episode], prov: dict) -> None:
     """The results file: its format, what produced it, the episodes in seed order."""
     with open(path, "w") as f:
-        json.dump({"format": RESULTS_FORMAT, "provenance": prov,
+        json.dump({"format": FORMAT, "provenance": prov,
                    "episodes": [asdict(e) for e in episodes]}, f, indent=2)
 
 

@@ -407,9 +407,10 @@ def format_comparison(c: Comparison) -> str:
 
 
 # -- the HTML report ----------------------------------------------------------------------------
-_PALETTE = ("#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#76b7b2", "#edc948", "#b07aa1",
-            "#ff9da7", "#9c755f", "#bab0ac", "#1f77b4", "#aec7e8", "#98df8a", "#c5b0d5",
-            "#c49c94", "#dbdb8d", "#17becf", "#9edae5", "#8c564b", "#bcbd22")
+_PALETTE = ("#0067a5", "#f38400", "#8db600", "#be0032", "#a1caf1", "#f3c300", "#875692",
+            "#008856", "#e68fac", "#c2b280", "#604e97", "#f99379", "#848482", "#dcd300",
+            "#b3446c", "#882d17", "#f6a600", "#654522", "#e25822", "#2b3d26")
+"""Kelly's colours of maximum contrast (without white and black), one per phase."""
 
 _CSS = """
 body { font: 14px/1.4 system-ui, sans-serif; margin: 1.5em auto; max-width: 1100px;
@@ -506,7 +507,7 @@ def _sim_time_svg(successes: list[dict[str, Any]]) -> str:
         anchor = "end" if label == "median" else "start"
         dx = -3 if label == "median" else 3
         parts.append(f'<text x="{sx(v) + dx:.1f}" y="12" text-anchor="{anchor}" '
-                     f'fill="{colour}">{label} {v:.1f} s</text>')
+                     f'style="fill:{colour}">{label} {v:.1f} s</text>')
     parts.append(_axis(x0, x1, 80, max_s))
     parts.append("</svg>")
     return "".join(parts)
@@ -514,7 +515,7 @@ def _sim_time_svg(successes: list[dict[str, Any]]) -> str:
 
 def _phases_svg(episodes: list[dict[str, Any]], colours: dict[str, str]) -> str:
     """Per seed, one stacked bar per robot: its phases, coloured, along the sim time."""
-    bar_h, gap, label_w, w = 12, 8, 110, 900
+    bar_h, gap, label_w, w = 12, 8, 170, 960
     x0, x1 = label_w, w - 20
     robots = sorted({r for e in episodes for r in (e.get("phases") or {})})
     max_s = _nice_max(max([_sim_s(e) for e in episodes] + [1.0]))
@@ -528,12 +529,12 @@ def _phases_svg(episodes: list[dict[str, Any]], colours: dict[str, str]) -> str:
         spans = _phase_spans(e)
         ok = bool(e.get("success"))
         parts.append(f'<g class="seed-bars" data-seed="{_e(e["seed"])}">')
-        parts.append(f'<text x="4" y="{y + bar_h - 2:.1f}" fill="{"#333" if ok else "#b00"}">'
+        parts.append(f'<text x="4" y="{y + bar_h - 2:.1f}" style="fill:{"#333" if ok else "#b00"}">'
                      f'seed {_e(e["seed"])}{"" if ok else " (failed)"}</text>')
         for j, robot in enumerate(robots):
             by = y + j * bar_h
             parts.append(f'<text x="{x0 - 4}" y="{by + bar_h - 3:.1f}" text-anchor="end" '
-                         f'class="muted">{_e(robot)}</text>')
+                         f'style="fill:#777">{_e(robot)}</text>')
             for phase, start_s, end_s in spans.get(robot, []):
                 parts.append(
                     f'<rect x="{sx(start_s):.2f}" y="{by:.1f}" '

@@ -324,6 +324,49 @@ def test_a_goal_goes_accepted_moving_done_and_the_arm_gets_there(y1_poses):
     assert 1.3 < sts[-1].stamp < 2.5
 
 
+class LateArm(FakeArm):
+    """A FakeArm whose commands arrive ``delay_ticks`` ticks after they were sent (the loop's
+    latency: a loaded machine, a slow link)."""
+
+    def __init__(self, q, delay_ticks: int) -> None:
+        super().__init__(q)
+        self.in_flight: list = [None] * delay_ticks
+
+    def apply(self, out) -> None:
+        self.in_flight.append(out)
+        super().apply(self.in_flight.pop(0) or _NO_OUTPUT)
+
+
+class _NoOutput:
+    arm = None
+    gripper = None
+
+
+_NO_OUTPUT = _NoOutput()
+
+
+def search(robot: str, delay_ticks: int, config: ArmConfig) -> m.ArmStatus:
+    """The final status of the search goal from tucked, the commands ``delay_ticks`` late."""
+    arm = LateArm(Q_TUCKED, delay_ticks)
+    ex = ArmExecutor(robot, config)
+    ex.submit(goal(1, "search"))
+    return run(ex, arm, 30.0, ends(1))[-1]
+
+
+def test_a_joint_move_takes_as_long_whatever_the_loops_latency():
+    """youBot_2's search goes via the transit pose (38 waypoints): its waypoints stream, so
+    0.2 s of latency (6 ticks) costs about that once, not once per waypoint."""
+    quick, late = search("youbot2", 0, C), search("youbot2", 6, C)
+    assert quick.state == late.state == "done"
+    assert late.stamp - quick.stamp < 1.0, (quick, late)
+    # Waypoint by waypoint (no streaming) the same latency is paid at every waypoint: the goal
+    # overran its 8 s (what a loaded machine did to youBot_2's first goal in realtime).
+    strict = C.model_copy(update={"stream_lookahead_s": 0.0})
+    assert search("youbot2", 0, strict).state == "done"
+    slow = search("youbot2", 6, strict)
+    assert slow.state == "failed" and slow.reason.startswith("timeout"), slow
+
+
 def test_an_unreachable_goal_fails_at_once_without_a_command(y1_poses):
     arm = FakeArm(y1_poses["search"])
     ex = ArmExecutor("youbot1", C)

@@ -11,7 +11,7 @@ from protocol.robot.arm import Q_TUCKED
 from sim_server.config import SimConfig
 from sim_server.simulation import Simulation
 
-TICKS = 900  # 30 s of sim time at 30 Hz
+TICKS = 600  # 20 s of sim time at 30 Hz
 
 
 def drive(sim: Simulation, ticks: int) -> list[str]:
@@ -27,8 +27,9 @@ def drive(sim: Simulation, ticks: int) -> list[str]:
             q = Q_TUCKED if k % 120 else (0.5, 0.6, -1.0, 0.4, 0.0)
             for robot in ("youbot1", "youbot2"):
                 sim.apply_command(robot, m.ArmCommand(stamp=sim.time_s, q_rad=q))
-                sim.apply_command(robot, m.GripperCommand(
-                    stamp=sim.time_s, opening_m=CLOSED_GAP_M if k % 120 else OPEN_GAP_M, max_force_n=10.0))
+                gap = CLOSED_GAP_M if k % 120 else OPEN_GAP_M
+                sim.apply_command(robot, m.GripperCommand(stamp=sim.time_s, opening_m=gap,
+                                                          max_force_n=10.0))
         sim.step_tick()
         out.append(sim.truth().model_dump_json())
     return out

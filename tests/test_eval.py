@@ -442,3 +442,66 @@ def test_the_judge_records_each_phase_once_with_its_start():
         j.on_agent(m.AgentState(stamp=t, robot="youbot1", phase=phase,  # within 1 s of 0)
                                 phase_since=0.0 if phase == "init" else 0.9), 1)
     assert j.result.phases == {"youbot1": [("init", 0.0), ("align_wall", 0.9)]}
+
+
+SHORT_SEEDS = "6,7"
+SHORT_SIM_S = "8"
+"""Two short episodes (8 s of sim time each: youBot_1 aligns to the wall and searches)."""
+
+
+def _eval_json(tmp_path, name: str, *extra: str) -> str:
+    from protocol.cli import main
+
+    path = str(tmp_path / name)
+    assert main(["eval", "--seeds", SHORT_SEEDS, "--max-sim-time", SHORT_SIM_S, "--json", path,
+                 "--log", str(tmp_path / f"{name}.log"), *extra]) == 0
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_jobs_give_the_same_episodes_and_compare_says_so(tmp_path, capsys):
+    """Lockstep episodes in processes of their own: two at once give what one at a time gives,
+    bit for bit (wall time aside), in seed order."""
+    from protocol.cli import main
+    from sim_server.results import load_results
+
+    a = _eval_json(tmp_path, "a.json", "--jobs", "2")
+    b = _eval_json(tmp_path, "b.json", "--jobs", "1")
+    ra, rb = load_results(a), load_results(b)
+    assert [e["seed"] for e in ra.episodes] == [6, 7] == [e["seed"] for e in rb.episodes]
+    assert ra.provenance["jobs"] == 2 and rb.provenance["jobs"] == 1
+    assert ra.provenance["packages"]["pybullet"] and ra.provenance["git_revision"]
+    assert "servo-youbot1" in ra.provenance["processes"]
+    for e in ra.episodes:
+        assert e["sim_time_s"] == pytest.approx(float(SHORT_SIM_S), abs=0.05)
+        assert e["phases"]["youbot1"][0][0] == "init"  # the episode ran, the robots acted
+    capsys.readouterr()
+    assert main(["compare", a, b]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == "the episodes are identical"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_ray_tasks_give_the_same_episodes_as_jobs_1(tmp_path):
+    """`--ray`: the same episode function as Ray tasks on a local Ray with two CPUs."""
+    ray = pytest.importorskip("ray")
+    from sim_server.evaluate import EvalConfig, run_episodes
+
+    config = EvalConfig(max_sim_time_s=float(SHORT_SIM_S))
+    seeds = parse_seeds(SHORT_SEEDS)
+    local = run_episodes(seeds, config, jobs=1, log_path=str(tmp_path / "local.log"))
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        on_ray = run_episodes(seeds, config, ray_address="local",
+                              log_path=str(tmp_path / "ray.log"))
+    finally:
+        ray.shutdown()
+
+    def comparable(run):
+        d = asdict(run.episode)
+        d.pop("wall_time_s")
+        return d
+
+    assert [comparable(r) for r in on_ray] == [comparable(r) for r in local]
+    assert "===== seed 7 =====" in (tmp_path / "ray.log").read_text()

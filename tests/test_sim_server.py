@@ -7,6 +7,7 @@ import logging
 import math
 import os
 import queue
+import re
 import subprocess
 import sys
 import threading
@@ -363,3 +364,28 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
 
     recorded = {key for key, _, _ in read_recording(tmp_path / "run.mcap")}
     assert {"coop/sim/clock", "coop/youbot1/joints/state", "coop/youbot2/base/odom"} <= recorded
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_handover_up_beside_busy_processes_gets_both_robots_past_their_first_arm_goal():
+    """A realtime run that falls behind the wall clock is a slower run, not a broken one: with
+    two busy processes taking the machine's cores, both robots' first arm goal (youBot_2's goes
+    via the transit pose, 38 waypoints) is done, not timed out."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    burners = [subprocess.Popen([sys.executable, "-c", "import time\nend = time.time() + 200\n"
+                                 "while time.time() < end: pass"])
+               for _ in range(2)]
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "protocol", "up", "--headless", "--listen", endpoint,
+             "--seed", "3", "--duration", "45"], cwd=ROOT, env=env, capture_output=True,
+            text=True, timeout=200).stdout
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    for robot in ("youbot1", "youbot2"):
+        assert re.search(rf"{robot}\.arm: goal 1 search: done at", out), out[-4000:]
+    assert "failed in init" not in out, out[-4000:]

@@ -128,6 +128,14 @@ class ArmConfig(BaseModel):
     configuration change on the way: refused as unreachable."""
     waypoint_tolerance_rad: float = Field(0.05, gt=0.0, le=0.5)
     """An intermediate waypoint counts as reached when every joint is this close."""
+    stream_lookahead_s: float = Field(0.2, ge=0.0, le=1.0)
+    """Joint-space moves stream their waypoints: inside a straight stretch of the path (the
+    waypoints before and after in line) the next one is sent once the arm is within this much
+    travel at full joint speed (QD_MAX_RADPS) of the current one, so the arm keeps moving while
+    a command is on its way and a move takes as long in sim time whatever the loop's latency
+    (a realtime run that falls behind the wall clock). At the path's corners and at its end
+    the waypoint must be reached (``waypoint_tolerance_rad``, ``goal_tolerance_rad``).
+    0: every waypoint is reached before the next is sent."""
     goal_tolerance_rad: float = Field(0.01, gt=0.0, le=0.2)
     """The last waypoint counts as reached when every joint is this close ..."""
     settled_speed_radps: float = Field(0.05, gt=0.0, le=1.0)

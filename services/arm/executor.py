@@ -28,6 +28,7 @@ from protocol.robot import (
     CLOSED_GAP_M,
     Q_MAX_RAD,
     Q_MIN_RAD,
+    QD_MAX_RADPS,
     finger_positions_to_opening_m,
 )
 
@@ -211,6 +212,9 @@ class ArmExecutor:
                 return err <= self.c.goal_tolerance_rad and still
             tol = self.c.waypoint_tolerance_rad if step.tolerance_rad is None else \
                 step.tolerance_rad
+            if step.tolerance_rad is None and step.min_interval_s == 0.0 and \
+                    _in_line(step.waypoints, run.waypoint):
+                tol = max(tol, self.c.stream_lookahead_s * float(np.min(QD_MAX_RADPS)))
             if err > tol or \
                     now_s - run.waypoint_sent_s < step.min_interval_s - 1e-9:
                 return False
@@ -278,6 +282,17 @@ class ArmExecutor:
         self._last = st
         out.statuses.append(st)
         self._last_emit_s = now_s
+
+
+def _in_line(waypoints: tuple[tuple[float, ...], ...], k: int, cos_min: float = 0.999) -> bool:
+    """Waypoint ``k`` lies on a straight stretch: the joint-space steps into it and out of it
+    point the same way (the first and the last waypoint never do)."""
+    if not 0 < k < len(waypoints) - 1:
+        return False
+    a = np.subtract(waypoints[k], waypoints[k - 1])
+    b = np.subtract(waypoints[k + 1], waypoints[k])
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    return na > 0.0 and nb > 0.0 and float(a @ b) >= cos_min * na * nb
 
 
 def _same_goal(a: m.ArmGoal, b: m.ArmGoal) -> bool:
