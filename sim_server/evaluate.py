@@ -1,7 +1,10 @@
 """``handover eval --seeds A-B --json FILE``: headless lockstep episodes, judged from truth.
 
-Starts an embedded router, the sim (lockstep, paused) and the six robot services as child
-processes, then for each seed resets the sim and watches the episode. :class:`Judge` decides
+Every episode runs in processes of its own (:func:`run_episode`): an embedded router on a free
+loopback port, the sim (lockstep, paused, with the episode's seed) and the six robot services,
+all stopped when the episode ends, so nothing carries over between episodes; ``--jobs N`` runs
+N such episodes at once and ``--ray ADDRESS`` runs them as Ray tasks (:mod:`.cluster`), the
+results in seed order either way. :class:`Judge` decides
 from ground truth (``coop/sim/truth/world``) and from the words on the two link keys
 (``coop/link/youbot1/youbot2``, ``coop/link/youbot2/youbot1``), never from what the services
 claim about themselves. Milestones, in order (each the sim time it was first reached):
