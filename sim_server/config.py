@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -24,9 +23,6 @@ class SimConfig(BaseModel):
     camera_hz: float = Field(15.0, ge=0.0, le=60.0, description="0 turns the cameras off")
     laser_hz: float = Field(10.0, ge=0.0, le=40.0, description="0 turns the laser off")
     renderer: Literal["auto", "egl", "tiny"] = "auto"
-    render_processes: bool = Field(
-        False, description="render each camera in a process of its own, in parallel with the "
-                           "rest of the tick (sim_server/render_pool.py; the same images)")
     odom_noise: float = Field(0.01, ge=0.0, le=0.5,
                               description="wheel-speed noise std, as a fraction of the speed")
     deadman_s: float = Field(0.5, gt=0.0, le=10.0,
@@ -85,10 +81,6 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
                    help="laser rate, 0 = off (default %(default)s)")
     p.add_argument("--renderer", choices=["auto", "egl", "tiny"], default=d.renderer,
                    help="auto: EGL where it works, TinyRenderer otherwise (default %(default)s)")
-    p.add_argument("--render-processes", choices=["auto", "on", "off"], default="auto",
-                   help="render each camera in a process of its own, in parallel with the rest "
-                        "of the tick (the same images); auto: on where there are two cores or "
-                        "more (default %(default)s)")
     p.add_argument("--odom-noise", type=float, default=d.odom_noise,
                    help="wheel-speed noise std as a fraction of speed (default %(default)s)")
     p.add_argument("--deadman", type=float, default=d.deadman_s, metavar="S",
@@ -115,8 +107,6 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
             mode=args.sim_mode, seed=args.seed, physics_hz=args.physics_hz, tick_hz=args.tick_hz,
             camera_width_px=w, camera_height_px=h, camera_hz=args.camera_hz,
             laser_hz=args.laser_hz, renderer=args.renderer, odom_noise=args.odom_noise,
-            render_processes=(args.render_processes == "on" or (
-                args.render_processes == "auto" and (os.cpu_count() or 1) >= 2)),
             deadman_s=args.deadman, lockstep_responders=tuple(args.lockstep_responder),
             realtime_factor=args.realtime_factor, max_sim_time_s=args.max_sim_time,
             start_paused=args.start_paused,

@@ -218,15 +218,11 @@ class SimServer:
         def json(key: str, msg) -> None:
             out.append((key, codec.encode(msg), codec.JSON, None))
 
-        cameras = sim.camera_due()
-        if cameras:
-            sim.request_frames()  # with render processes: they render while this goes on
         for robot in ROBOTS:
             json(k.joints_state(robot), sim.joint_state(robot))
             json(k.base_odom(robot), sim.odometry(robot))
         json(k.truth_world, sim.truth())
-        scan = sim.laser_scan("youbot1") if sim.laser_due() else None
-        if cameras:
+        if sim.camera_due():
             for robot in ROBOTS:
                 for img, key, enc in zip(sim.render_camera(robot),
                                          (k.camera_rgb(robot), k.camera_depth(robot)),
@@ -234,8 +230,8 @@ class SimServer:
                     payload, attachment = codec.encode_image(img.header, img.pixels)
                     out.append((key, payload, enc, attachment))
                 json(k.camera_info(robot), sim.camera_info(robot))
-        if scan is not None:
-            json(k.laser_scan("youbot1"), scan)
+        if sim.laser_due():
+            json(k.laser_scan("youbot1"), sim.laser_scan("youbot1"))
         # Last: a process with one ordered subscriber knows at the clock that it has every
         # sensor message of this tick.
         json(k.clock, sim.clock())

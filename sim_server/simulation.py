@@ -47,17 +47,11 @@ class Simulation:
         self.config = config
         self.client: int | None = None
         self._assets: tempfile.TemporaryDirectory | None = None
-        self.camera_specs = {r: camera_spec(mounts(r).camera, config) for r in ROBOTS}
-        """Each robot's camera at the configured resolution."""
+        self._camera_specs = {r: camera_spec(mounts(r).camera, config) for r in ROBOTS}
         self._camera_every = self._every(config.camera_hz)
         self._laser_every = self._every(config.laser_hz)
         self.episode = -1
-        self._pool = None
         self.reset(config.seed)
-        if config.render_processes and self._camera_every is not None:
-            from .render_pool import RenderPool
-
-            self._pool = RenderPool(config.model_copy(update={"seed": self.seed}), ROBOTS)
 
     def _build(self, seed: int) -> None:
         """A fresh pybullet client with the world and both robots of ``seed``'s layout.
@@ -109,8 +103,6 @@ class Simulation:
         self._disconnect()
         self.seed = seed
         self._build(seed)
-        if self._pool is not None:
-            self._pool.reset(seed)
         self.episode += 1
         self.tick = 0
         self.time_s = 0.0
@@ -222,31 +214,11 @@ class Simulation:
     def renderer_name(self) -> str:
         return self.renderer.name
 
-    def movable_body_ids(self) -> list[int]:
-        """The bodies that move in an episode (both robots, the cylinder), in a fixed order:
-        what a render process poses in its replica (:mod:`sim_server.render_pool`)."""
-        return [*(self.robots[r].body_id for r in ROBOTS), self.world.cylinder_id]
-
-    def request_frames(self) -> None:
-        """Start rendering both cameras in the render processes (``render_processes``), to be
-        collected by :meth:`render_camera`; nothing to do when they render in this process."""
-        if self._pool is None:
-            return
-        from .render_pool import scene_state
-
-        state = scene_state(self.client, self.movable_body_ids())
-        for robot in ROBOTS:
-            self._pool.submit(robot, state, *self.robots[robot].camera_pose())
-
     def render_camera(self, robot: str) -> tuple[Image, Image]:
-        """One RGB-D frame of ``robot``'s camera: (rgb8, mono16 depth in mm); the one
-        :meth:`request_frames` started, with render processes."""
-        spec = self.camera_specs[robot]
-        if self._pool is not None and robot in self._pool.waiting:
-            rgb, depth = self._pool.result(robot)
-        else:
-            position, R = self.robots[robot].camera_pose()
-            rgb, depth = render.render_camera(self.client, self.renderer, position, R, spec)
+        """One RGB-D frame of ``robot``'s camera: (rgb8, mono16 depth in mm)."""
+        position, R = self.robots[robot].camera_pose()
+        spec = self._camera_specs[robot]
+        rgb, depth = render.render_camera(self.client, self.renderer, position, R, spec)
         self._frame_seq[robot] += 1
         common = dict(stamp=self.time_s, seq=self._frame_seq[robot], tick=self.tick,
                       width=spec.width_px, height=spec.height_px,
@@ -255,7 +227,7 @@ class Simulation:
                 Image(m.ImageHeader(encoding="mono16", **common), depth))
 
     def camera_info(self, robot: str) -> m.CameraInfo:
-        spec = self.camera_specs[robot]
+        spec = self._camera_specs[robot]
         k = render.intrinsics(spec.width_px, spec.height_px, spec.vfov_deg)
         hfov = 2.0 * math.degrees(math.atan(spec.width_px / 2.0 / k.fx))
         return m.CameraInfo(
@@ -290,7 +262,4 @@ class Simulation:
             self._assets = None
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.close()
-            self._pool = None
         self._disconnect()
