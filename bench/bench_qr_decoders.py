@@ -1,7 +1,7 @@
 """QR decoders side by side on frames rendered by our own sim: detection rate, time, corner error.
 
 Two scenes, as the task meets them: youbot1's wrist camera (level, 0.60 m high) looking at the
-"youbot2" board on youbot2's pedestal, and youbot2's pedestal camera looking at the "place"
+"youbot2/front" board on youbot2's pedestal, and youbot2's pedestal camera looking at the "place"
 board on the +x wall. Each at distances 1.0-3.0 m and board angles -30..+30 deg (the board
 turned about its vertical axis, seen at the image centre), at 320 x 240 and 640 x 480, with EGL
 and TinyRenderer. A frame counts as detected when the decoder returns the right text; the corner
@@ -134,7 +134,7 @@ def board_frames(sim: Simulation, *, distances_m=DISTANCES_M,
             pos, R = sim.robots["youbot2"].link_pose("qr_board")
             uv, z = true_corners(sim, "youbot1", "youbot2", pos, R, QR_BOARD_SIDE_M)
             rgb, depth = sim.render_camera("youbot1")
-            yield Frame("youbot2 board <- youbot1", "youbot2", d, a, rgb.pixels, depth.pixels,
+            yield Frame("youbot2 board <- youbot1", "youbot2/front", d, a, rgb.pixels, depth.pixels,
                         uv, z)
             pose_place_board(sim, d, a)
             pos, orn = p.getBasePositionAndOrientation(sim.world.place_board_id,
@@ -166,7 +166,7 @@ class Score:
     corner_err_px: list[float] = field(default_factory=list)
 
 
-KNOWN_TEXTS = ("youbot2", "place")
+KNOWN_TEXTS = ("youbot2/front", "place")
 """Both boards may be in one view (the place board behind youbot2): either text is right."""
 
 

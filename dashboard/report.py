@@ -234,10 +234,9 @@ def split_episodes(records: Iterable[tuple[str, int, object]], keys: Keys | None
         ep.log_times_ns.append(log_ns)
         if isinstance(msg, m.Clock):
             ep.clocks.append(msg)
-            ep.seed = msg.seed
         elif isinstance(msg, m.SimStatus):
             ep.status = msg
-            ep.seed = msg.seed if ep.seed is None else ep.seed
+            ep.seed = msg.seed
         elif isinstance(msg, m.TruthWorld):
             ep.truth.append(msg)
         elif isinstance(msg, m.ServoError):

@@ -2,8 +2,9 @@
 
 The robots are the same URDF as the sim's (:func:`protocol.robot.urdf.urdf_xml`), loaded with
 ``yourdfpy`` and shown with :class:`viser.extras.ViserUrdf`; each is posed from ground truth
-(its base pose, arm angles and finger travel). The room is drawn from the sim's world constants
-(:mod:`sim_server.world`: the dashboard shows the simulated world, so it may know its layout).
+(its base pose, arm angles and finger travel). The room (its size, walls, the place board, the
+boxes on the floor) is drawn from the world description the sim publishes in coop/sim/status
+(:class:`protocol.messages.WorldInfo`), anew whenever it changes: every episode draws its own.
 """
 
 from __future__ import annotations
@@ -29,9 +30,8 @@ FRUSTUM_SCALE_M = 0.15
 
 # Image frames (viser: x right, y down, seen along +z) of the two QR codes, in their parents:
 R_BOARD_FACING_PLUS_X = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-"""youBot_2's board: the code faces +x of the qr_board link (seen along -x, right = +y)."""
-R_BOARD_FACING_MINUS_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-"""The place board: the code faces -x of the world (seen along +x, right = -y)."""
+"""A code facing +x of its board's frame (seen along -x, right = +y): youBot_2's boards, the
+place board (its frame turned to face into the room)."""
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
@@ -63,12 +63,13 @@ class RobotModel:
         self.frustum = server.scene.add_camera_frustum(
             f"/frustums/{robot}", fov=cam.vfov_rad, aspect=cam.width_px / cam.height_px,
             scale=FRUSTUM_SCALE_M, color=color, thickness=0.004)
-        if robot == "youbot2":  # the code on its pedestal, as the sim textures it
-            T = self.urdf.get_transform("qr_board", "base_link")
-            server.scene.add_image(
-                f"/{robot}/qr", _qr_image("youbot2"), sensors.QR_BOARD_SIDE_M,
-                sensors.QR_BOARD_SIDE_M, wxyz=_wxyz(T[:3, :3] @ R_BOARD_FACING_PLUS_X),
-                position=T[:3, 3] + T[:3, 0] * 0.002)
+        if robot == "youbot2":  # the codes on its pedestal's four sides, as the sim textures them
+            for side, code in sensors.PARTNER_CODE_TEXTS.items():
+                T = self.urdf.get_transform(sensors.qr_board_link(side), "base_link")
+                server.scene.add_image(
+                    f"/{robot}/qr_{side}", _qr_image(code), sensors.QR_BOARD_SIDE_M,
+                    sensors.QR_BOARD_SIDE_M, wxyz=_wxyz(T[:3, :3] @ R_BOARD_FACING_PLUS_X),
+                    position=T[:3, 3] + T[:3, 0] * 0.002)
 
     def configuration(self, t: m.RobotTruth) -> np.ndarray:
         """The URDF's actuated joints' values (in its order) from the truth: arm angles
@@ -120,35 +121,51 @@ class SceneView:
         # No environment map: its set-up blocks a software-rendered page (no GPU) for ~7 s.
         sc.configure_environment_map(hdri=None)
         sc.configure_default_lights(cast_shadow=False)
-        h = world.ROOM_HALF_SIZE_M
-        sc.add_grid("/room/floor", width=2 * h, height=2 * h, plane="xy", cell_size=0.5,
-                    section_size=1.0)
-        t, wh = world.WALL_THICKNESS_M, world.WALL_HEIGHT_M
-        for name, dims, pos in (
-                ("px", (t, 2 * h + 2 * t, wh), (h + t / 2, 0.0, wh / 2)),
-                ("mx", (t, 2 * h + 2 * t, wh), (-h - t / 2, 0.0, wh / 2)),
-                ("py", (2 * h + 2 * t, t, wh), (0.0, h + t / 2, wh / 2)),
-                ("my", (2 * h + 2 * t, t, wh), (0.0, -h - t / 2, wh / 2))):
-            sc.add_box(f"/room/wall_{name}", color=(210, 210, 210), dimensions=dims,
-                       position=pos, opacity=0.5)
-        side = world.PLACE_BOARD_SIDE_M
-        board_x = world.PLACE_WALL_X_M - world.PLACE_BOARD_THICKNESS_M
-        sc.add_box("/room/place_board", color=(240, 240, 240),
-                   dimensions=(world.PLACE_BOARD_THICKNESS_M, side, side),
-                   position=(board_x + world.PLACE_BOARD_THICKNESS_M / 2,
-                             world.PLACE_BOARD_Y_M, world.PLACE_BOARD_CENTRE_Z_M))
-        sc.add_image("/room/place_code", _qr_image("place"), side, side,
-                     wxyz=_wxyz(R_BOARD_FACING_MINUS_X),
-                     position=(board_x - 0.002, world.PLACE_BOARD_Y_M,
-                               world.PLACE_BOARD_CENTRE_Z_M))
-        self.spot = sc.add_cylinder("/room/place_spot", radius=world.PLACE_MARK_RADIUS_M,
-                                    height=0.004, color=(242, 140, 25),
-                                    position=(*world.place_spot_xy(), 0.002))
+        self._room: list = []
+        self.world: m.WorldInfo | None = None
+        self.spot = sc.add_cylinder("/place_spot", radius=world.PLACE_MARK_RADIUS_M,
+                                    height=0.004, color=(242, 140, 25), position=(0, 0, 0.002))
         self.cylinder = sc.add_cylinder(
             "/workpiece", radius=world.CYLINDER_RADIUS_M, height=world.CYLINDER_HEIGHT_M,
             color=(13, 38, 217), position=(0.0, 0.0, world.CYLINDER_HEIGHT_M / 2))
         directory = Path(self._tmp.name)
         self.robots = {r: RobotModel(server, r, directory) for r in ("youbot1", "youbot2")}
+
+    def set_world(self, info: m.WorldInfo) -> None:
+        """Draw the room of ``info`` (replacing the one drawn before)."""
+        if info == self.world:
+            return
+        for handle in self._room:
+            handle.remove()
+        self.world = info
+        sc, add = self.server.scene, self._room.append
+        hx, hy = info.room_size_m[0] / 2, info.room_size_m[1] / 2
+        add(sc.add_grid("/room/floor", width=2 * hx, height=2 * hy, plane="xy", cell_size=0.5,
+                        section_size=1.0))
+        t, wh = world.WALL_THICKNESS_M, world.WALL_HEIGHT_M
+        for name, dims, pos in (
+                ("px", (t, 2 * hy + 2 * t, wh), (hx + t / 2, 0.0, wh / 2)),
+                ("mx", (t, 2 * hy + 2 * t, wh), (-hx - t / 2, 0.0, wh / 2)),
+                ("py", (2 * hx + 2 * t, t, wh), (0.0, hy + t / 2, wh / 2)),
+                ("my", (2 * hx + 2 * t, t, wh), (0.0, -hy - t / 2, wh / 2))):
+            add(sc.add_box(f"/room/wall_{name}", color=(210, 210, 210), dimensions=dims,
+                           position=pos, opacity=0.5))
+        for i, o in enumerate(info.obstacles):
+            add(sc.add_box(f"/room/box{i}", color=(158, 117, 77),
+                           dimensions=(o.size_x_m, o.size_y_m, o.height_m),
+                           position=(o.x_m, o.y_m, o.height_m / 2),
+                           wxyz=_wxyz(tf.SO3.from_z_radians(o.yaw_rad).as_matrix())))
+        side, thick = info.place_board_side_m, world.PLACE_BOARD_THICKNESS_M
+        R_yaw = tf.SO3.from_z_radians(info.place_board_yaw_rad).as_matrix()
+        face = np.asarray(info.place_board_centre_m, float)
+        normal = R_yaw[:, 0]  # out of the code's face, into the room
+        add(sc.add_box("/room/place_board", color=(240, 240, 240),
+                       dimensions=(thick, side, side), position=face - normal * thick / 2,
+                       wxyz=_wxyz(R_yaw)))
+        add(sc.add_image("/room/place_code", _qr_image("place"), side, side,
+                         wxyz=_wxyz(R_yaw @ R_BOARD_FACING_PLUS_X),
+                         position=face + normal * 0.002))
+        self.spot.position = (*info.place_spot_m, 0.002)
 
     def update(self, truth: m.TruthWorld, paths: dict[str, list[tuple[float, float]]]) -> None:
         for r, model in self.robots.items():

@@ -336,6 +336,8 @@ class Dashboard:
         if self.bus.dropped:
             extra += f"  \nmessages dropped (the page fell behind): {self.bus.dropped}"
         self.md_health.content = text.health(s, expected_processes(self.keys)) + extra
+        if s.status is not None and s.status.world is not None:
+            self.scene.set_world(s.status.world)  # (nothing to do while it is the same)
         if s.truth is not None and s.truth is not self._drawn_truth:
             self._drawn_truth = s.truth
             self.scene.update(s.truth, {r: v.path_m for r, v in s.robots.items()})

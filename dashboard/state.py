@@ -96,6 +96,7 @@ class DashboardState:
 
     def _new_episode(self, episode: int | None) -> None:
         self.episode = episode
+        self.seed = None  # the sim's status says it (the clock does not)
         self.truth = None
         self.robots = {r: RobotView() for r in ROBOTS}
         self.timeline: list[LinkEvent] = []
@@ -114,7 +115,6 @@ class DashboardState:
     def on_clock(self, clock: m.Clock) -> None:
         self._episode(clock.episode)
         self.sim_time_s = clock.stamp
-        self.seed = clock.seed
 
     def on_status(self, status: m.SimStatus) -> None:
         self._episode(status.episode)

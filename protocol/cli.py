@@ -119,6 +119,7 @@ def _up_run(args: argparse.Namespace) -> int:
                        headless=args.headless, child_args={"sim": sim_args},
                        sim_mode=args.sim_mode,
                        link_loss=args.link_loss, link_delay_s=args.link_delay,
+                       link_seed=args.link_seed,
                        dashboard_port=args.dashboard_port,
                        access_control=args.access_control, record_path=args.record)
     except ValueError as exc:

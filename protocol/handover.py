@@ -113,6 +113,9 @@ class LinkConfig(BaseModel):
     """Probability that a message in transit is dropped, in [0, 1)."""
     delay_s: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
     """Transit delay of every message, s, plus a jitter uniform in [0, delay_s / 2]."""
+    seed: int = Field(default=0, ge=0, le=2**31 - 1, strict=True)
+    """Seeds the impairment's draws (with the robot: each end draws its own), so that a run
+    with the same seed loses and delays the same messages."""
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,8 @@ class UpConfig:
     """Probability that a message on the robots' link is lost, 0 <= P < 1 (to the servos)."""
     link_delay_s: float = 0.0
     """Delay of every message on the robots' link, s >= 0 (to the servos)."""
+    link_seed: int = 0
+    """Seeds the link's impairment (to the servos)."""
     dashboard_port: int = 8080
     """The dashboard's web port (it binds to 127.0.0.1 and allows the controls)."""
     sim_mode: str = "realtime"
@@ -61,7 +63,7 @@ class UpConfig:
     """Also run ``handover record <record_path>`` (every message to MCAP)."""
 
     def __post_init__(self) -> None:
-        link_fault_args(self.link_loss, self.link_delay_s)  # ValueError when out of range
+        link_fault_args(self.link_loss, self.link_delay_s, self.link_seed)  # ValueError if bad
         if self.sim_mode not in ("realtime", "lockstep"):
             raise ValueError(f"--sim-mode must be realtime or lockstep, got {self.sim_mode!r}")
         if not 1 <= self.dashboard_port <= 65535:
@@ -78,17 +80,22 @@ LINK_SERVICE = "servo"
 """The service that owns the link between the robots and takes the link-fault flags."""
 
 
-def link_fault_args(loss: float, delay_s: float) -> tuple[str, ...]:
-    """``("--link-loss", P, "--link-delay", S)`` for a servo, ``()`` when both are zero.
+def link_fault_args(loss: float, delay_s: float, seed: int = 0) -> tuple[str, ...]:
+    """``("--link-loss", P, "--link-delay", S, "--link-seed", N)`` for a servo, ``()`` when
+    loss and delay are both zero.
 
-    Raises ``ValueError`` unless ``0 <= loss < 1`` and ``delay_s >= 0`` (finite)."""
+    Raises ``ValueError`` unless ``0 <= loss < 1``, ``delay_s >= 0`` (finite) and ``seed`` is
+    a whole number in [0, 2^31 - 1]."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= 2**31 - 1:
+        raise ValueError(f"--link-seed must be a whole number in [0, 2^31 - 1], got {seed!r}")
     if not 0.0 <= loss < 1.0:
         raise ValueError(f"--link-loss must be a probability in [0, 1), got {loss!r}")
     if not (math.isfinite(delay_s) and delay_s >= 0.0):
         raise ValueError(f"--link-delay must be a finite number of seconds >= 0, got {delay_s!r}")
     if loss == 0.0 and delay_s == 0.0:
         return ()
-    return ("--link-loss", repr(float(loss)), "--link-delay", repr(float(delay_s)))
+    return ("--link-loss", repr(float(loss)), "--link-delay", repr(float(delay_s)),
+            "--link-seed", str(seed))
 
 
 def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True) -> None:
@@ -101,6 +108,10 @@ def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True)
     p.add_argument("--link-delay", type=float, default=0.0, metavar="S",
                    help="delay of every message on the link between the robots, s >= 0 of sim "
                         f"time, plus up to S/2 of jitter{on} (default %(default)s)")
+    p.add_argument("--link-seed", type=int, default=0, metavar="N",
+                   help="seeds which messages the impaired link loses and how long each is "
+                        f"delayed{on} (default %(default)s"
+                        + ("; eval: each episode's seed)" if to_servos else ")"))
 
 
 def selected(config: UpConfig, table: Sequence[ProcessSpec] = PROCESS_TABLE) -> list[ProcessSpec]:
@@ -125,7 +136,7 @@ def child_extra_args(spec: ProcessSpec, config: UpConfig) -> tuple[str, ...]:
     elif config.sim_mode == "lockstep" and spec.robot in ROBOTS:
         extra += ("--lockstep",)
     if spec.service == LINK_SERVICE:
-        extra += link_fault_args(config.link_loss, config.link_delay_s)
+        extra += link_fault_args(config.link_loss, config.link_delay_s, config.link_seed)
     if spec.name == DASHBOARD:
         extra += ("--allow-control", "--port", str(config.dashboard_port))
     return extra

@@ -43,7 +43,9 @@ class Clock(Message):
     tick: Tick
     dt_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False, description="tick period, s")]
     episode: Annotated[int, Field(ge=0, description="episode counter, +1 at every reset")]
-    seed: int
+    # No seed: the whole layout could be recomputed from it (sim_server/world.py), and a robot
+    # knows its world only through its sensors. The seed is in coop/sim/status (not read by
+    # the robots' services) and in the eval's results.
 
 
 class InvalidCounter(BaseModel):
@@ -62,6 +64,41 @@ class AgentSummary(BaseModel):
     robot: RobotField
     phase: str
     failure: str | None = Field(default=None, description="phase and reason, when failed")
+
+
+class BoxInfo(BaseModel):
+    """A static box on the floor: centre, footprint sides along its own axes, height, yaw."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    x_m: Finite
+    y_m: Finite
+    size_x_m: Finite
+    size_y_m: Finite
+    height_m: Finite
+    yaw_rad: Finite
+
+
+class WorldInfo(BaseModel):
+    """What the episode's seed drew: the room, the place board, the boxes, the light and the
+    start poses. The sim's own knowledge, for people and tools (the dashboard draws the room
+    from it, eval records it); no robot service reads it."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    room_size_m: tuple[Finite, Finite] = Field(description="inner sides along x and y, m; "
+                                                         "the room is centred on the origin")
+    place_wall: Literal["+x", "-x", "+y", "-y"]
+    place_board_centre_m: tuple[Finite, Finite, Finite] = Field(
+        description="centre of the place code's face")
+    place_board_yaw_rad: Finite = Field(description="the direction the place board faces")
+    place_board_side_m: Finite
+    place_spot_m: tuple[Finite, Finite]
+    obstacles: list[BoxInfo] = Field(default_factory=list)
+    light_intensity: Finite = Field(description="the light relative to the nominal light")
+    start: dict[str, Pose2D] = Field(default_factory=dict,
+                                     description="each robot's base at the start")
+    cylinder_start_m: tuple[Finite, Finite]
 
 
 class SimStatus(Message):
@@ -87,6 +124,7 @@ class SimStatus(Message):
     invalid_messages: list[InvalidCounter] = Field(default_factory=list)
     agents: list[AgentSummary] = Field(
         default_factory=list, description="each robot's latest phase this episode, by robot")
+    world: WorldInfo | None = Field(default=None, description="what this episode's seed drew")
 
 
 class SimControl(BaseModel):
@@ -206,16 +244,19 @@ class LaserScan(Message):
 
 
 class JointState(Message):
-    """Arm joint angles (DH convention of ``protocol.robot``), finger positions and forces."""
+    """Arm joint angles (DH convention of ``protocol.robot``), finger positions and stalls: what
+    the youBot's drivers report (the gripper has no force sensor)."""
 
     tick: Tick
     arm_q_rad: tuple[Finite, Finite, Finite, Finite, Finite]
     arm_dq_radps: tuple[Finite, Finite, Finite, Finite, Finite]
     finger_position_m: tuple[NonNegFinite, NonNegFinite] = Field(
-        description="left, right finger travel from closed, m"
+        description="left, right finger travel from closed, m (in the drive's steps, "
+                    "GRIPPER_SENSING.position_resolution_m)"
     )
-    finger_force_n: tuple[NonNegFinite, NonNegFinite] = Field(
-        description="sum of contact normal forces on the left, right finger pad, N"
+    finger_stalled: tuple[bool, bool] = Field(
+        description="left, right finger stopped short of its drive's commanded position (its "
+                    "force limit reached: closed on something, or pushed off its target)"
     )
 
 

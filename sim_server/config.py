@@ -23,8 +23,15 @@ class SimConfig(BaseModel):
     camera_hz: float = Field(15.0, ge=0.0, le=60.0, description="0 turns the cameras off")
     laser_hz: float = Field(10.0, ge=0.0, le=40.0, description="0 turns the laser off")
     renderer: Literal["auto", "egl", "tiny"] = "auto"
+    fixed_room: bool = Field(False, description="the default 4 x 4 m room (place board on +x, "
+                                                "no boxes, nominal light) instead of a drawn one")
     odom_noise: float = Field(0.01, ge=0.0, le=0.5,
                               description="wheel-speed noise std, as a fraction of the speed")
+    sensor_noise: bool = Field(
+        True, description="sensors as noisy as their data sheets (protocol.robot.sensors): depth "
+        "noise, disparity steps and edge dropouts, RGB noise and exposure, laser range error, "
+        "odometry calibration errors, finger positions in drive steps; off: exact sensors "
+        "(odom_noise still applies)")
     deadman_s: float = Field(0.5, gt=0.0, le=10.0,
                              description="a base stops when its last command is older")
     lockstep_responders: tuple[str, ...] = Field(
@@ -81,8 +88,16 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
                    help="laser rate, 0 = off (default %(default)s)")
     p.add_argument("--renderer", choices=["auto", "egl", "tiny"], default=d.renderer,
                    help="auto: EGL where it works, TinyRenderer otherwise (default %(default)s)")
+    p.add_argument("--fixed-room", action="store_true",
+                   help="the default 4 x 4 m room (the place board centred on the +x wall, no "
+                        "boxes, the nominal light) instead of the one the seed draws; the "
+                        "poses are still drawn (for demonstrations and tests)")
     p.add_argument("--odom-noise", type=float, default=d.odom_noise,
                    help="wheel-speed noise std as a fraction of speed (default %(default)s)")
+    p.add_argument("--sensor-noise", choices=["on", "off"],
+                   default="on" if d.sensor_noise else "off",
+                   help="on: cameras, laser, odometry and gripper as noisy as their data sheets "
+                        "(seeded by --seed); off: exact sensors (default %(default)s)")
     p.add_argument("--deadman", type=float, default=d.deadman_s, metavar="S",
                    help="stop a base whose last command is older than S (default %(default)s)")
     p.add_argument("--lockstep-responder", action="append", default=[], metavar="ROBOT/SERVICE",
@@ -107,6 +122,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
             mode=args.sim_mode, seed=args.seed, physics_hz=args.physics_hz, tick_hz=args.tick_hz,
             camera_width_px=w, camera_height_px=h, camera_hz=args.camera_hz,
             laser_hz=args.laser_hz, renderer=args.renderer, odom_noise=args.odom_noise,
+            sensor_noise=args.sensor_noise == "on",
+            fixed_room=args.fixed_room,
             deadman_s=args.deadman, lockstep_responders=tuple(args.lockstep_responder),
             realtime_factor=args.realtime_factor, max_sim_time_s=args.max_sim_time,
             start_paused=args.start_paused,

@@ -11,11 +11,12 @@ claim about themselves. Milestones, in order (each the sim time it was first rea
 
 - ``grasped_by_youbot1``: the cylinder is off the floor (its centre more than ``LIFT_MIN_M``
   above its resting height) and touched by youBot_1's fingers and nothing else;
-- ``view_sent``: "view" said on ``coop/link/youbot1/youbot2`` (its ``said_s``);
+- ``view_sent``: "view" said on ``coop/link/youbot1/youbot2`` (its ``said_s``; judged when it
+  arrives, below);
 - ``grasped_by_youbot2``: the cylinder is off the floor (lifted, not touching it) and touched by
   both of youBot_2's finger links (youBot_1's fingers may touch it too);
-- ``grasped_sent``: "grasped" said on ``coop/link/youbot2/youbot1``;
-- ``left_sent``: "left" said on ``coop/link/youbot1/youbot2``;
+- ``grasped_sent``: "grasped" said on ``coop/link/youbot2/youbot1`` (its ``said_s``);
+- ``left_sent``: "left" said on ``coop/link/youbot1/youbot2`` (its ``said_s``);
 - ``placed``: after the set-down (below), the cylinder touches only the floor (or the place
   mark), no robot, standing on its end (tilt at most ``STANDING_MAX_DEG``, 18.4 deg, beyond
   which it cannot stand), for ``PLACED_HOLD_S`` (1 s) of sim time; the milestone is the start
@@ -23,21 +24,40 @@ claim about themselves. Milestones, in order (each the sim time it was first rea
 
 Only a word's first occurrence counts (words are resent until acknowledged); acknowledgements
 (``kind == "ack"``) are ignored, and so are words and agent states stamped more than
-``STALE_S`` past the newest truth (a previous episode's, arriving after the reset). The
-*set-down* is the first truth after ``grasped_by_youbot2`` in which youBot_2's fingers touch
-the cylinder while it touches the floor or the place mark.
+``STALE_S`` past the newest truth (a previous episode's, arriving after the reset). A word is
+judged when it *arrives*: the judge's own subscription sees the router deliver it, and the
+judge gets truths and words on one queue in arrival order, so the world a word is checked
+against is the newest truth seen before it; its ``said_s`` is the sender's claim (it only
+stamps the milestone). The *set-down* is the first truth after ``grasped_by_youbot2`` in which
+youBot_2's fingers touch the cylinder while it touches the floor or the place mark. A robot's
+fingers are *open* when the gap between their pads (``CLOSED_GAP_M`` plus both fingers' travel
+in the truth's ``finger_position_m``) is wider than ``OPENED_GAP_M``, 36.5 mm: half way from
+the cylinder's 30 mm, where a grip holds them, to a fully open gripper's 43 mm.
 
 An episode succeeds when the cylinder is placed upright (axis within ``UPRIGHT_TOLERANCE_DEG``
 of vertical) with its centre within ``PLACE_TOLERANCE_M`` (horizontal) of the place spot, all
-three words were said before it, in the order view, grasped, left, and "view" was said while
-youBot_1 held the cylinder (judged at the first truth at or after its ``said_s``). It fails,
-and the episode ends, when:
+three words were said before it, in the order view, grasped, left, and none of the rules below
+was broken. It fails, and the episode ends, when:
 
 - a service reports a failure in its ``AgentState`` ("<robot> <phase>: <reason>");
-- from ``grasped_by_youbot1`` until the set-down the cylinder touches anything but a robot
-  ("object touched <what> at <t> s"), or the floor while no robot grips it with both fingers
-  ("object dropped at <t> s"); after the set-down anything but a robot, the floor or the mark;
-- "view" was said while youBot_1 did not hold the cylinder;
+- from ``grasped_by_youbot1`` until the set-down the cylinder touches anything but a robot's
+  finger pads (the ``FINGER_LINKS``, each one pad): another robot link (a chassis, the arm, the
+  palm ``tcp``), a wall, the floor ... ("object touched <what> at <t> s"); or the floor while no
+  robot grips it with both fingers ("object dropped at <t> s"); after the set-down anything but
+  a robot, the floor or the mark;
+- "view" arrives while youBot_1 does not hold the cylinder (lifted, touched by its fingers
+  only) ("view_sent: 'view' arrived at <t> s (said at <s> s) while youbot1 was not holding
+  ...");
+- "grasped" arrives before ``grasped_by_youbot2`` ("'grasped' said before youbot2 grasped the
+  cylinder ...");
+- "left" arrives before youBot_1's fingers opened since ``grasped_by_youbot1`` ("'left' said
+  before youbot1 opened its fingers ...");
+- from ``grasped_by_youbot1`` until "grasped" arrives, youBot_1's fingers open or no longer
+  both touch the cylinder ("released in the air before grasped: at <t> s ...");
+- from ``grasped_by_youbot2`` (a "grasped" arriving earlier already failed) until "left"
+  arrives, youBot_2's base (truth x, y, yaw) moves more than ``BASE_STILL_M`` (5 mm) or
+  ``BASE_STILL_DEG`` (0.5 deg) from where it stood at that grasp ("youbot2 moved its base
+  before 'left' arrived (by <d> mm, <a> deg at <t> s ...");
 - a word comes out of order, or on the wrong link;
 - the cylinder lies on the floor for ``PLACED_HOLD_S`` after the set-down ("object fell over
   ..."), or is placed tilted, too far from the spot or before a word ("placed at <t> s but
@@ -65,7 +85,6 @@ import sys
 import tempfile
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 
@@ -77,6 +96,7 @@ from protocol.access import credentials, identity_env, write_users_file
 from protocol.keys import ROBOTS, Keys
 from protocol.launcher import Children, add_link_arguments, child_env, link_fault_args
 from protocol.processes import HEADLESS_TABLE, ProcessSpec
+from protocol.robot import OPEN_GAP_M, finger_positions_to_opening_m
 from protocol.router import RouterError, free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
@@ -91,7 +111,17 @@ REST_HEIGHT_M = CYLINDER_HEIGHT_M / 2
 LIFT_MIN_M = 0.02
 """Lifted: the centre this much above its resting height."""
 FINGER_LINKS = ("gripper_finger_link_l", "gripper_finger_link_r")
-"""The finger links of the generated URDF (tests/test_eval.py checks them against it)."""
+"""The finger links of the generated URDF (tests/test_eval.py checks them against it). Each is
+one collision box, the finger pad (:mod:`protocol.robot.urdf`): the pads are these links."""
+OPENED_GAP_M = (2 * CYLINDER_RADIUS_M + OPEN_GAP_M) / 2
+"""Opened: the gap between a robot's finger pads (``CLOSED_GAP_M`` + the two fingers' travel
+in ``finger_position_m``) wider than this, 36.5 mm: half way from the cylinder's 30 mm, where a
+grip holds the pads, to a fully open gripper's ``OPEN_GAP_M`` (43 mm); 3.25 mm of clearance on
+each side."""
+BASE_STILL_M = 0.005
+BASE_STILL_DEG = 0.5
+"""youBot_2's base counts as still while within this distance and yaw of where it stood at
+its grasp (a standing base's physics jitter is far below)."""
 FLOOR_CONTACTS = ("floor", "place_mark")
 """What the cylinder may stand on once set down."""
 PLACE_TOLERANCE_M = 0.10
@@ -105,8 +135,6 @@ PLACED_HOLD_S = 1.0
 """Placed: resting on the floor, no robot touching it, for this long (sim s)."""
 STALE_S = 1.0
 """A word or agent state stamped this far past the newest truth is from a previous episode."""
-HISTORY_LEN = 3000
-"""Truths remembered (100 s at 30 Hz) to judge a late-arriving word at the time it was said."""
 DEFAULT_MAX_SIM_TIME_S = 300.0
 
 MILESTONES = ("grasped_by_youbot1", "view_sent", "grasped_by_youbot2", "grasped_sent",
@@ -146,6 +174,12 @@ def is_robot_contact(contact: str) -> bool:
     return bool(sep) and robot in ROBOTS
 
 
+def is_finger_contact(contact: str) -> bool:
+    """``contact`` is a finger pad of a robot ('<robot>/<finger link>')."""
+    robot, sep, link = contact.partition("/")
+    return bool(sep) and robot in ROBOTS and link in FINGER_LINKS
+
+
 def finger_contacts(truth: m.TruthWorld, robot: str) -> set[str]:
     """The finger links of ``robot`` that touch the cylinder."""
     out = set()
@@ -166,6 +200,22 @@ def held_by(truth: m.TruthWorld, robot: str) -> bool:
     contacts = truth.workpiece_contacts
     return lifted(truth) and bool(contacts) and all(
         c.startswith(f"{robot}/") and c.split("/", 1)[1] in FINGER_LINKS for c in contacts)
+
+
+def finger_gap_m(truth: m.TruthWorld, robot: str) -> float:
+    """The gap between ``robot``'s finger pads, m (from its fingers' travel from closed)."""
+    return finger_positions_to_opening_m(*truth.robots[robot].finger_position_m)
+
+
+def opened(truth: m.TruthWorld, robot: str) -> bool:
+    """``robot``'s fingers are open wider than the cylinder (``OPENED_GAP_M``)."""
+    return finger_gap_m(truth, robot) > OPENED_GAP_M
+
+
+def base_offset(a: m.Pose2D, b: m.Pose2D) -> tuple[float, float]:
+    """How far base pose ``b`` is from ``a``: (distance m, yaw difference deg, 0..180)."""
+    turn = math.remainder(b.yaw_rad - a.yaw_rad, math.tau)
+    return math.hypot(b.x_m - a.x_m, b.y_m - a.y_m), abs(math.degrees(turn))
 
 
 def tilt_deg(orientation_xyzw: Sequence[float]) -> float:
@@ -204,22 +254,18 @@ class Episode:
     """Per robot, each phase it entered and when (sim s), in order."""
     trace_file: str | None = None
     """With ``--html DIR``: a failed episode's trace, relative to DIR."""
-
-
-@dataclass(frozen=True)
-class _Seen:
-    stamp: float
-    held_by_youbot1: bool
-    z_m: float
-    contacts: tuple[str, ...]
+    world: dict | None = None
+    """What the seed drew (room, place board, boxes, light, start poses), as the sim reported
+    it in coop/sim/status."""
 
 
 class Judge:
     """Follows one episode from the bus and decides its milestones and outcome (pure).
 
     Feed it every :class:`~protocol.messages.TruthWorld`, every ``LinkWord`` with the link it
-    came on, and every ``AgentState``, in the order they arrive; ``done`` turns true at the
-    outcome, and ``result`` holds it.
+    came on, and every ``AgentState``, in the order they arrive (one queue): a word is judged
+    at the newest truth fed before it, whatever ``said_s`` it claims. ``done`` turns true at
+    the outcome, and ``result`` holds it.
     """
 
     def __init__(self, seed: int, episode: int, max_sim_time_s: float) -> None:
@@ -229,8 +275,10 @@ class Judge:
         self.phase: dict[str, str] = {}
         self.done = False
         self._latest_s = 0.0
-        self._history: deque[_Seen] = deque(maxlen=HISTORY_LEN)
-        self._view_unchecked: float | None = None  # said_s of "view" until judged
+        self._truth: m.TruthWorld | None = None  # the newest truth
+        self._arrived: dict[str, float] = {}  # word -> the newest truth's stamp when it came
+        self._opened1_s: float | None = None  # youBot_1's fingers first opened after its grasp
+        self._base2: tuple[float, m.Pose2D] | None = None  # youBot_2's base at its grasp
         self._set_down_s: float | None = None
         self._last_grip: tuple[float, list[str]] | None = None
         self._rest: tuple[float, bool] | None = None  # (since, standing) while resting
@@ -241,13 +289,10 @@ class Judge:
             return
         r, ms = self.result, self.result.milestones
         r.sim_time_s = self._latest_s = t.stamp
-        held1 = held_by(t, "youbot1")
-        self._history.append(_Seen(t.stamp, held1, t.workpiece.position_m[2],
-                                   tuple(t.workpiece_contacts)))
-        if held1 and ms["grasped_by_youbot1"] is None:
+        self._truth = t
+        if ms["grasped_by_youbot1"] is None and held_by(t, "youbot1"):
             ms["grasped_by_youbot1"] = t.stamp
-        self._check_view()
-        if not self.done and ms["grasped_by_youbot1"] is not None:
+        if ms["grasped_by_youbot1"] is not None:
             self._watch_object(t)
         if not self.done and t.stamp >= self.max_sim_time_s:
             waiting = next((k for k in MILESTONES if ms[k] is None), "the outcome")
@@ -273,9 +318,8 @@ class Judge:
             self._fail(f"words out of order: {' -> '.join(said)} (expected "
                        f"{' -> '.join(WORDS)}), {w.word!r} at {w.said_s:.2f} s", self._latest_s)
             return
-        if w.word == "view":
-            self._view_unchecked = w.said_s
-            self._check_view()
+        self._arrived[w.word] = self._latest_s
+        self._check_arrival(w)
 
     def on_agent(self, a: m.AgentState, episode: int) -> None:
         if episode != self.episode or self.done or self._stale(a.stamp):
@@ -293,19 +337,29 @@ class Judge:
         # (beyond transit); later stamps are a previous episode's resends.
         return stamp > self._latest_s + STALE_S
 
-    def _check_view(self) -> None:
-        """Judge "view" at the first truth at or after the time it was said."""
-        said_s = self._view_unchecked
-        if said_s is None:
-            return
-        seen = next((h for h in self._history if h.stamp >= said_s - 1e-9), None)
-        if seen is None:
-            return  # said after the newest truth: judge it when that tick's truth comes
-        self._view_unchecked = None
-        if not seen.held_by_youbot1:
-            self._fail("view_sent: 'view' sent while youbot1 was not holding the cylinder "
-                       f"(centre {seen.z_m:.3f} m up, touching "
-                       f"{', '.join(seen.contacts) or 'nothing'})", self._latest_s)
+    def _check_arrival(self, w: m.LinkWord) -> None:
+        """Judge a word's first occurrence as it arrives, at the newest truth: the judge's own
+        subscription sees the router deliver it; its ``said_s`` is the sender's claim."""
+        t, ms, now = self._truth, self.result.milestones, self._latest_s
+        at = f"arrived at {now:.2f} s (said at {w.said_s:.2f} s)"
+        if w.word == "view" and (t is None or not held_by(t, "youbot1")):
+            what = "no truth yet" if t is None else (
+                f"centre {t.workpiece.position_m[2]:.3f} m up, touching "
+                f"{', '.join(t.workpiece_contacts) or 'nothing'}")
+            self._fail(f"view_sent: 'view' {at} while youbot1 was not holding the cylinder "
+                       f"({what})", now)
+        elif w.word == "grasped" and ms["grasped_by_youbot2"] is None:
+            what = "no truth yet" if t is None else (
+                f"centre {t.workpiece.position_m[2]:.3f} m up, youbot2's fingers touching "
+                f"{', '.join(sorted(finger_contacts(t, 'youbot2'))) or 'nothing'}")
+            self._fail(f"'grasped' said before youbot2 grasped the cylinder: {at}, "
+                       f"grasped_by_youbot2 not reached ({what})", now)
+        elif w.word == "left" and self._opened1_s is None:
+            what = "no truth yet" if t is None else \
+                f"{finger_gap_m(t, 'youbot1') * 1000:.1f} mm now"
+            self._fail(f"'left' said before youbot1 opened its fingers: {at}, the gap between "
+                       f"its pads not wider than {OPENED_GAP_M * 1000:.1f} mm since its grasp "
+                       f"({what})", now)
 
     def _watch_object(self, t: m.TruthWorld) -> None:
         """From youBot_1's grasp on: the handover, the set-down and the placing."""
@@ -314,6 +368,7 @@ class Judge:
         on_floor = any(c in FLOOR_CONTACTS for c in contacts)
         if ms["grasped_by_youbot2"] is None and lifted(t) and not on_floor and grips(t, "youbot2"):
             ms["grasped_by_youbot2"] = t.stamp
+            self._base2 = (t.stamp, t.robots["youbot2"].base)
         if (self._set_down_s is None and ms["grasped_by_youbot2"] is not None and on_floor
                 and finger_contacts(t, "youbot2")):
             self._set_down_s = t.stamp
@@ -328,16 +383,42 @@ class Judge:
                 self._fail(f"object dropped at {t.stamp:.2f} s (touching "
                            f"{', '.join(contacts)}{when}; {self._phases()})", t.stamp)
                 return
-            allowed: tuple[str, ...] = ()
+            foreign = [c for c in contacts if not is_finger_contact(c)]
+            rule = "until the set-down only the robots' finger pads may touch it; "
         else:
-            allowed = FLOOR_CONTACTS
-        foreign = [c for c in contacts if not is_robot_contact(c) and c not in allowed]
+            foreign = [c for c in contacts if not is_robot_contact(c) and c not in FLOOR_CONTACTS]
+            rule = ""
         if foreign:
             self._fail(f"object touched {', '.join(foreign)} at {t.stamp:.2f} s "
-                       f"({self._phases()})", t.stamp)
+                       f"({rule}{self._phases()})", t.stamp)
             return
-        if self._set_down_s is not None:
+        self._watch_handover(t)
+        if not self.done and self._set_down_s is not None:
             self._watch_rest(t)
+
+    def _watch_handover(self, t: m.TruthWorld) -> None:
+        """youBot_1 keeps its grip until "grasped" has arrived; youBot_2 keeps its base still
+        from its grasp until "left" has arrived; when youBot_1's fingers first open."""
+        open1 = opened(t, "youbot1")
+        if self._opened1_s is None and open1:
+            self._opened1_s = t.stamp
+        # The opening is the release (a contact that flickers for a tick while youBot_2 takes
+        # hold is not; a slip that ends on the floor is "dropped").
+        if "grasped" not in self._arrived and open1:
+            how = (f"youbot1's fingers opened to {finger_gap_m(t, 'youbot1') * 1000:.1f} mm "
+                   f"(wider than {OPENED_GAP_M * 1000:.1f} mm)")
+            self._fail(f"released in the air before grasped: at {t.stamp:.2f} s {how}, "
+                       f"'grasped' not arrived ({self._phases()})", t.stamp)
+            return
+        if self._base2 is not None and "left" not in self._arrived:
+            since, base = self._base2
+            moved_m, turned_deg = base_offset(base, t.robots["youbot2"].base)
+            if moved_m > BASE_STILL_M or turned_deg > BASE_STILL_DEG:
+                self._fail(f"youbot2 moved its base before 'left' arrived (by "
+                           f"{moved_m * 1000:.1f} mm, {turned_deg:.2f} deg at {t.stamp:.2f} s "
+                           f"from where it stood at its grasp at {since:.2f} s; limits "
+                           f"{BASE_STILL_M * 1000:g} mm, {BASE_STILL_DEG:g} deg; "
+                           f"{self._phases()})", t.stamp)
 
     def _watch_rest(self, t: m.TruthWorld) -> None:
         """After the set-down: placed once it rests for ``PLACED_HOLD_S``, standing or not."""
@@ -371,8 +452,6 @@ class Judge:
         missing = [w for w in WORDS if r.milestones[WORD_MILESTONES[w]] is None]
         if missing:
             problems.append(f"before {', '.join(repr(w) for w in missing)} was said")
-        if self._view_unchecked is not None:
-            problems.append("'view' not yet judged")
         if problems:
             self._fail(f"placed at {since:.2f} s but {'; '.join(problems)}", t.stamp)
             return
@@ -661,7 +740,7 @@ def child_args(spec: ProcessSpec, *, seed: int, camera_size: str, responders: Se
         return extra
     extra = ["--lockstep"]
     if spec.service == "servo":
-        extra += link_fault_args(link_loss, link_delay_s)
+        extra += link_fault_args(link_loss, link_delay_s, seed)  # the seed also seeds the link
     return extra
 
 
@@ -717,13 +796,19 @@ def _open_private_router(users_file: str, keys: Keys, tries: int = 5):
 
 def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children: Children,
                    progress: Progress | None, stop: threading.Event) -> tuple[Episode, str]:
-    # The judge's inputs only, not the cameras: one queue, filled by one subscriber per key.
-    # Arrival order across keys does not matter to the judge (it judges a word at the truth
-    # of the time it was said, from its history).
+    # One subscriber, so that the judge gets truths and words in the order the router
+    # delivers them (it judges a word at its arrival, against the newest truth before it);
+    # zenoh-python runs each subscriber's callback on its own thread, so two would reorder.
+    # The callback keeps the judge's keys only (the cameras' samples are dropped at once).
     inbox: queue.Queue[zenoh.Sample] = queue.Queue()
     links, agents = _links(keys), _agent_keys(keys)
-    subs = [session.declare_subscriber(k, inbox.put)
-            for k in (keys.truth_world, *links, *agents)]
+    wanted = {keys.truth_world, keys.status, *links, *agents}
+
+    def keep(sample: zenoh.Sample) -> None:
+        if str(sample.key_expr) in wanted:
+            inbox.put(sample)
+
+    subs = [session.declare_subscriber(keys.everything, keep)]
     control = session.declare_publisher(keys.control, encoding=codec.JSON)
     _wait_alive(session, keys, children, stop, seed, progress)
     if not wait_matching([control], 30):
@@ -756,6 +841,10 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
                               receiver=receiver)
             elif key in agents:
                 judge.on_agent(codec.decode_sample(m.AgentState, s), 0)
+            elif key == keys.status and judge.result.world is None:
+                status = codec.decode_sample(m.SimStatus, s)
+                if status.world is not None and status.episode == 0:
+                    judge.result.world = status.world.model_dump(mode="json")
         except codec.DecodeError:
             continue
         now = time.monotonic()
@@ -811,11 +900,14 @@ def _trace_line(seed: int, t: m.TruthWorld, phases: dict[str, str]) -> str:
 
 class ProgressLine:
     """The one progress line of a run: finished and successful counts, then every running
-    episode with what it is doing; redrawn in place (``\\r``) at most every 0.5 s."""
+    episode with what it is doing; on a terminal redrawn in place (``\\r``) at most every
+    0.5 s, elsewhere (a pipe, a log) printed as a line at most every 10 s."""
 
     def __init__(self, total: int, stream=sys.stderr) -> None:
         self.total = total
         self.stream = stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.every_s = 0.5 if self.tty else 10.0
         self.running: dict[int, str] = {}
         self.finished = 0
         self.succeeded = 0
@@ -826,7 +918,7 @@ class ProgressLine:
         with self._lock:
             self.running[seed] = text
             now = time.monotonic()
-            if now - self._last >= 0.5:
+            if now - self._last >= self.every_s:
                 self._last = now
                 self._draw()
 
@@ -837,20 +929,27 @@ class ProgressLine:
             self.finished += 1
             self.succeeded += e.success
             self.stream.write(
-                f"\r\x1b[Keval seed {e.seed}: {'success' if e.success else 'FAILED'} at sim "
-                f"{e.sim_time_s:.1f} s, wall {e.wall_time_s:.1f} s"
+                f"{self._clear}eval seed {e.seed}: {'success' if e.success else 'FAILED'} at "
+                f"sim {e.sim_time_s:.1f} s, wall {e.wall_time_s:.1f} s"
                 f"{'' if e.success else ': ' + str(e.failure)}\n")
-            self._draw()
+            if self.tty:
+                self._draw()
+
+    @property
+    def _clear(self) -> str:
+        return "\r\x1b[K" if self.tty else ""
 
     def _draw(self) -> None:
         running = " | ".join(f"seed {s}: {t}" for s, t in sorted(self.running.items()))
-        self.stream.write(f"\r\x1b[Keval {self.finished}/{self.total} done, "
-                          f"{self.succeeded} ok" + (f" | {running}" if running else ""))
+        self.stream.write(f"{self._clear}eval {self.finished}/{self.total} done, "
+                          f"{self.succeeded} ok" + (f" | {running}" if running else "")
+                          + ("" if self.tty else "\n"))
         self.stream.flush()
 
     def close(self) -> None:
         with self._lock:
-            self.stream.write("\n")
+            if self.tty:
+                self.stream.write("\n")
             self.stream.flush()
 
 

@@ -26,9 +26,11 @@ QUIET_ZONE_MODULES = 4
 DEFAULT_TEXTURE_PX = 512
 """Texture side in texels, a power of two for GL: >= 17 texels per module at 29 modules."""
 
-DEFAULT_CORRECTION = cv2.QRCodeEncoder_CORRECT_LEVEL_H
-"""Error correction level H (30 %): the short texts here fit version 1 at level H anyway,
-so the strongest level costs no modules."""
+DEFAULT_CORRECTION = cv2.QRCodeEncoder_CORRECT_LEVEL_M
+"""Error correction level M (15 %): the strongest level at which every text here fits version
+1 (21 modules; level M holds 14 bytes: ``youbot2/front`` has 13), so the modules stay as large
+as the board allows (at level H the side codes took version 2, 25 modules on the same board,
+and decoded worse at a distance and obliquely)."""
 
 _QUIET_UV = 1.0 / 64.0
 # A texture coordinate inside the quiet zone for every QR version (at most 185 modules with

@@ -12,6 +12,15 @@ plus a small correction towards the pose those wheel speeds imply (the wheels' g
 reaction forces do not push the base around). The correction is capped, so a base pushing
 against an obstacle slips instead of winding up. Roll and pitch are held at zero.
 
+Odometry: eq. 1 integrated from the measured wheel speeds (the applied ones with per-step
+encoder noise, ``wheel_noise_fraction``); with ``odometry_errors`` (the sim draws them per
+episode, see :mod:`sim_server.noise`) through a miscalibrated wheel radius per wheel and a yaw
+slip, so dead reckoning drifts as a real base's. The truth (the physics) follows the applied
+wheel speeds exactly either way.
+
+Gripper sensing (as the youBot's driver): finger positions and whether each finger stalled
+(:func:`finger_stalled`); the contact force is kept as ground truth only.
+
 Physics the sim should apply once per client: :func:`configure_physics` (1/240 s step, 100 solver
 iterations; the grasp also holds with pybullet's default 50). Gravity is the world's business;
 configure_physics sets it only when asked.
@@ -47,6 +56,9 @@ from protocol.robot import (
     write_urdf,
 )
 from protocol.robot import gripper as _gripper
+from protocol.robot.sensors import GRIPPER_SENSING, GripperSensingSpec
+
+from .noise import OdometryErrors, odometry_twist
 
 PHYSICS_DT_S = 1.0 / 240.0
 DEADMAN_S = 0.5
@@ -90,7 +102,8 @@ class JointState:
     dq_radps: np.ndarray  # (5,)
     finger_pos_m: tuple[float, float]  # (left, right) travel from the closed stop
     opening_m: float  # gap between the pads
-    finger_force_n: tuple[float, float]  # summed normal force of contacts with other bodies
+    finger_stalled: tuple[bool, bool]  # stopped short of the drive's position (finger_stalled)
+    finger_force_n: tuple[float, float]  # truth only (no youBot sensor): summed contact force
     finger_contacts: tuple[frozenset[int], frozenset[int]]  # body ids each finger touches
 
 
@@ -101,7 +114,7 @@ class Odometry:
     x_m: float
     y_m: float
     yaw_rad: float
-    v_long_mps: float  # body-frame twist from the (noisy) wheel speeds
+    v_long_mps: float  # body-frame twist from the (noisy) wheel speeds and the odometry errors
     v_trans_mps: float
     omega_radps: float
     wheel_speeds_radps: tuple[float, float, float, float]  # measured: applied + encoder noise
@@ -109,6 +122,18 @@ class Odometry:
 
 def _wrap(a: float) -> float:
     return math.remainder(a, 2.0 * math.pi)
+
+
+def finger_stalled(
+    drive_m: float, position_m: float, speed_mps: float,
+    spec: GripperSensingSpec = GRIPPER_SENSING,
+) -> bool:
+    """A finger stalled: its drive's (rate-limited commanded) position ``drive_m`` is more than
+    ``spec.stall_tolerance_m`` away from the finger at ``position_m``, and the finger moves
+    slower than ``spec.stall_speed_mps`` (``speed_mps``): the drive's force limit holds it,
+    short of its target."""
+    return abs(drive_m - position_m) > spec.stall_tolerance_m and \
+        abs(speed_mps) < spec.stall_speed_mps
 
 
 def _se2_step(
@@ -140,6 +165,7 @@ class SimRobot:
         opening_m: float = OPEN_GAP_M,
         rng: np.random.Generator | None = None,
         wheel_noise_fraction: float = 0.0,
+        odometry_errors: OdometryErrors | None = None,
         deadman_s: float = DEADMAN_S,
         urdf_text: str | None = None,
     ) -> None:
@@ -154,6 +180,8 @@ class SimRobot:
         self.deadman_s = deadman_s
         self.wheel_noise_fraction = wheel_noise_fraction
         self._rng = rng
+        self.odometry_errors = odometry_errors
+        """Systematic odometry errors (None: none), kept over resets."""
         with tempfile.TemporaryDirectory() as tmp:
             if urdf_text is None:
                 path = write_urdf(robot, tmp)
@@ -340,7 +368,10 @@ class SimRobot:
             # Proportional to the speed: a wheel at rest reads exactly zero.
             w_odom = wheels * (1.0 + self._rng.normal(0.0, self.wheel_noise_fraction, 4))
         self._odom_wheels = tuple(float(v) for v in w_odom)
-        self._odom_twist = twist_from_wheels(w_odom)
+        if self.odometry_errors is None:
+            self._odom_twist = twist_from_wheels(w_odom)
+        else:  # the encoders read the wheels right; the odometry's calibration is off
+            self._odom_twist = odometry_twist(w_odom, self.odometry_errors)
         self._odom = _se2_step(self._odom, *self._odom_twist, dt_s)
 
         # Set to the angle at the start of the step: the step itself advances it by w * dt.
@@ -409,7 +440,7 @@ class SimRobot:
 
     # --- state ----------------------------------------------------------------------------------
     def joint_state(self) -> JointState:
-        """Arm q/dq, finger positions, finger contact forces and touched bodies."""
+        """Arm q/dq, finger positions, stalls, contact forces (truth) and touched bodies."""
         c, b = self.client, self.body_id
         arm = p.getJointStates(b, self._arm, physicsClientId=c)
         fingers = p.getJointStates(b, self._fingers, physicsClientId=c)
@@ -423,11 +454,14 @@ class SimRobot:
             forces.append(total)
             touched.append(frozenset(bodies))
         pos_l, pos_r = fingers[0][0], fingers[1][0]
+        stalled = [finger_stalled(float(self._finger_setpoint[k]), f[0], f[1])
+                   for k, f in enumerate(fingers)]
         return JointState(
             q_rad=np.array([s[0] for s in arm]),
             dq_radps=np.array([s[1] for s in arm]),
             finger_pos_m=(pos_l, pos_r),
             opening_m=CLOSED_GAP_M + pos_l + pos_r,
+            finger_stalled=(stalled[0], stalled[1]),
             finger_force_n=(forces[0], forces[1]),
             finger_contacts=(touched[0], touched[1]),
         )

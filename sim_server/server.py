@@ -273,6 +273,7 @@ class SimServer:
             camera_height_px=c.camera_height_px, laser_hz=sim.laser_hz,
             waiting_for=self.waiting_for() if c.mode == "lockstep" else [],
             invalid_messages=self.invalid.report(), agents=self.agent_summaries(),
+            world=sim.world_info(),
         )
         codec.put_json(self.session, self.keys.status, status)
 

@@ -20,9 +20,10 @@ from protocol import messages as m
 from protocol.codec import Image
 from protocol.keys import ROBOTS
 from protocol.robot import OPEN_GAP_M, Q_TUCKED, mounts, urdf_xml
+from protocol.robot.sensors import GRIPPER_SENSING, PARTNER_CODE_TEXTS, qr_board_link
 from protocol.robot.sensors import CameraSpec as DeviceCameraSpec
 
-from . import laser, render, world
+from . import laser, noise, render, world
 from .config import SimConfig
 from .robot import SimRobot, configure_physics
 
@@ -67,23 +68,29 @@ class Simulation:
         assets = Path(self._assets.name)
         configure_physics(self.client, dt_s=1.0 / config.physics_hz)
         p.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=self.client)
-        self.layout = world.sample_layout(seed)
+        self.layout = world.sample_layout(seed, fixed_room=config.fixed_room)
         self.world = world.build_world(self.client, layout=self.layout, asset_dir=assets)
         rng = np.random.default_rng(seed)
+        # The sensors' noise, all from the seed (its own generators: rng's draws stay as they were).
+        self._noise = noise.EpisodeNoise(seed, ROBOTS) if config.sensor_noise else None
         self.robots: dict[str, SimRobot] = {}
         for name in ROBOTS:
             xml = urdf_xml(name)
             if name == "youbot2":
-                xml = world.urdf_with_qr_board(xml, "qr_board", "youbot2", asset_dir=assets)
+                for side, text in PARTNER_CODE_TEXTS.items():
+                    xml = world.urdf_with_qr_board(xml, qr_board_link(side), text,
+                                                   asset_dir=assets)
             pose = getattr(self.layout, name)
             self.robots[name] = SimRobot(
                 self.client, name, (pose.x_m, pose.y_m, pose.yaw_rad), q_arm_rad=INITIAL_ARM_Q_RAD,
                 opening_m=OPEN_GAP_M, rng=np.random.default_rng(rng.integers(2**63)),
                 deadman_s=config.deadman_s, wheel_noise_fraction=config.odom_noise,
+                odometry_errors=None if self._noise is None else self._noise.odometry[name],
                 urdf_text=xml)
         bot2 = self.robots["youbot2"]
-        world.apply_qr_texture(self.client, bot2.body_id, bot2.link_index("qr_board"), "youbot2",
-                               asset_dir=assets)
+        for side, text in PARTNER_CODE_TEXTS.items():
+            world.apply_qr_texture(self.client, bot2.body_id, bot2.link_index(qr_board_link(side)),
+                                   text, asset_dir=assets)
         self._names = self._body_names()
 
     # -- episode --------------------------------------------------------------------------
@@ -137,15 +144,20 @@ class Simulation:
     # -- outputs --------------------------------------------------------------------------
     def clock(self) -> m.Clock:
         return m.Clock(stamp=self.time_s, tick=self.tick, dt_s=self.config.dt_tick_s,
-                       episode=self.episode, seed=self.seed)
+                       episode=self.episode)
 
     def joint_state(self, robot: str) -> m.JointState:
+        """Arm joints and what the gripper driver reports: finger positions (in the drive's
+        steps with sensor noise on) and stalls; no finger force (the youBot has no sensor)."""
         js = self.robots[robot].joint_state()
+        fingers = np.asarray(js.finger_pos_m, dtype=float)
+        if self._noise is not None:
+            fingers = noise.quantise(fingers, GRIPPER_SENSING.position_resolution_m)
         return m.JointState(
             stamp=self.time_s, tick=self.tick, arm_q_rad=tuple(float(q) for q in js.q_rad),
             arm_dq_radps=tuple(float(v) for v in js.dq_radps),
-            finger_position_m=tuple(max(0.0, float(v)) for v in js.finger_pos_m),
-            finger_force_n=tuple(float(f) for f in js.finger_force_n))
+            finger_position_m=tuple(max(0.0, float(v)) for v in fingers),
+            finger_stalled=js.finger_stalled)
 
     def odometry(self, robot: str) -> m.Odometry:
         o = self.robots[robot].odometry()
@@ -160,6 +172,7 @@ class Simulation:
         names = {w.floor_id: "floor", w.place_stand_id: "place_stand",
                  w.place_board_id: "place_board", w.place_mark_id: "place_mark"}
         names.update({wid: "wall" for wid in w.wall_ids})
+        names.update({oid: "obstacle" for oid in w.obstacle_ids})
         names.update({r.body_id: name for name, r in self.robots.items()})
         return names
 
@@ -193,6 +206,22 @@ class Simulation:
             workpiece_contacts=self.workpiece_contacts(),
             place_spot_m=self.world.place_spot_xy_m)
 
+    def world_info(self) -> m.WorldInfo:
+        """What this episode's seed drew (for coop/sim/status; no robot service reads it)."""
+        lay, w = self.layout, self.world
+        _, _, yaw = world.place_frame(lay)
+        return m.WorldInfo(
+            room_size_m=lay.room_size_m, place_wall=lay.place_wall,
+            place_board_centre_m=w.place_board_centre_w, place_board_yaw_rad=yaw,
+            place_board_side_m=w.place_board_side_m, place_spot_m=w.place_spot_xy_m,
+            obstacles=[m.BoxInfo(x_m=o.x_m, y_m=o.y_m, size_x_m=o.size_x_m,
+                                 size_y_m=o.size_y_m, height_m=o.height_m, yaw_rad=o.yaw_rad)
+                       for o in lay.obstacles],
+            light_intensity=lay.light_intensity,
+            start={r: m.Pose2D(x_m=getattr(lay, r).x_m, y_m=getattr(lay, r).y_m,
+                               yaw_rad=getattr(lay, r).yaw_rad) for r in ROBOTS},
+            cylinder_start_m=lay.cylinder_xy_m)
+
     def camera_due(self) -> bool:
         return self._camera_every is not None and self.tick % self._camera_every == 0
 
@@ -215,10 +244,25 @@ class Simulation:
         return self.renderer.name
 
     def render_camera(self, robot: str) -> tuple[Image, Image]:
-        """One RGB-D frame of ``robot``'s camera: (rgb8, mono16 depth in mm)."""
+        """One RGB-D frame of ``robot``'s camera: (rgb8, mono16 depth in mm).
+
+        The room's light (``layout.light_intensity``) scales the colours. With sensor noise the
+        Xtion's errors (:mod:`sim_server.noise`), a function of the seed, the robot and the
+        tick; without, the exact render (depth rounded to mm)."""
         position, R = self.robots[robot].camera_pose()
         spec = self._camera_specs[robot]
-        rgb, depth = render.render_camera(self.client, self.renderer, position, R, spec)
+        light = self.layout.light_intensity
+        if self._noise is None:
+            rgb, depth = render.render_camera(self.client, self.renderer, position, R, spec)
+            if light != 1.0:
+                rgb = np.clip(rgb * light + 0.5, 0, 255).astype(np.uint8)
+        else:
+            rgb, z_m = render.render_camera_m(self.client, self.renderer, position, R, spec)
+            rng = self._noise.rng(noise.STREAM_CAMERA, robot, self.tick)
+            fx = render.intrinsics(spec.width_px, spec.height_px, spec.vfov_deg).fx
+            depth = noise.noisy_depth_mm(z_m, fx, rng, depth_min_m=spec.depth_min_m,
+                                         depth_max_m=spec.depth_max_m)
+            rgb = noise.noisy_rgb(rgb, self._noise.exposure[robot] * light, rng)
         self._frame_seq[robot] += 1
         common = dict(stamp=self.time_s, seq=self._frame_seq[robot], tick=self.tick,
                       width=spec.width_px, height=spec.height_px,
@@ -245,6 +289,10 @@ class Simulation:
         position, R = r.laser_pose()
         yaw = math.atan2(R[1, 0], R[0, 0])
         ranges = laser.scan(self.client, position, yaw, spec)
+        if self._noise is not None:  # the data sheet's accuracy, a function of seed and tick
+            rng = self._noise.rng(noise.STREAM_LASER, robot, self.tick)
+            ranges = noise.noisy_ranges(ranges, rng, range_min_m=spec.range_min_m,
+                                        range_max_m=spec.range_max_m)
         self._scan_seq += 1
         return m.LaserScan(
             stamp=self.time_s, seq=self._scan_seq, tick=self.tick, frame=f"{robot}/laser_link",

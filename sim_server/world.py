@@ -1,9 +1,12 @@
 """The static world of the handover task and its random episode layout.
 
-World frame: z up, floor top at z=0, a 4 x 4 m room centred at the origin with the inner wall
-faces on x = +-2 m and y = +-2 m. The "place" QR board stands against the +x wall facing -x
-(into the room); the spot where the cylinder must be set down is marked on the floor in front
-of it. Everything is built in a given pybullet client; nothing here knows the robots' URDF.
+World frame: z up, floor top at z=0, a rectangular room centred at the origin whose sides are
+drawn per episode (3.5-6 m each; the inner wall faces on x = +-size_x/2, y = +-size_y/2). The
+"place" QR board stands against one of the walls (drawn), facing into the room; the spot where
+the cylinder must be set down is marked on the floor in front of it. Up to two static boxes
+stand on the floor. Everything is built in a given pybullet client from a :class:`Layout`;
+nothing here knows the robots' URDF. What a layout draws goes into coop/sim/status and the
+eval's results, never into a message the robots' services read.
 """
 
 from __future__ import annotations
@@ -24,13 +27,15 @@ log = logging.getLogger(__name__)
 
 # --- room -------------------------------------------------------------------------------------
 ROOM_HALF_SIZE_M = 2.0
-"""Half the room side: inner wall faces at x, y = +-2 m (contract)."""
+"""Half the side of the default room (a 4 x 4 m room, without a layout)."""
+ROOM_SIDE_RANGE_M = (3.5, 6.0)
+"""Each side of an episode's room is drawn uniformly from this range, m."""
 WALL_HEIGHT_M = 0.5
 """Wall height: above the Hokuyo (base height) and the robots' camera views of the floor."""
 WALL_THICKNESS_M = 0.05
 """Wall thickness; walls grow outwards so the inner faces lie exactly on +-2 m."""
-FLOOR_HALF_SIZE_M = 3.0
-"""Half side of the floor slab; larger than the room so no edge is ever in view."""
+FLOOR_MARGIN_M = 1.0
+"""The floor slab reaches this far beyond the walls, so no edge is ever in view."""
 FLOOR_THICKNESS_M = 0.1
 """Floor slab thickness; its top is z = 0."""
 FLOOR_LATERAL_FRICTION = 1.0
@@ -57,10 +62,10 @@ CYLINDER_RGBA = (0.05, 0.15, 0.85, 1.0)
 """The blue the perception segments (contract)."""
 
 # --- place location -----------------------------------------------------------------------------
-PLACE_WALL_X_M = ROOM_HALF_SIZE_M
-"""The place board stands against the +x wall."""
-PLACE_BOARD_Y_M = 0.0
-"""Board centre, lateral position along the wall."""
+PLACE_WALLS = ("+x", "-x", "+y", "-y")
+"""The walls the place board may stand against (drawn per episode)."""
+PLACE_CORNER_CLEARANCE_M = 1.0
+"""The board's centre keeps at least this far from the room's corners along its wall."""
 PLACE_BOARD_SIDE_M = 0.80
 """Edge of the square board, quiet zone included. OpenCV's detectors decode a 29-module code
 reliably from about 3 px per module, i.e. board side >= 0.30 m per metre of distance at
@@ -101,9 +106,27 @@ CYLINDER_WALL_CLEARANCE_M = 0.5
 PLACE_SPOT_CLEARANCE_M = 0.6
 """Robots and cylinder start at least this far from the set-down spot (the task is not done
 at the start and nothing stands on the stand's approach)."""
-PARTNER_FACING_MAX_RAD = math.radians(60.0)
-"""youBot_2 starts facing youBot_1 within this angle: its one QR board is on the front of its
-pedestal, and youBot_1 finds its partner only by that code (paper, section 4)."""
+OBSTACLE_COUNT_MAX = 2
+"""0 to this many static boxes stand on the floor (drawn per episode, uniformly)."""
+OBSTACLE_SIDE_RANGE_M = (0.4, 0.8)
+"""Each box's footprint sides, m: a stack of cartons or a small pallet, a warehouse's size."""
+OBSTACLE_HEIGHT_RANGE_M = (0.3, 0.8)
+"""Box heights, m: above the laser's plane, some above the cameras."""
+OBSTACLE_RGBA = (0.62, 0.46, 0.30, 1.0)
+"""Cardboard brown: far from the workpiece blue and the place mark orange in hue."""
+PASSAGE_MIN_M = 1.0
+"""Free gap kept between a box and every wall and between two boxes (a youBot, 0.58 x 0.38 m,
+passes turning): every box is an island with a passage all round it, so no box ever blocks
+every way to the cylinder or the place."""
+OBSTACLE_ROBOT_CLEARANCE_M = 0.25
+"""A robot's footprint circle starts at least this far from every box."""
+OBSTACLE_CYLINDER_CLEARANCE_M = 0.6
+"""The cylinder stands at least this far from every box (room for a robot's approach)."""
+OBSTACLE_SPOT_CLEARANCE_M = 1.0
+"""The set-down spot keeps at least this far from every box."""
+LIGHT_INTENSITY_RANGE = (0.75, 1.25)
+"""The room light's intensity relative to the nominal light, drawn per episode (it scales the
+rendered colours; the camera's own exposure draw comes on top)."""
 _MAX_LAYOUT_TRIES = 10_000
 
 
@@ -121,13 +144,46 @@ class Pose2D:
 
 
 @dataclass(frozen=True)
+class Obstacle:
+    """A static box on the floor: centre (m), footprint sides along its own x and y (m),
+    height (m) and yaw (rad)."""
+
+    x_m: float
+    y_m: float
+    size_x_m: float
+    size_y_m: float
+    height_m: float
+    yaw_rad: float
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of the footprint's circumscribed circle."""
+        return math.hypot(self.size_x_m, self.size_y_m) / 2
+
+
+@dataclass(frozen=True)
 class Layout:
-    """Initial poses of one episode: both robots' base_link and the cylinder's floor position."""
+    """Everything one episode's seed draws: the room, the place board, the boxes, the light,
+    and the initial poses of both robots' base_link and the cylinder's floor position."""
 
     seed: int
     youbot1: Pose2D
     youbot2: Pose2D
     cylinder_xy_m: tuple[float, float]
+    room_size_m: tuple[float, float] = (2 * ROOM_HALF_SIZE_M, 2 * ROOM_HALF_SIZE_M)
+    """Inner sides of the room along x and y, m."""
+    place_wall: str = "+x"
+    """The wall the place board stands against (one of ``PLACE_WALLS``)."""
+    place_offset_m: float = 0.0
+    """The board's centre along its wall (m, on the wall's axis: y for an x wall, x else)."""
+    obstacles: tuple[Obstacle, ...] = ()
+    light_intensity: float = 1.0
+
+    def to_dict(self) -> dict:
+        """The layout as plain JSON data (for coop/sim/status and the eval's results)."""
+        from dataclasses import asdict
+
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -144,13 +200,35 @@ class World:
     place_spot_xy_m: tuple[float, float]
     """Where the cylinder must be set down."""
     place_board_centre_w: tuple[float, float, float]
-    """Centre of the code's face; the board faces -x."""
+    """Centre of the code's face; the board faces into the room."""
     place_board_side_m: float
+    obstacle_ids: tuple[int, ...] = ()
 
 
-def place_spot_xy() -> tuple[float, float]:
-    """The set-down spot on the floor (m, world frame)."""
-    return (PLACE_WALL_X_M - PLACE_SPOT_FROM_WALL_M, PLACE_BOARD_Y_M)
+def _default_layout() -> Layout:
+    return Layout(seed=0, youbot1=Pose2D(-1.0, 0.0, 0.0), youbot2=Pose2D(1.0, 0.0, math.pi),
+                  cylinder_xy_m=(0.0, 0.0))
+
+
+def place_frame(layout: Layout | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """(the foot of the board's wall face under its centre (x, y), the unit normal into the
+    room, the yaw the board faces) of ``layout``'s place board."""
+    lay = layout or _default_layout()
+    hx, hy = lay.room_size_m[0] / 2, lay.room_size_m[1] / 2
+    d = lay.place_offset_m
+    wall, normal, yaw = {
+        "+x": ((hx, d), (-1.0, 0.0), math.pi), "-x": ((-hx, d), (1.0, 0.0), 0.0),
+        "+y": ((d, hy), (0.0, -1.0), -math.pi / 2), "-y": ((d, -hy), (0.0, 1.0), math.pi / 2),
+    }[lay.place_wall]
+    return np.array(wall, float), np.array(normal, float), yaw
+
+
+def place_spot_xy(layout: Layout | None = None) -> tuple[float, float]:
+    """The set-down spot on the floor (m, world frame): ``PLACE_SPOT_FROM_WALL_M`` in front of
+    the board's wall."""
+    foot, normal, _ = place_frame(layout)
+    x, y = foot + normal * PLACE_SPOT_FROM_WALL_M
+    return (float(x), float(y))
 
 
 def build_world(
@@ -160,43 +238,47 @@ def build_world(
     place_board_side_m: float = PLACE_BOARD_SIDE_M,
     asset_dir: Path | None = None,
 ) -> World:
-    """Create floor, walls, the place board with stand and floor mark, and the cylinder.
+    """Create floor, walls, the place board with stand and floor mark, the boxes and the
+    cylinder, as ``layout`` draws them (a 4 x 4 m room, the board on the +x wall, no boxes and
+    the cylinder at the centre without one).
 
-    The cylinder stands upright at `layout.cylinder_xy_m` (the room centre without a layout).
     Create the `Renderer` of `client` before calling this (EGL draws only later bodies).
     """
+    lay = layout or _default_layout()
+    hx, hy = lay.room_size_m[0] / 2, lay.room_size_m[1] / 2
+    floor_half = max(hx, hy) + FLOOR_MARGIN_M
     floor_id = _box(
         client,
         "floor",
-        half_extents=(FLOOR_HALF_SIZE_M, FLOOR_HALF_SIZE_M, FLOOR_THICKNESS_M / 2),
+        half_extents=(floor_half, floor_half, FLOOR_THICKNESS_M / 2),
         position=(0.0, 0.0, -FLOOR_THICKNESS_M / 2),
         rgba=FLOOR_RGBA,
         asset_dir=asset_dir,
     )
     p.changeDynamics(floor_id, -1, lateralFriction=FLOOR_LATERAL_FRICTION, physicsClientId=client)
 
-    h, t = ROOM_HALF_SIZE_M, WALL_THICKNESS_M
-    long_half = h + t  # walls overlap at the corners, closing the room
+    t, zh = WALL_THICKNESS_M, WALL_HEIGHT_M / 2
+    # Walls grow outwards from the inner faces and overlap at the corners, closing the room.
     wall_ids = tuple(
         _box(client, name, half_extents=he, position=pos, rgba=WALL_RGBA, asset_dir=asset_dir)
         for name, he, pos in (
-            ("wall_px", (t / 2, long_half, WALL_HEIGHT_M / 2), (h + t / 2, 0.0, WALL_HEIGHT_M / 2)),
-            (
-                "wall_mx",
-                (t / 2, long_half, WALL_HEIGHT_M / 2),
-                (-h - t / 2, 0.0, WALL_HEIGHT_M / 2),
-            ),
-            ("wall_py", (long_half, t / 2, WALL_HEIGHT_M / 2), (0.0, h + t / 2, WALL_HEIGHT_M / 2)),
-            (
-                "wall_my",
-                (long_half, t / 2, WALL_HEIGHT_M / 2),
-                (0.0, -h - t / 2, WALL_HEIGHT_M / 2),
-            ),
+            ("wall_px", (t / 2, hy + t, zh), (hx + t / 2, 0.0, zh)),
+            ("wall_mx", (t / 2, hy + t, zh), (-hx - t / 2, 0.0, zh)),
+            ("wall_py", (hx + t, t / 2, zh), (0.0, hy + t / 2, zh)),
+            ("wall_my", (hx + t, t / 2, zh), (0.0, -hy - t / 2, zh)),
         )
     )
+    obstacle_ids = tuple(
+        _box(client, f"obstacle{i}", half_extents=(o.size_x_m / 2, o.size_y_m / 2,
+                                                   o.height_m / 2),
+             position=(o.x_m, o.y_m, o.height_m / 2), rgba=OBSTACLE_RGBA, asset_dir=asset_dir,
+             yaw_rad=o.yaw_rad)
+        for i, o in enumerate(lay.obstacles)
+    )
 
-    stand_id, board_id, board_centre = _build_place_board(client, place_board_side_m, asset_dir)
-    spot = place_spot_xy()
+    stand_id, board_id, board_centre = _build_place_board(client, lay, place_board_side_m,
+                                                          asset_dir)
+    spot = place_spot_xy(lay)
     mark_vis = p.createVisualShape(
         p.GEOM_CYLINDER,
         radius=PLACE_MARK_RADIUS_M,
@@ -214,7 +296,7 @@ def build_world(
     )
 
     cylinder_id = _create_cylinder(client)
-    place_cylinder(client, cylinder_id, layout.cylinder_xy_m if layout else (0.0, 0.0))
+    place_cylinder(client, cylinder_id, lay.cylinder_xy_m)
     return World(
         floor_id=floor_id,
         wall_ids=wall_ids,  # type: ignore[arg-type]
@@ -225,6 +307,7 @@ def build_world(
         place_spot_xy_m=spot,
         place_board_centre_w=board_centre,
         place_board_side_m=place_board_side_m,
+        obstacle_ids=obstacle_ids,
     )
 
 
@@ -349,35 +432,105 @@ def urdf_with_qr_board(
     return ET.tostring(root, encoding="unicode")
 
 
-def sample_layout(seed: int) -> Layout:
-    """Random initial poses for one episode, deterministic per seed (numpy PCG64).
+def _distance_to_box(xy: np.ndarray, o: Obstacle) -> float:
+    """Distance (m) from a floor point to a box's footprint (0 inside)."""
+    c, s = math.cos(o.yaw_rad), math.sin(o.yaw_rad)
+    dx, dy = xy[0] - o.x_m, xy[1] - o.y_m
+    lx, ly = abs(c * dx + s * dy) - o.size_x_m / 2, abs(-s * dx + c * dy) - o.size_y_m / 2
+    return math.hypot(max(lx, 0.0), max(ly, 0.0)) + min(max(lx, ly), 0.0)
 
-    Bounds (world frame): robot base centres in |x|, |y| <= 2 - 0.6 m, any yaw in [-pi, pi);
-    cylinder in |x|, |y| <= 2 - 0.5 m. Robots are >= ROBOT_ROBOT_MIN_DISTANCE_M apart and
-    >= 0.6 m from the cylinder; robots and cylinder are >= 0.6 m from the set-down spot;
-    youbot2 faces youbot1 within PARTNER_FACING_MAX_RAD (60 deg).
+
+def _draw_obstacles(rng: np.random.Generator, hx: float, hy: float,
+                    spot: np.ndarray) -> tuple[Obstacle, ...]:
+    """0..OBSTACLE_COUNT_MAX boxes, each with a passage of PASSAGE_MIN_M all round it."""
+    count = int(rng.integers(0, OBSTACLE_COUNT_MAX + 1))
+    out: list[Obstacle] = []
+    for _ in range(count):
+        for _ in range(200):
+            sx, sy = rng.uniform(*OBSTACLE_SIDE_RANGE_M, size=2)
+            o = Obstacle(0.0, 0.0, float(sx), float(sy),
+                         float(rng.uniform(*OBSTACLE_HEIGHT_RANGE_M)),
+                         float(rng.uniform(-math.pi, math.pi)))
+            lim_x, lim_y = hx - PASSAGE_MIN_M - o.radius_m, hy - PASSAGE_MIN_M - o.radius_m
+            if lim_x <= 0 or lim_y <= 0:
+                continue
+            x, y = rng.uniform(-lim_x, lim_x), rng.uniform(-lim_y, lim_y)
+            o = Obstacle(float(x), float(y), o.size_x_m, o.size_y_m, o.height_m, o.yaw_rad)
+            if _distance_to_box(spot, o) < OBSTACLE_SPOT_CLEARANCE_M:
+                continue
+            if any(math.dist((o.x_m, o.y_m), (q.x_m, q.y_m)) < o.radius_m + q.radius_m
+                   + PASSAGE_MIN_M for q in out):
+                continue
+            out.append(o)
+            break
+    return tuple(out)
+
+
+def sample_layout(seed: int, *, fixed_room: bool = False) -> Layout:
+    """Everything an episode's seed draws, deterministic per seed (numpy PCG64).
+
+    The room (each side uniform in ``ROOM_SIDE_RANGE_M``), the place board's wall and its
+    position along it (its centre at least ``PLACE_CORNER_CLEARANCE_M`` from the corners), 0 to
+    ``OBSTACLE_COUNT_MAX`` boxes (``_draw_obstacles``), the light's intensity, then the robots
+    and the cylinder: robot base centres at least ``ROBOT_WALL_CLEARANCE_M`` from the walls and
+    their footprint circles ``OBSTACLE_ROBOT_CLEARANCE_M`` from the boxes, any yaw (uniform,
+    independently: no robot faces the other by rule), at least ``ROBOT_ROBOT_MIN_DISTANCE_M``
+    apart and ``ROBOT_CYLINDER_MIN_DISTANCE_M`` from the cylinder; the cylinder at least
+    ``CYLINDER_WALL_CLEARANCE_M`` from the walls and ``OBSTACLE_CYLINDER_CLEARANCE_M`` from the
+    boxes; robots and cylinder at least ``PLACE_SPOT_CLEARANCE_M`` from the set-down spot.
+
+    ``fixed_room``: the default room instead (4 x 4 m, the board centred on the +x wall, no
+    boxes, the nominal light), the poses still drawn: for tests and demonstrations that need
+    a known geometry (``handover sim --fixed-room``); evaluation always draws the room.
     """
     rng = np.random.default_rng(seed)
-    robot_lim = ROOM_HALF_SIZE_M - ROBOT_WALL_CLEARANCE_M
-    cyl_lim = ROOM_HALF_SIZE_M - CYLINDER_WALL_CLEARANCE_M
-    spot = np.array(place_spot_xy())
+    if fixed_room:
+        sx = sy = 2 * ROOM_HALF_SIZE_M
+        wall, offset, light, obstacles = "+x", 0.0, 1.0, ()
+        hx, hy = sx / 2, sy / 2
+        spot = np.array(place_spot_xy())
+    else:
+        sx, sy = (float(v) for v in rng.uniform(*ROOM_SIDE_RANGE_M, size=2))
+        hx, hy = sx / 2, sy / 2
+        wall = PLACE_WALLS[int(rng.integers(len(PLACE_WALLS)))]
+        along = hy if wall in ("+x", "-x") else hx
+        offset = float(rng.uniform(-(along - PLACE_CORNER_CLEARANCE_M),
+                                   along - PLACE_CORNER_CLEARANCE_M))
+        light = float(rng.uniform(*LIGHT_INTENSITY_RANGE))
+        room = Layout(seed, Pose2D(0, 0, 0), Pose2D(0, 0, 0), (0.0, 0.0), (sx, sy), wall,
+                      offset)
+        spot = np.array(place_spot_xy(room))
+        obstacles = _draw_obstacles(rng, hx, hy, spot)
+    rx, ry = hx - ROBOT_WALL_CLEARANCE_M, hy - ROBOT_WALL_CLEARANCE_M
+    cx, cy = hx - CYLINDER_WALL_CLEARANCE_M, hy - CYLINDER_WALL_CLEARANCE_M
+
+    def clear_of_boxes(xy: np.ndarray, clearance_m: float) -> bool:
+        return all(_distance_to_box(xy, o) >= clearance_m for o in obstacles)
+
+    robot_clear = ROBOT_FOOTPRINT_HALF_DIAGONAL_M + OBSTACLE_ROBOT_CLEARANCE_M
     for _ in range(_MAX_LAYOUT_TRIES):
-        r1, r2 = rng.uniform(-robot_lim, robot_lim, size=(2, 2))
-        cyl = rng.uniform(-cyl_lim, cyl_lim, size=2)
+        r1 = rng.uniform((-rx, -ry), (rx, ry))
+        r2 = rng.uniform((-rx, -ry), (rx, ry))
+        cyl = rng.uniform((-cx, -cy), (cx, cy))
         yaws = rng.uniform(-math.pi, math.pi, size=2)
         if (
             np.linalg.norm(r1 - r2) >= ROBOT_ROBOT_MIN_DISTANCE_M
             and min(np.linalg.norm(r1 - cyl), np.linalg.norm(r2 - cyl))
             >= ROBOT_CYLINDER_MIN_DISTANCE_M
             and min(np.linalg.norm(v - spot) for v in (r1, r2, cyl)) >= PLACE_SPOT_CLEARANCE_M
-            and abs(math.remainder(math.atan2(r1[1] - r2[1], r1[0] - r2[0]) - yaws[1],
-                                   2 * math.pi)) <= PARTNER_FACING_MAX_RAD
+            and clear_of_boxes(r1, robot_clear) and clear_of_boxes(r2, robot_clear)
+            and clear_of_boxes(cyl, OBSTACLE_CYLINDER_CLEARANCE_M)
         ):
             return Layout(
                 seed=seed,
                 youbot1=Pose2D(float(r1[0]), float(r1[1]), float(yaws[0])),
                 youbot2=Pose2D(float(r2[0]), float(r2[1]), float(yaws[1])),
                 cylinder_xy_m=(float(cyl[0]), float(cyl[1])),
+                room_size_m=(sx, sy),
+                place_wall=wall,
+                place_offset_m=offset,
+                obstacles=obstacles,
+                light_intensity=light,
             )
     raise RuntimeError(f"no valid layout after {_MAX_LAYOUT_TRIES} tries (seed {seed})")
 
@@ -425,6 +578,7 @@ def _box(
     position: tuple[float, float, float],
     rgba: tuple[float, float, float, float],
     asset_dir: Path | None = None,
+    yaw_rad: float = 0.0,
 ) -> int:
     col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents, physicsClientId=client)
     vis = _box_visual(client, name, half_extents, rgba, asset_dir)
@@ -433,28 +587,32 @@ def _box(
         baseCollisionShapeIndex=col,
         baseVisualShapeIndex=vis,
         basePosition=position,
+        baseOrientation=p.getQuaternionFromEuler((0.0, 0.0, yaw_rad)),
         physicsClientId=client,
     )
 
 
 def _build_place_board(
-    client: int, side_m: float, asset_dir: Path | None
+    client: int, layout: Layout, side_m: float, asset_dir: Path | None
 ) -> tuple[int, int, tuple[float, float, float]]:
-    # The board's back touches the +x wall; a post carries it from the floor.
+    # The board's back touches its wall; a post carries it from the floor.
     bottom_z = PLACE_BOARD_CENTRE_Z_M - side_m / 2
     if bottom_z <= 0:
         raise ValueError(f"a {side_m} m board does not fit below {PLACE_BOARD_CENTRE_Z_M} m")
+    foot, normal, yaw = place_frame(layout)
+    post = foot + normal * PLACE_STAND_SIDE_M / 2
     stand_id = _box(
         client,
         "place_stand",
         half_extents=(PLACE_STAND_SIDE_M / 2, PLACE_STAND_SIDE_M / 2, bottom_z / 2),
-        position=(PLACE_WALL_X_M - PLACE_STAND_SIDE_M / 2, PLACE_BOARD_Y_M, bottom_z / 2),
+        position=(float(post[0]), float(post[1]), bottom_z / 2),
         rgba=PLACE_STAND_RGBA,
         asset_dir=asset_dir,
     )
-    centre = (PLACE_WALL_X_M - PLACE_BOARD_THICKNESS_M, PLACE_BOARD_Y_M, PLACE_BOARD_CENTRE_Z_M)
-    facing_minus_x = p.getQuaternionFromEuler((0.0, 0.0, math.pi))
-    board_id = create_qr_board(client, "place", side_m, centre, facing_minus_x, asset_dir=asset_dir)
+    face = foot + normal * PLACE_BOARD_THICKNESS_M
+    centre = (float(face[0]), float(face[1]), PLACE_BOARD_CENTRE_Z_M)
+    facing = p.getQuaternionFromEuler((0.0, 0.0, yaw))
+    board_id = create_qr_board(client, "place", side_m, centre, facing, asset_dir=asset_dir)
     return stand_id, board_id, centre
 
 

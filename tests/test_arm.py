@@ -180,7 +180,7 @@ def test_youbot2_poses_and_the_transit_round_its_chassis():
 # -- rendered views --------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def sim():
-    s = Simulation(SimConfig(seed=11, camera_hz=0.0, laser_hz=0.0))
+    s = Simulation(SimConfig(seed=11, camera_hz=0.0, laser_hz=0.0, fixed_room=True))
     yield s
     s.close()
 
@@ -233,8 +233,8 @@ def test_the_gripper_leaves_the_cylinder_in_view_in_the_approach_pose(sim, y1_po
 # -- the executor on synthetic joint states ------------------------------------------------
 class FakeArm:
     """Synthetic joint states: joints go to the commanded target at the joint speed limit,
-    fingers at their speed; an object ``object_width_m`` wide between the pads stops them and
-    takes the force limit. ``frozen`` arms do not move."""
+    fingers at their speed; an object ``object_width_m`` wide between the pads stops them
+    (both fingers stalled). ``frozen`` arms do not move."""
 
     def __init__(self, q, *, opening_m: float = OPEN_GAP_M, object_width_m: float | None = None
                  ) -> None:
@@ -275,11 +275,10 @@ class FakeArm:
     def state(self) -> m.JointState:
         pinched = (self.object_width_m is not None and self.open_cmd < self.object_width_m
                    and self.opening <= self.object_width_m + 1e-9)
-        f = self.force_cmd if pinched else 0.0
         pos = max(0.0, (self.opening - CLOSED_GAP_M) / 2.0)
         return m.JointState(stamp=self.t, tick=self.tick, arm_q_rad=tuple(self.q),
                             arm_dq_radps=tuple(self.dq), finger_position_m=(pos, pos),
-                            finger_force_n=(f, f))
+                            finger_stalled=(pinched, pinched))
 
 
 def run(ex: ArmExecutor, arm: FakeArm, seconds: float, until=None) -> list[m.ArmStatus]:
@@ -434,7 +433,7 @@ def grasp_on(arm: FakeArm, ex: ArmExecutor) -> list[m.ArmStatus]:
     return sts + run(ex, arm, 8.0, ends(2))
 
 
-def test_grasp_success_is_judged_from_forces_and_opening(y1_poses):
+def test_grasp_success_is_judged_from_stalls_and_opening(y1_poses):
     arm = FakeArm(y1_poses["approach"], object_width_m=0.03)
     ex = ArmExecutor("youbot1", C)
     sts = grasp_on(arm, ex)
@@ -458,7 +457,7 @@ def test_a_grasp_on_nothing_is_missed(y1_poses):
     ex = ArmExecutor("youbot1", C)
     sts = grasp_on(arm, ex)
     assert states(sts, 2) == ["accepted", "moving", "failed"]
-    assert sts[-1].reason.startswith("missed: finger forces 0.0/0.0 N")
+    assert sts[-1].reason.startswith("missed: fingers stalled no/no")
     assert "opening 20.0 mm" in sts[-1].reason
     assert not ex.holding
 
@@ -469,7 +468,7 @@ def test_a_finger_touching_during_the_descent_is_missed(y1_poses):
     ex.submit(goal(1, "grasp", TARGET))
     while not arm.arm_cmds or T_base_tcp(arm.arm_cmds[-1].q_rad)[2, 3] > 0.12:
         run(ex, arm, DT_S)  # until it is on the way down
-    state = arm.state().model_copy(update={"finger_force_n": (6.0, 0.0)})
+    state = arm.state().model_copy(update={"finger_stalled": (True, False)})
     out = ex.update(arm.t, state)
     assert [s.state for s in out.statuses] == ["failed"]
     assert out.statuses[0].reason.startswith("missed: a finger touched something during the "
@@ -565,7 +564,7 @@ def test_lockstep_service_acts_at_the_servos_ack(session, client_settings):
                 js = fake.state().model_copy(update={"tick": k, "stamp": k * DT_S})
                 codec.put_json(pubs[keys.joints_state(robot)], None, js)
                 codec.put_json(pubs[keys.clock], None, m.Clock(
-                    stamp=k * DT_S, tick=k, dt_s=DT_S, episode=episode, seed=1))
+                    stamp=k * DT_S, tick=k, dt_s=DT_S, episode=episode))
                 if goal_msg is not None:
                     codec.put_json(pubs[keys.arm_goal(robot)], None, goal_msg)
                 if stale_ack:  # the previous episode's servo ack, overtaken by the new clock
@@ -606,7 +605,7 @@ def test_lockstep_service_acts_at_the_servos_ack(session, client_settings):
         assert grip.opening_m == pytest.approx(OPEN_GAP_M)
         # An invalid goal is counted and never acted on.
         codec.put_json(pubs[keys.arm_goal(robot)], None, m.Clock(stamp=0.0, tick=0, dt_s=0.1,
-                                                                 episode=0, seed=0))
+                                                                 episode=0))
         out = tick(2)
         assert keys.arm_status(robot) not in out
         assert node.invalid.get(keys.arm_goal(robot)) == 1
@@ -654,7 +653,7 @@ SEED = 49
 
 
 def test_grasp_lift_present_in_the_sim_holds_by_friction():
-    sim = Simulation(SimConfig(seed=SEED, camera_hz=0.0, laser_hz=0.0))
+    sim = Simulation(SimConfig(seed=SEED, camera_hz=0.0, laser_hz=0.0, fixed_room=True))
     try:
         cx, cy = -0.89, 0.16  # room for youbot1 behind it
         world.place_cylinder(sim.client, sim.world.cylinder_id, (cx, cy))
@@ -715,7 +714,7 @@ def test_grasp_lift_present_in_the_sim_holds_by_friction():
             bot2.reset((cam[0] + distance_m - board[0], cam[1], math.pi),
                        q_arm_rad=C.search_q_youbot2_rad)
             rgb, _ = sim.render_camera("youbot1")
-            assert decode_qr(rgb.pixels) == "youbot2", distance_m
+            assert decode_qr(rgb.pixels) == "youbot2/front", distance_m
             blue = (rgb.pixels[:, :, 2] > 120) & (rgb.pixels[:, :, 0] < 60)
             rows = np.flatnonzero(blue.sum(axis=1) > 2)
             assert rows.size and rows.min() > 0.6 * rgb.pixels.shape[0]
@@ -744,7 +743,7 @@ def test_youbot2_take_and_place_plans():
     take = plan("youbot2", "take", q_search, HANDOVER_END)
     moves = [s for s in take.steps if isinstance(s, Move)]
     insertion = moves[-1]
-    assert insertion.label == "insertion" and insertion.stop_on_contact_n is not None
+    assert insertion.label == "insertion" and insertion.stop_on_stall
     start, end = T_base_tcp(insertion.waypoints[0])[:3, 3], T_base_tcp(take.final_q_rad)[:3, 3]
     np.testing.assert_allclose(end, np.add(HANDOVER_END, (TAKE_INSERTION_M, 0, 0)), atol=1e-3)
     assert start[0] < end[0] and abs(start[2] - end[2]) < 1e-3  # straight in, level

@@ -55,7 +55,7 @@ def test_overlay_draws_contour_centroid_reference_and_codes():
 
 def test_panel_text_and_plot_data():
     s = DashboardState()
-    s.on_clock(m.Clock(stamp=60.0, tick=1800, dt_s=1 / 30, episode=2, seed=6))
+    s.on_clock(m.Clock(stamp=60.0, tick=1800, dt_s=1 / 30, episode=2))
     s.on_agent(m.AgentState(stamp=0.0, robot="youbot1", phase="align_wall", phase_since=0.0))
     for i in range(10):
         s.on_error("youbot1", m.ServoError(stamp=i * 0.1, phase="align_wall", e_x_px=None,
@@ -73,7 +73,8 @@ def test_panel_text_and_plot_data():
     assert "1 align_wall 0.0 s · 2 search_object 1.0 s" == text.phase_legend(s, "youbot1")
     assert "`search_object` since 1.0 s" in text.robot_phases(s, "youbot1")
     assert "no phase yet" in text.robot_phases(s, "youbot2")
-    assert "**Episode** 2" in text.summary(s) and "seed** 6" in text.summary(s)
+    # The clock carries no seed: the sim's status says it.
+    assert "**Episode** 2" in text.summary(s) and "seed** -" in text.summary(s)
     s.on_link("youbot1", "youbot2", m.LinkWord(stamp=50.0, kind="word", seq=1, word="view",
                                                said_s=50.0))
     s.on_link("youbot1", "youbot2", m.LinkWord(stamp=51.0, kind="word", seq=1, word="view",
@@ -132,7 +133,7 @@ def test_the_page_from_the_messages_it_was_fed(dash):
     def feed(key: str, msg) -> bool:
         return dash.feed(key, codec.encode(msg), str(codec.JSON))
 
-    assert feed(k.clock, m.Clock(stamp=12.0, tick=360, dt_s=1 / 30, episode=0, seed=6))
+    assert feed(k.clock, m.Clock(stamp=12.0, tick=360, dt_s=1 / 30, episode=0))
     assert feed(k.agent_state("youbot1"), m.AgentState(stamp=12.0, robot="youbot1",
                                                        phase="approach_far", phase_since=10.0))
     for i in range(5):

@@ -54,8 +54,7 @@ def test_the_bus_feeds_the_page_over_zenoh():
                 camera = s.declare_publisher(k.camera_rgb("youbot2"))
                 assert wait_matching([clock, agent, camera], 10)
                 token = s.liveliness().declare_token(k.alive("youbot2", "arm"))
-                codec.put_json(clock, None, m.Clock(stamp=3.0, tick=90, dt_s=1 / 30, episode=4,
-                                                    seed=9))
+                codec.put_json(clock, None, m.Clock(stamp=3.0, tick=90, dt_s=1 / 30, episode=4))
                 codec.put_json(agent, None, m.AgentState(stamp=3.0, robot="youbot2",
                                                          phase="wait_view", phase_since=2.0))
                 rgb = np.full((24, 32, 3), 200, np.uint8)

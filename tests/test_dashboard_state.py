@@ -10,8 +10,8 @@ from dashboard.state import DashboardState
 from protocol import messages as m
 
 
-def clock(t: float, episode: int = 0, seed: int = 3) -> m.Clock:
-    return m.Clock(stamp=t, tick=int(round(t * 30)), dt_s=1 / 30, episode=episode, seed=seed)
+def clock(t: float, episode: int = 0) -> m.Clock:
+    return m.Clock(stamp=t, tick=int(round(t * 30)), dt_s=1 / 30, episode=episode)
 
 
 def agent(robot: str, phase: str, since: float, failure: str | None = None) -> m.AgentState:
@@ -90,8 +90,8 @@ def test_a_new_episode_starts_afresh_but_keeps_liveliness():
     s.on_agent(agent("youbot1", "search_object", 9.0))
     s.on_error("youbot1", err(9.5, e_x_px=1.0))
     s.on_link("youbot1", "youbot2", word(9.6, 1, "view", 9.6))
-    s.on_clock(clock(0.0, episode=1, seed=7))
-    assert s.episode == 1 and s.seed == 7
+    s.on_clock(clock(0.0, episode=1))
+    assert s.episode == 1 and s.seed is None  # the new episode's seed: from the sim's status
     assert s.robots["youbot1"].phases == [] and not s.robots["youbot1"].t_s
     assert s.timeline == []
     assert s.processes() == [("youbot1/servo", True)]

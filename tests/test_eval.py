@@ -13,17 +13,22 @@ import pytest
 
 from protocol import messages as m
 from protocol.processes import HEADLESS_TABLE, PROCESS_TABLE
-from protocol.robot import urdf_xml
+from protocol.robot import CLOSED_GAP_M, FINGER_TRAVEL_M, OPEN_GAP_M, urdf_xml
 from sim_server.evaluate import (
     FINGER_LINKS,
     MILESTONES,
+    OPENED_GAP_M,
     PLACED_HOLD_S,
     Episode,
     Judge,
     add_arguments,
+    base_offset,
     child_args,
     evaluate,
+    finger_gap_m,
     held_by,
+    is_finger_contact,
+    opened,
     parse_seeds,
     report,
     run,
@@ -32,16 +37,27 @@ from sim_server.evaluate import (
 )
 
 SPOT = (1.4, 0.0)
+HOLD = (0.005, 0.005)
+"""Finger positions (travel from closed) of a grip on the 30 mm cylinder: a 30 mm gap."""
+OPEN = (FINGER_TRAVEL_M, FINGER_TRAVEL_M)
+"""Fully open: a 43 mm gap."""
 
 
 def truth(stamp: float, z: float, contacts: list[str], episode: int = 1, *,
-          xy: tuple[float, float] = (0.0, 0.0), tilt: float = 0.0) -> m.TruthWorld:
-    """A truth with the cylinder's centre at (xy, z), its axis ``tilt`` deg from vertical."""
-    robot = m.RobotTruth(base=m.Pose2D(x_m=0, y_m=0, yaw_rad=0), arm_q_rad=(0.0,) * 5,
-                         finger_position_m=(0.005, 0.005))
+          xy: tuple[float, float] = (0.0, 0.0), tilt: float = 0.0,
+          fingers1: tuple[float, float] = HOLD,
+          base2: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> m.TruthWorld:
+    """A truth with the cylinder's centre at (xy, z), its axis ``tilt`` deg from vertical,
+    youbot1's fingers at ``fingers1`` (youbot2's at ``HOLD``), youbot2's base at ``base2``
+    (x, y, yaw; youbot1's at the origin)."""
+    def robot(fingers, base) -> m.RobotTruth:
+        return m.RobotTruth(base=m.Pose2D(x_m=base[0], y_m=base[1], yaw_rad=base[2]),
+                            arm_q_rad=(0.0,) * 5, finger_position_m=fingers)
+
     half = math.radians(tilt) / 2
     return m.TruthWorld(stamp=stamp, tick=int(stamp * 30), episode=episode,
-                        robots={"youbot1": robot, "youbot2": robot},
+                        robots={"youbot1": robot(fingers1, (0.0, 0.0, 0.0)),
+                                "youbot2": robot(HOLD, base2)},
                         workpiece=m.BodyPose(position_m=(*xy, z),
                                              orientation_xyzw=(math.sin(half), 0, 0,
                                                                math.cos(half))),
@@ -102,8 +118,13 @@ def agent(stamp: float, robot: str, phase: str, failure: str | None = None) -> m
 
 def handover(*, place_xy=PLACE_XY, place_tilt: float = 0.0) -> list[tuple]:
     """A whole successful episode as the evaluator sees it, in arrival order: events
-    ("truth", TruthWorld), ("word", LinkWord, (sender, receiver)), ("agent", AgentState)."""
+    ("truth", TruthWorld), ("word", LinkWord, (sender, receiver)), ("agent", AgentState).
+    It keeps every rule: each word arrives after what it claims (youbot1 holding it, youbot2
+    gripping it, youbot1's fingers open), youbot1 opens only after "grasped" arrived, youbot2's
+    base stands still (but for jitter) from its grasp until "left" arrived, and only finger
+    pads touch the cylinder until the set-down."""
     hold = dict(xy=(0.5, 0.0))
+    away = dict(xy=place_xy, tilt=place_tilt, base2=(0.6, 0.05, 0.1))  # after "left"
     return [
         ("agent", agent(0.0, "youbot1", "init")),
         ("truth", truth(1.0, 0.045, ["floor"])),
@@ -116,20 +137,21 @@ def handover(*, place_xy=PLACE_XY, place_tilt: float = 0.0) -> list[tuple]:
         ("word", word("view", 55.0, stamp=56.1, kind="ack"), DOWN),  # the ack: ignored
         ("truth", truth(69.0, 0.30, [*FINGERS, FINGERS2[0]], **hold)),  # one finger: not yet
         ("truth", truth(70.0, 0.30, [*FINGERS, *FINGERS2], **hold)),  # grasped_by_youbot2
-        ("truth", truth(71.0, 0.30, [*FINGERS, *FINGERS2], **hold)),
+        ("truth", truth(71.0, 0.30, [*FINGERS, *FINGERS2], **hold,
+                        base2=(0.002, -0.001, math.radians(0.2)))),  # jitter: still
         ("word", word("grasped", 71.0), DOWN),
-        ("truth", truth(72.0, 0.30, FINGERS2, **hold)),
+        ("truth", truth(72.0, 0.30, FINGERS2, **hold, fingers1=OPEN)),  # youbot1 opened
         ("word", word("left", 72.0), UP),
         ("word", word("grasped", 71.0, stamp=72.0, kind="ack"), UP),
         ("word", word("view", 73.0, seq=3), UP),  # said again later: only the first counts
-        ("truth", truth(79.0, 0.10, FINGERS2, xy=place_xy, tilt=place_tilt)),
+        ("truth", truth(79.0, 0.10, FINGERS2, **away)),  # youbot1 closed its fingers again
         ("agent", agent(79.0, "youbot2", "place")),
-        ("truth", truth(80.0, 0.045, [*FINGERS2, "floor"], xy=place_xy, tilt=place_tilt)),
-        ("truth", truth(80.5, 0.045, [FINGERS2[1], "floor"], xy=place_xy, tilt=place_tilt)),
-        ("truth", truth(81.0, 0.045, ["floor", "place_mark"], xy=place_xy, tilt=place_tilt)),
-        ("truth", truth(81.5, 0.045, ["floor"], xy=place_xy, tilt=place_tilt)),
-        ("truth", truth(82.0, 0.045, ["floor"], xy=place_xy, tilt=place_tilt)),
-        ("truth", truth(83.0, 0.045, ["floor"], xy=place_xy, tilt=place_tilt)),
+        ("truth", truth(80.0, 0.045, [*FINGERS2, "floor"], **away)),
+        ("truth", truth(80.5, 0.045, [FINGERS2[1], "floor"], **away)),
+        ("truth", truth(81.0, 0.045, ["floor", "place_mark"], **away)),
+        ("truth", truth(81.5, 0.045, ["floor"], **away)),
+        ("truth", truth(82.0, 0.045, ["floor"], **away)),
+        ("truth", truth(83.0, 0.045, ["floor"], **away)),
     ]
 
 
@@ -207,10 +229,10 @@ def test_fails_when_the_object_touches_a_wall_or_the_place_stand_in_the_handover
         j = play(events)
         assert j.done and not j.result.success
         assert j.result.failure.startswith(f"object touched {what} at 71.00 s"), j.result.failure
-    # Robot links other than the fingers are fine: youbot2's palm brushing it.
+    # Nor may robot links other than the finger pads: youbot2's palm (its tcp link).
     events = replace(handover(), 71.0, ("truth", truth(71.0, 0.3, [
-        *FINGERS2, "youbot2/gripper_palm_link"])))
-    assert play(events).result.success
+        *FINGERS, *FINGERS2, "youbot2/tcp"])))
+    assert play(events).result.failure.startswith("object touched youbot2/tcp at 71.00 s")
 
 
 def test_fails_when_the_object_is_dropped():
@@ -276,26 +298,167 @@ def test_fails_when_view_is_said_while_youbot1_does_not_hold_it():
     j = Judge(seed=4, episode=2, max_sim_time_s=100.0)
     j.on_truth(truth(9.9, 0.045, ["floor"], episode=2))
     j.on_word(word("view", 10.0), episode=2, sender="youbot1", receiver="youbot2")
-    assert not j.done  # judged at the truth of that time
-    j.on_truth(truth(10.0, 0.045, ["floor"], episode=2))
-    assert j.done and not j.result.success and "not holding" in j.result.failure
-    assert "touching floor" in j.result.failure
+    # Judged as it arrives, at the newest truth (9.9 s), not at a truth of its said_s.
+    assert j.done and not j.result.success
+    assert j.result.failure == ("view_sent: 'view' arrived at 9.90 s (said at 10.00 s) while "
+                                "youbot1 was not holding the cylinder (centre 0.045 m up, "
+                                "touching floor)")
+    assert j.result.sim_time_s == 9.9
 
 
-def test_a_late_word_is_judged_at_the_time_it_was_said():
-    # Said at 55 (held), heard at 60 after a slow link, when youbot1 no longer... still holds.
-    events = handover()
-    view = next(e for e in events if e[0] == "word" and e[1].word == "view")
-    events.remove(view)
-    events.insert(events.index(next(e for e in events if e[0] == "truth"
-                                    and e[1].stamp == 69.0)), view)
-    assert play(events).result.success
-    # Said at 39.0 (not yet lifted), heard later while it is held: fails.
-    events.remove(view)
-    events.insert(events.index(next(e for e in events if e[0] == "truth"
-                                    and e[1].stamp == 55.0)), ("word", word("view", 39.0), UP))
+def move_word(events: list[tuple], name: str, before: float, said_s: float | None = None):
+    """``events`` with the first ``name`` word (and its resends) moved to arrive just before
+    the truth at ``before``, once (and claiming ``said_s``, when given)."""
+    kind, w, link = next(e for e in events if e[0] == "word" and e[1].word == name)
+    events = [e for e in events if not (e[0] == "word" and e[1].kind == "word"
+                                        and e[1].word == name and e[1].said_s == w.said_s)]
+    if said_s is not None:
+        w = word(name, said_s)
+    at = next(i for i, e in enumerate(events) if e[0] == "truth" and e[1].stamp == before)
+    return [*events[:at], (kind, w, link), *events[at:]]
+
+
+def test_view_is_judged_when_it_arrives():
+    # Said at 55 (held), arrives late (after 56.0) while youbot1 still holds it alone: fine.
+    assert play(move_word(handover(), "view", before=69.0)).result.success
+    # Said at 55 (held), arrives after youbot2's finger touched it (69.0): youbot1 no longer
+    # holds it alone, whatever the sender's stamp says.
+    j = play(move_word(handover(), "view", before=70.0))
+    assert j.done and not j.result.success
+    assert j.result.failure.startswith("view_sent: 'view' arrived at 69.00 s (said at 55.00 s) "
+                                       "while youbot1 was not holding the cylinder"), \
+        j.result.failure
+    assert j.result.sim_time_s == 69.0
+    # Claims said_s 39.0 (not yet lifted) but arrives while youbot1 holds it: the arrival
+    # counts; the milestone keeps the claimed said_s.
+    j = play(move_word(handover(), "view", before=56.0, said_s=39.0))
+    assert j.result.success, j.result.failure
+    assert j.result.milestones["view_sent"] == 39.0
+    # Arrives before youbot1 lifted it (at the truth of 39.0), claiming a held time: fails.
+    j = play(move_word(handover(), "view", before=40.0, said_s=39.5))
+    assert j.result.failure.startswith("view_sent: 'view' arrived at 39.00 s (said at 39.50 s)")
+
+
+def test_gripper_gaps_and_base_offsets():
+    assert CLOSED_GAP_M < 0.030 < OPENED_GAP_M < OPEN_GAP_M
+    assert OPENED_GAP_M == pytest.approx(0.0365)
+    grip, wide = truth(1.0, 0.3, FINGERS), truth(1.0, 0.3, [], fingers1=OPEN)
+    assert finger_gap_m(grip, "youbot1") == pytest.approx(0.030) and not opened(grip, "youbot1")
+    assert finger_gap_m(wide, "youbot1") == pytest.approx(OPEN_GAP_M) and opened(wide, "youbot1")
+    assert not opened(truth(1.0, 0.3, [], fingers1=(0.008, 0.008)), "youbot1")  # 36 mm
+    assert is_finger_contact("youbot2/gripper_finger_link_r")
+    assert not any(map(is_finger_contact, ("youbot1/tcp", "youbot1/arm_link_5", "floor",
+                                           "wall/gripper_finger_link_l")))
+    a = m.Pose2D(x_m=1.0, y_m=2.0, yaw_rad=math.pi - 0.001)
+    b = m.Pose2D(x_m=1.003, y_m=1.996, yaw_rad=-math.pi + 0.001)  # across +-pi
+    assert base_offset(a, b) == pytest.approx((0.005, math.degrees(0.002)))
+
+
+def test_fails_when_grasped_arrives_before_youbot2_grasped():
+    # "grasped" arrives after the truth of 69.0, where one of youbot2's fingers touches it.
+    j = play(move_word(handover(), "grasped", before=70.0, said_s=69.0))
+    assert j.done and not j.result.success
+    assert j.result.failure == (
+        "'grasped' said before youbot2 grasped the cylinder: arrived at 69.00 s (said at "
+        "69.00 s), grasped_by_youbot2 not reached (centre 0.300 m up, youbot2's fingers "
+        "touching gripper_finger_link_l)")
+    assert j.result.sim_time_s == 69.0 and j.result.milestones["grasped_by_youbot2"] is None
+    # Claiming a said_s after youbot2's grasp (70.0) does not help: it arrived before.
+    j = play(move_word(handover(), "grasped", before=70.0, said_s=70.0))
+    assert j.result.failure.startswith("'grasped' said before youbot2 grasped the cylinder: "
+                                       "arrived at 69.00 s (said at 70.00 s)")
+
+
+def test_fails_when_left_arrives_before_youbot1_opened():
+    # youbot1 still holds it, fingers closed, when "left" arrives.
+    events = replace(handover(), 72.0, ("truth", truth(72.0, 0.3, [*FINGERS, *FINGERS2])))
     j = play(events)
-    assert j.done and "not holding" in j.result.failure, j.result.failure
+    assert j.done and not j.result.success
+    assert j.result.failure == (
+        "'left' said before youbot1 opened its fingers: arrived at 72.00 s (said at 72.00 s), "
+        "the gap between its pads not wider than 36.5 mm since its grasp (30.0 mm now)")
+    assert j.result.sim_time_s == 72.0
+    # Let go, but opened only to 36 mm: not open.
+    events = replace(handover(), 72.0, ("truth", truth(72.0, 0.3, FINGERS2,
+                                                       fingers1=(0.008, 0.008))))
+    assert play(events).result.failure.endswith("since its grasp (36.0 mm now)")
+    # Opened at 72.0, "left" arrives only after youbot1 closed its fingers again: fine.
+    events = replace(handover(), 72.0, ("truth", truth(72.0, 0.3, FINGERS2, fingers1=OPEN)),
+                     ("truth", truth(72.5, 0.3, FINGERS2)))
+    assert play(move_word(events, "left", before=79.0)).result.success
+
+
+def test_fails_when_youbot1_releases_before_grasped_arrives():
+    # youbot1 opens at 71.0 while youbot2 grips it; "grasped" arrives after that truth.
+    events = replace(handover(), 71.0, ("truth", truth(71.0, 0.3, FINGERS2, fingers1=OPEN)))
+    j = play(events)
+    assert j.done and not j.result.success
+    assert j.result.failure == (
+        "released in the air before grasped: at 71.00 s youbot1's fingers opened to 43.0 mm "
+        "(wider than 36.5 mm), 'grasped' not arrived (youbot1 in init)")
+    assert j.result.sim_time_s == 71.0
+    # "grasped" claims 70.5, before the opening, but arrives after it: fails all the same.
+    events = move_word(events, "grasped", before=72.0, said_s=70.5)
+    assert play(events).result.failure.startswith("released in the air before grasped: at "
+                                                  "71.00 s")
+    # Its fingers still closed, one of them off the cylinder for a tick while youbot2 holds it:
+    # a flicker of a contact, not a release.
+    events = replace(handover(), 71.0, ("truth", truth(71.0, 0.3, [FINGERS[0], *FINGERS2])))
+    assert play(events).result.success
+    # Opening before youbot2 ever touched it: the cylinder in the air, no contacts yet.
+    events = replace(handover(), 56.0, ("truth", truth(56.0, 0.25, [], fingers1=OPEN)))
+    assert play(events).result.failure.startswith("released in the air before grasped: at "
+                                                  "56.00 s youbot1's fingers opened")
+    # Opening right after "grasped" arrived is the handover itself: youbot1 opens at 72.0.
+    assert play(handover()).result.success
+
+
+def test_fails_when_youbot2_moves_its_base_before_left_arrives():
+    # youbot2 grasped at 70.0 at the origin; at 72.0 it is 1 cm off, "left" not yet arrived.
+    events = replace(handover(), 72.0, ("truth", truth(72.0, 0.3, FINGERS2, fingers1=OPEN,
+                                                       base2=(-0.01, 0.0, 0.0))))
+    j = play(events)
+    assert j.done and not j.result.success
+    assert j.result.failure == (
+        "youbot2 moved its base before 'left' arrived (by 10.0 mm, 0.00 deg at 72.00 s from "
+        "where it stood at its grasp at 70.00 s; limits 5 mm, 0.5 deg; youbot1 in init)")
+    # Turning 1 deg on the spot.
+    events = replace(handover(), 72.0, ("truth", truth(72.0, 0.3, FINGERS2, fingers1=OPEN,
+                                                       base2=(0.0, 0.0, math.radians(1)))))
+    assert play(events).result.failure.startswith(
+        "youbot2 moved its base before 'left' arrived (by 0.0 mm, 1.00 deg at 72.00 s")
+    # Jitter within the limits (4 mm, 0.4 deg) is still.
+    events = replace(handover(), 72.0, ("truth", truth(72.0, 0.3, FINGERS2, fingers1=OPEN,
+                                                       base2=(0.004, 0.0, math.radians(0.4)))))
+    assert play(events).result.success
+    # "left" said at 72.0 but arriving only after youbot2 drove off at 79.0: fails there.
+    j = play(move_word(handover(), "left", before=80.0))
+    assert j.result.failure.startswith("youbot2 moved its base before 'left' arrived (by "
+                                       "602.1 mm, 5.73 deg at 79.00 s"), j.result.failure
+
+
+def test_only_finger_pads_may_touch_the_object_from_pickup_to_set_down():
+    # youbot1's wrist touches it while youbot1 holds it up.
+    events = replace(handover(), 55.0, ("truth", truth(55.0, 0.3, FINGERS)),
+                     ("truth", truth(55.2, 0.3, [*FINGERS, "youbot1/arm_link_5"])))
+    j = play(events)
+    assert j.done and not j.result.success
+    assert j.result.failure == ("object touched youbot1/arm_link_5 at 55.20 s (until the "
+                                "set-down only the robots' finger pads may touch it; youbot1 "
+                                "in init)")
+    assert j.result.sim_time_s == 55.2
+    for link in ("youbot1/tcp", "youbot2/base_link", "youbot2/arm_link_5"):  # palm, chassis
+        events = replace(handover(), 70.0, ("truth", truth(70.0, 0.3, [
+            *FINGERS, *FINGERS2, link])))
+        assert play(events).result.failure.startswith(f"object touched {link} at 70.00 s")
+    # Before youbot1's pickup the rule is not on: its palm nudging the cylinder on the floor.
+    events = replace(handover(), 39.0, ("truth", truth(39.0, 0.05, [
+        *FINGERS, "youbot1/tcp", "floor"])))
+    assert play(events).result.success
+    # After the set-down (80.0) youbot2's palm may brush it as it lets go.
+    events = replace(handover(), 80.5, ("truth", truth(80.5, 0.045, [
+        "youbot2/tcp", "floor"], xy=PLACE_XY)))
+    assert play(events).result.success
 
 
 def test_a_previous_episodes_resend_is_ignored():
@@ -371,8 +534,10 @@ def test_eval_flags_are_validated():
 
 def test_eval_passes_the_link_faults_to_the_servos_only():
     responders = [p.lockstep_responder for p in HEADLESS_TABLE if p.lockstep_responder]
-    for loss, delay, faults in [(0.2, 0.05, ["--link-loss", "0.2", "--link-delay", "0.05"]),
-                                (0.0, 0.5, ["--link-loss", "0.0", "--link-delay", "0.5"]),
+    for loss, delay, faults in [(0.2, 0.05, ["--link-loss", "0.2", "--link-delay", "0.05",
+                                             "--link-seed", "4"]),
+                                (0.0, 0.5, ["--link-loss", "0.0", "--link-delay", "0.5",
+                                            "--link-seed", "4"]),
                                 (0.0, 0.0, [])]:
         for spec in HEADLESS_TABLE:
             args = child_args(spec, seed=4, camera_size="320x240", responders=responders,

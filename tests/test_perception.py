@@ -243,7 +243,7 @@ def test_no_code_no_marker():
 # -- rendered frames -------------------------------------------------------------------------
 @pytest.fixture(scope="module", params=["egl", "tiny"])
 def sim(request):
-    s = Simulation(SimConfig(seed=1, renderer=request.param))
+    s = Simulation(SimConfig(seed=1, renderer=request.param, fixed_room=True, sensor_noise=False))
     assert s.renderer_name == request.param
     yield s
     s.close()

@@ -99,8 +99,7 @@ def test_session_pubsub_and_liveliness(client_settings):
         sub = b.declare_subscriber(keys.clock)
         with declare_alive(a, keys, "youbot1", "servo"):
             time.sleep(0.3)
-            codec.put_json(a, keys.clock, m.Clock(stamp=0.5, tick=15, dt_s=1 / 30, episode=0,
-                                                  seed=1))
+            codec.put_json(a, keys.clock, m.Clock(stamp=0.5, tick=15, dt_s=1 / 30, episode=0))
             got = codec.decode_sample(m.Clock, sub.recv())
             assert got.tick == 15
             alive = [str(r.ok.key_expr) for r in b.liveliness().get(keys.alive_all, timeout=2)]

@@ -62,7 +62,7 @@ def every_key_messages(stamp: float = 2.0) -> list[tuple[str, object]]:
     pose = m.Pose2D(x_m=0.4, y_m=-0.2, yaw_rad=0.3)
     truth = m.RobotTruth(base=pose, arm_q_rad=tuple(Q_TUCKED), finger_position_m=(0.01, 0.01))
     out: list[tuple[str, object]] = [
-        (K.clock, m.Clock(stamp=s, tick=60, dt_s=1 / 30, episode=2, seed=6)),
+        (K.clock, m.Clock(stamp=s, tick=60, dt_s=1 / 30, episode=2)),
         (K.status, m.SimStatus(stamp=s, mode="realtime", seed=6, episode=2, tick=60,
                                paused=False, renderer="tiny", real_time_factor=0.8,
                                physics_hz=240, tick_hz=30, camera_hz=15, camera_width_px=320,
@@ -88,7 +88,7 @@ def every_key_messages(stamp: float = 2.0) -> list[tuple[str, object]]:
                 range_max_m=5.6, ranges_m=[1.0, 0.0, 2.5])),
             (K.joints_state(r), m.JointState(
                 stamp=s, tick=60, arm_q_rad=tuple(Q_TUCKED), arm_dq_radps=(0, 0, 0, 0, 0),
-                finger_position_m=(0.01, 0.01), finger_force_n=(0.0, 0.5))),
+                finger_position_m=(0.01, 0.01), finger_stalled=(False, True))),
             (K.base_odom(r), m.Odometry(stamp=s, tick=60, pose=pose, v_long_mps=0.1,
                                         v_trans_mps=0.0, omega_radps=0.2,
                                         wheel_speeds_radps=(1, 1, 1, 1))),
@@ -371,7 +371,7 @@ def _episode_records(episode: int, t_end: float, *, done: bool, t_start: float =
         truth = m.RobotTruth(base=pose, arm_q_rad=tuple(Q_TUCKED),
                              finger_position_m=(0.0, 0.0))
         out += [
-            (k.clock, m.Clock(stamp=t, tick=i, dt_s=1 / 30, episode=episode, seed=6)),
+            (k.clock, m.Clock(stamp=t, tick=i, dt_s=1 / 30, episode=episode)),
             (k.truth_world, m.TruthWorld(
                 stamp=t, tick=i, episode=episode, robots={"youbot1": truth, "youbot2": truth},
                 workpiece=m.BodyPose(position_m=(0, 0, 0.05), orientation_xyzw=(0, 0, 0, 1)),
@@ -397,7 +397,8 @@ def test_episodes_are_split_by_the_clock_and_the_last_complete_one_is_used():
     episodes = report.split_episodes([*first, *second[:2], *straggler, *second[2:], *third])
     assert [e.number for e in episodes] == [0, 1, 2]
     e0, e1, e2 = episodes
-    assert e1.seed == 6 and e1.sim_span_s == pytest.approx((1 / 30, 4.0))
+    # The clock carries no seed: only a status would say it, and these records have none.
+    assert e1.seed is None and e1.sim_span_s == pytest.approx((1 / 30, 4.0))
     assert all(x.stamp <= 4.0 for x in e1.errors["youbot1"])  # the straggler was dropped
     assert (e0.started_in_file, e0.ended_in_file) == (False, True)  # began before the file
     assert e0.sim_span_s == pytest.approx((10.0, 13.0))
@@ -483,7 +484,7 @@ def test_the_report_refuses_bad_recordings(tmp_path, capsys):
     empty = tmp_path / "clock.mcap"
     with empty.open("wb") as f:
         rec = McapRecorder(f, K)
-        clock = m.Clock(stamp=0.1, tick=3, dt_s=1 / 30, episode=0, seed=1)
+        clock = m.Clock(stamp=0.1, tick=3, dt_s=1 / 30, episode=0)
         rec.write(Received(K.clock, codec.encode(clock), JSON, None, 5))
         rec.finish()
     assert cli_main(["report", str(empty), "--out", str(tmp_path / "c")]) == 1

@@ -82,7 +82,7 @@ def test_invalid_messages_are_counted_and_never_handled(session, client_settings
         other.put("coop/youbot1/joints/state", b"{broken", encoding=codec.JSON)
         other.put("coop/youbot1/joints/state", b'{"stamp": -1}', encoding=codec.JSON)
         good = m.JointState(stamp=1.0, tick=30, arm_q_rad=(0.0,) * 5, arm_dq_radps=(0.0,) * 5,
-                            finger_position_m=(0.0, 0.0), finger_force_n=(0.0, 0.0))
+                            finger_position_m=(0.0, 0.0), finger_stalled=(False, False))
         codec.put_json(other, "coop/youbot1/joints/state", good)
         deadline = time.monotonic() + 5
         while not got and time.monotonic() < deadline:

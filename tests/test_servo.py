@@ -40,7 +40,7 @@ def agent_in(phase: str) -> Agent:
 def joints(q) -> m.JointState:
     return m.JointState(stamp=0.0, tick=0, arm_q_rad=tuple(float(v) for v in q),
                         arm_dq_radps=(0.0,) * 5, finger_position_m=(0.0115, 0.0115),
-                        finger_force_n=(0.0, 0.0))
+                        finger_stalled=(False, False))
 
 
 # -- PD law ---------------------------------------------------------------------------------
@@ -324,8 +324,8 @@ def test_align_partner_sends_view_once_aligned():
     agent.on_camera_info(INFO)
 
     def markers(t, d_left, d_right, cx=159.5):
-        mk = m.Marker(text="youbot2", corners_px=((cx - 20, 100), (cx + 20, 100), (cx + 20, 140),
-                                                  (cx - 20, 140)),
+        mk = m.Marker(text="youbot2/front",
+                      corners_px=((cx - 20, 100), (cx + 20, 100), (cx + 20, 140), (cx - 20, 140)),
                       centroid_px=(cx, 120.0), area_px=1600.0, orientation_rad=0.0,
                       corner_depth_m=(d_left, d_right, d_right, d_left))
         return m.PerceptionMarkers(stamp=t, frame_seq=0, tick=0, latency_s=0.0, markers=[mk])

@@ -18,7 +18,7 @@ from services.servo.service import ServoService, link_config_from_args
 
 
 def clock(tick: int, episode: int = 1) -> m.Clock:
-    return m.Clock(stamp=tick / 30.0, tick=tick, dt_s=1 / 30.0, episode=episode, seed=1)
+    return m.Clock(stamp=tick / 30.0, tick=tick, dt_s=1 / 30.0, episode=episode)
 
 
 def spin_until(node: Node, cond, timeout_s: float = 5.0) -> bool:
@@ -138,9 +138,11 @@ def test_bad_link_flags_exit_with_the_reason():
 
     for loss, delay in ((1.0, 0.0), (-0.1, 0.0), (0.1, -1.0)):
         with pytest.raises(SystemExit, match="bad --link-loss/--link-delay"):
-            link_config_from_args(argparse.Namespace(link_loss=loss, link_delay=delay))
-    assert link_config_from_args(argparse.Namespace(link_loss=0.3, link_delay=0.2)) == \
-        LinkConfig(loss=0.3, delay_s=0.2)
+            link_config_from_args(argparse.Namespace(link_loss=loss, link_delay=delay,
+                                                     link_seed=0))
+    assert link_config_from_args(argparse.Namespace(link_loss=0.3, link_delay=0.2,
+                                                    link_seed=5)) == \
+        LinkConfig(loss=0.3, delay_s=0.2, seed=5)
 
 
 def test_a_word_the_partner_cannot_say_is_counted_invalid_and_changes_nothing(client_settings,

@@ -23,7 +23,7 @@ REMEMBERED_XY_M = (0.4, 0.0)
 
 @pytest.fixture(scope="module")
 def sim():
-    s = Simulation(SimConfig(seed=1))
+    s = Simulation(SimConfig(seed=1, fixed_room=True, sensor_noise=False))  # the logic, clean
     world.place_cylinder(s.client, s.world.cylinder_id, (-1.5, -1.5))
     yield s
     s.close()

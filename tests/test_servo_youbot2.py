@@ -31,9 +31,9 @@ def agent_in(robot: str, phase: str) -> Agent:
     return agent
 
 
-def joints(force_n: float = 0.0) -> m.JointState:
+def joints(stalled: bool = False) -> m.JointState:
     return m.JointState(stamp=0.0, tick=0, arm_q_rad=(0.0,) * 5, arm_dq_radps=(0.0,) * 5,
-                        finger_position_m=(0.005, 0.005), finger_force_n=(force_n, force_n))
+                        finger_position_m=(0.005, 0.005), finger_stalled=(stalled, stalled))
 
 
 def odom(x: float, y: float = 0.0, yaw: float = 0.0) -> m.Odometry:
@@ -136,14 +136,14 @@ def test_grasped_only_after_the_fingers_held_for_the_settling_time():
     agent = in_take_stage()
     done(agent, 0.5)
     t = 0.5
-    agent.on_joints(joints(C.grasped_force_n + 2.0))
+    agent.on_joints(joints(stalled=True))
     for _ in range(int(0.8 * C.grasped_settle_s / DT)):  # most of the settling time ...
         t += DT
         assert agent.step(t, DT).words == []
-    agent.on_joints(joints(C.grasped_force_n - 1.0))  # ... then a slip: it starts over
+    agent.on_joints(joints(stalled=False))  # ... then a slip: it starts over
     t += DT
     assert agent.step(t, DT).words == []
-    agent.on_joints(joints(C.grasped_force_n + 2.0))
+    agent.on_joints(joints(stalled=True))
     words, start = [], t
     while not words and t < start + 3.0:
         t += DT
@@ -321,7 +321,7 @@ def test_youbot1_gets_out_of_the_way_of_the_place_spot_it_saw():
     q = ik_closest(tcp_target_arm0((0.45, 0.0, 0.45)), 0.0, np.zeros(5))  # present: level
     agent.on_joints(m.JointState(stamp=0.0, tick=0, arm_q_rad=tuple(float(v) for v in q),
                                  arm_dq_radps=(0.0,) * 5, finger_position_m=(0.005, 0.005),
-                                 finger_force_n=(5.0, 5.0)))
+                                 finger_stalled=(True, True)))
     agent.on_odom(odom(0.5, 0.0, math.pi / 2))  # facing +y; the code 1.6 m ahead of the camera
     mk = place_marker(0.0, 1.6).markers[0]
     agent.on_markers(m.PerceptionMarkers(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0,

@@ -272,7 +272,7 @@ def test_grasp_lift_and_hold_by_friction(client):
     clock.run(1.0)
     state = robot.joint_state()
     assert state.finger_contacts == (frozenset({cylinder}), frozenset({cylinder}))
-    assert min(state.finger_force_n) > 8.0
+    assert min(state.finger_force_n) > 8.0 and state.finger_stalled == (True, True)
     assert math.isclose(state.opening_m, 2 * CYL_RADIUS_M, abs_tol=1e-3)
 
     move_tcp(0.06, 0.16, 10)
@@ -285,7 +285,7 @@ def test_grasp_lift_and_hold_by_friction(client):
     assert slip < 0.005
     assert p.getNumConstraints(physicsClientId=client) == 0  # held by contact and friction only
     state = robot.joint_state()
-    assert min(state.finger_force_n) > 8.0
+    assert min(state.finger_force_n) > 8.0 and state.finger_stalled == (True, True)
 
     # Opening lets it go: it falls to the floor.
     robot.set_gripper(OPEN_GAP_M, 10.0)

@@ -273,13 +273,14 @@ def test_status_reports_the_robots_phases_and_failures(client_settings, caplog):
 
 def test_up_passes_the_link_faults_to_the_servos_only():
     cfg = UpConfig(listen=(), child_args={"sim": ("--seed", "3")}, link_loss=0.25,
-                   link_delay_s=0.1)
+                   link_delay_s=0.1, link_seed=8)
     servos = [p for p in PROCESS_TABLE if p.service == "servo"]
     assert [p.robot for p in servos] == ["youbot1", "youbot2"]
     for spec in PROCESS_TABLE:
         cmd = child_command(spec, cfg)[3:]  # after `python -m protocol`
         if spec in servos:
-            assert cmd == [*spec.argv, "--link-loss", "0.25", "--link-delay", "0.1"]
+            assert cmd == [*spec.argv, "--link-loss", "0.25", "--link-delay", "0.1",
+                           "--link-seed", "8"]
         elif spec.name == "sim":
             assert cmd == ["sim", "--mode", "realtime", "--seed", "3"]
         elif spec.name == "dashboard":

@@ -18,7 +18,7 @@ CAMERA_HEIGHT_M = 0.62
 
 @pytest.fixture(scope="module")
 def sim():
-    s = Simulation(SimConfig(seed=11, mode="lockstep", camera_hz=15.0))
+    s = Simulation(SimConfig(seed=11, mode="lockstep", camera_hz=15.0, fixed_room=True))
     yield s
     s.close()
 
@@ -51,7 +51,7 @@ def test_youbot1_sees_youbot2s_qr_board_at_1_5_m(sim):
     board, _ = sim.robots["youbot2"].link_pose("qr_board")
     assert board[0] - cam[0] == pytest.approx(1.5, abs=0.02)
     rgb, depth = sim.render_camera("youbot1")
-    assert "youbot2" in qr_texts(rgb.pixels)  # (the big place board shows behind it)
+    assert "youbot2/front" in qr_texts(rgb.pixels)  # (the big place board shows behind it)
     # Depth at the image centre is the board: 1.5 m away along the optical axis.
     h, w = depth.pixels.shape
     centre_mm = np.median(depth.pixels[h // 2 - 2:h // 2 + 3, w // 2 - 2:w // 2 + 3])
@@ -89,12 +89,67 @@ def test_camera_info_and_laser_match_the_device_figures(sim):
     scan = sim.laser_scan("youbot1")
     assert len(scan.ranges_m) == 683
     assert math.degrees(scan.angle_max_rad - scan.angle_min_rad) == pytest.approx(240.0)
-    centre = scan.ranges_m[341]
+    # The central 11 beams (+-1.8 deg): their median, as each has the laser's 10 mm error.
+    centre = float(np.median(scan.ranges_m[336:347]))
     assert centre == pytest.approx(laser_pos[0] - (-2.0), abs=0.01)
     assert scan.range_max_m == 5.6 and all(0.0 <= r <= 5.6 for r in scan.ranges_m)
 
 
+def test_layouts_are_free_headings_uniform_rooms_boxes_and_walls_vary():
+    """No facing rule: youBot_2's heading relative to the bearing to youBot_1 spreads over the
+    whole circle; rooms, place walls and box counts vary with the seed."""
+    from sim_server.world import OBSTACLE_COUNT_MAX, ROOM_SIDE_RANGE_M, sample_layout
+
+    rel, walls, boxes, sides = [], set(), set(), []
+    for seed in range(200):
+        lay = sample_layout(seed)
+        a, b = lay.youbot1, lay.youbot2
+        bearing = math.atan2(a.y_m - b.y_m, a.x_m - b.x_m)
+        rel.append(abs(math.remainder(bearing - b.yaw_rad, 2 * math.pi)))
+        walls.add(lay.place_wall)
+        boxes.add(len(lay.obstacles))
+        sides += list(lay.room_size_m)
+        hx, hy = lay.room_size_m[0] / 2, lay.room_size_m[1] / 2
+        for p in (a, b):
+            assert abs(p.x_m) <= hx - 0.6 + 1e-9 and abs(p.y_m) <= hy - 0.6 + 1e-9
+    assert max(rel) > math.radians(150) and sum(r > math.radians(90) for r in rel) > 60
+    assert walls == {"+x", "-x", "+y", "-y"} and boxes == set(range(OBSTACLE_COUNT_MAX + 1))
+    assert ROOM_SIDE_RANGE_M[0] <= min(sides) < 3.8 and 5.7 < max(sides) <= ROOM_SIDE_RANGE_M[1]
+
+
+@pytest.mark.parametrize("side", ["front", "left", "back", "right"])
+def test_each_side_of_youbot2_shows_its_own_code(sim, side):
+    """youBot_1 looking at youBot_2 from 1.5 m reads the code of the side it faces."""
+    from protocol.robot.sensors import (
+        PARTNER_CODE_TEXTS,
+        T_BASE_PEDESTAL,
+        T_PEDESTAL_QR_BOARDS,
+        qr_board_link,
+    )
+
+    q = level_camera_q(CAMERA_HEIGHT_M)
+    bot1, bot2 = sim.robots["youbot1"], sim.robots["youbot2"]
+    bot1.reset((-1.0, 0.0, 0.0), q_arm_rad=q)
+    sim.step_tick()
+    cam, _ = bot1.camera_pose()
+    # youBot_2 turned so that its board of `side` faces -x (towards youBot_1), 1.5 m ahead.
+    yaw = {"front": math.pi, "left": math.pi / 2, "back": 0.0, "right": -math.pi / 2}[side]
+    face_base = (T_BASE_PEDESTAL @ T_PEDESTAL_QR_BOARDS[side])[:3, 3]
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    face_xy = np.array([c * face_base[0] - s_ * face_base[1], s_ * face_base[0] + c * face_base[1]])
+    bot2.reset((cam[0] + 1.5 - face_xy[0], cam[1] - face_xy[1], yaw), q_arm_rad=Q_TUCKED)
+    for _ in range(3):
+        sim.step_tick()
+    assert sim.robots["youbot2"].link_pose(qr_board_link(side))[0][0] - cam[0] == \
+        pytest.approx(1.5, abs=0.01)
+    rgb, _ = sim.render_camera("youbot1")
+    texts = qr_texts(rgb.pixels)
+    assert PARTNER_CODE_TEXTS[side] in texts
+    assert not {t for t in texts if t.startswith("youbot2/")} - {PARTNER_CODE_TEXTS[side]}
+
+
 def test_workpiece_starts_upright_on_the_floor_touching_only_the_floor():
+    # Last in the module: closing a second client's EGL renderer spoils the module's one.
     s = Simulation(SimConfig(seed=4, camera_hz=0.0, laser_hz=0.0))
     try:
         for _ in range(15):
@@ -106,13 +161,3 @@ def test_workpiece_starts_upright_on_the_floor_touching_only_the_floor():
         assert math.hypot(qx, qy) < 1e-3  # upright
     finally:
         s.close()
-
-
-def test_layouts_put_youbot2_facing_youbot1():
-    from sim_server.world import PARTNER_FACING_MAX_RAD, sample_layout
-
-    for seed in range(60):
-        lay = sample_layout(seed)
-        a, b = lay.youbot1, lay.youbot2
-        bearing = math.atan2(a.y_m - b.y_m, a.x_m - b.x_m)
-        assert abs(math.remainder(bearing - b.yaw_rad, 2 * math.pi)) <= PARTNER_FACING_MAX_RAD

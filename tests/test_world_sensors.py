@@ -448,24 +448,74 @@ def test_floor_walls_and_the_place_mark(sim):
 
 
 def test_layout_is_deterministic_and_within_bounds():
-    spot = np.array(world.place_spot_xy())
     layouts = [world.sample_layout(s) for s in range(300)]
     assert layouts[5] == world.sample_layout(5)
     assert len({(lay.youbot1, lay.cylinder_xy_m) for lay in layouts}) == len(layouts)
-    lim_robot = world.ROOM_HALF_SIZE_M - world.ROBOT_WALL_CLEARANCE_M
-    lim_cyl = world.ROOM_HALF_SIZE_M - world.CYLINDER_WALL_CLEARANCE_M
     for lay in layouts:
+        hx, hy = lay.room_size_m[0] / 2, lay.room_size_m[1] / 2
+        assert all(world.ROOM_SIDE_RANGE_M[0] <= v <= world.ROOM_SIDE_RANGE_M[1]
+                   for v in lay.room_size_m)
+        spot = np.array(world.place_spot_xy(lay))
+        assert abs(spot[0]) < hx and abs(spot[1]) < hy  # in the room, in front of the board
         r1, r2, c = lay.youbot1.xy, lay.youbot2.xy, np.array(lay.cylinder_xy_m)
-        assert np.abs(r1).max() <= lim_robot and np.abs(r2).max() <= lim_robot
-        assert np.abs(c).max() <= lim_cyl
+        for r in (r1, r2):
+            assert abs(r[0]) <= hx - world.ROBOT_WALL_CLEARANCE_M + 1e-9
+            assert abs(r[1]) <= hy - world.ROBOT_WALL_CLEARANCE_M + 1e-9
+        assert abs(c[0]) <= hx - world.CYLINDER_WALL_CLEARANCE_M + 1e-9
+        assert abs(c[1]) <= hy - world.CYLINDER_WALL_CLEARANCE_M + 1e-9
         assert np.linalg.norm(r1 - r2) >= max(0.6, world.ROBOT_ROBOT_MIN_DISTANCE_M)
         assert min(np.linalg.norm(r1 - c), np.linalg.norm(r2 - c)) >= 0.6
         assert min(np.linalg.norm(v - spot) for v in (r1, r2, c)) >= world.PLACE_SPOT_CLEARANCE_M
         assert -math.pi <= lay.youbot1.yaw_rad < math.pi
-    # The samples spread over the room and over all headings.
+        assert world.LIGHT_INTENSITY_RANGE[0] <= lay.light_intensity \
+            <= world.LIGHT_INTENSITY_RANGE[1]
+        # Every box has a passage all round it: from the walls, from the other box; robots,
+        # the cylinder and the spot keep their clearances from it.
+        for i, o in enumerate(lay.obstacles):
+            assert hx - abs(o.x_m) - o.radius_m >= world.PASSAGE_MIN_M - 1e-9
+            assert hy - abs(o.y_m) - o.radius_m >= world.PASSAGE_MIN_M - 1e-9
+            for q in lay.obstacles[i + 1:]:
+                assert math.dist((o.x_m, o.y_m), (q.x_m, q.y_m)) - o.radius_m - q.radius_m \
+                    >= world.PASSAGE_MIN_M - 1e-9
+            for r in (r1, r2):
+                assert world._distance_to_box(r, o) >= world.ROBOT_FOOTPRINT_HALF_DIAGONAL_M \
+                    + world.OBSTACLE_ROBOT_CLEARANCE_M - 1e-9
+            assert world._distance_to_box(c, o) >= world.OBSTACLE_CYLINDER_CLEARANCE_M - 1e-9
+            assert world._distance_to_box(spot, o) >= world.OBSTACLE_SPOT_CLEARANCE_M - 1e-9
+    # The samples spread over the rooms and over all headings.
     xs = np.array([lay.youbot1.x_m for lay in layouts])
     yaws = np.array([lay.youbot2.yaw_rad for lay in layouts])
     assert xs.min() < -1.0 and xs.max() > 1.0 and yaws.min() < -2.5 and yaws.max() > 2.5
+
+
+def test_a_drawn_world_is_built_as_its_layout_says():
+    """The walls, the board on its wall and the boxes stand where the layout draws them."""
+    seed = next(s for s in range(100) if len(world.sample_layout(s).obstacles) == 2
+                and world.sample_layout(s).place_wall == "-y")
+    lay = world.sample_layout(seed)
+    client = p.connect(p.DIRECT)
+    try:
+        w = world.build_world(client, layout=lay)
+        hx, hy = lay.room_size_m[0] / 2, lay.room_size_m[1] / 2
+        # Rays from the room's centre out to each wall (along +x, -x, +y, -y, at laser height,
+        # only those that no box stops) end on the walls' inner faces.
+        for to, want in (((9, 0, 0.2), hx), ((-9, 0, 0.2), hx), ((0, 9, 0.2), hy),
+                         ((0, -9, 0.2), hy)):
+            hit = p.rayTest((0, 0, 0.2), to, physicsClientId=client)[0]
+            if hit[0] in w.obstacle_ids:
+                continue
+            assert hit[0] in w.wall_ids or hit[0] == w.place_stand_id
+            assert max(abs(hit[3][0]), abs(hit[3][1])) == pytest.approx(want, abs=0.06)
+        for oid, o in zip(w.obstacle_ids, lay.obstacles, strict=True):
+            pos, _ = p.getBasePositionAndOrientation(oid, physicsClientId=client)
+            assert pos == pytest.approx((o.x_m, o.y_m, o.height_m / 2))
+        bx, by, _ = w.place_board_centre_w
+        assert by == pytest.approx(-hy + world.PLACE_BOARD_THICKNESS_M)
+        assert bx == pytest.approx(lay.place_offset_m)
+        assert w.place_spot_xy_m == pytest.approx((lay.place_offset_m,
+                                                   -hy + world.PLACE_SPOT_FROM_WALL_M))
+    finally:
+        p.disconnect(client)
 
 
 # --- renderer selection and agreement ----------------------------------------------------------

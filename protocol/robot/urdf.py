@@ -357,7 +357,8 @@ def _add_laser(b: _Builder, T_base_laser: np.ndarray) -> None:
     b.joint("laser_joint", "fixed", "base_link", "laser_link", T_base_laser)
 
 
-def _add_pedestal(b: _Builder, T_base_pedestal: np.ndarray, T_pedestal_board: np.ndarray) -> None:
+def _add_pedestal(b: _Builder, T_base_pedestal: np.ndarray,
+                  T_pedestal_boards: dict[str, np.ndarray]) -> None:
     s = sensors.PEDESTAL_SECTION_M
     h = sensors.PEDESTAL_TOP_M - sensors.CHASSIS_TOP_M
     b.link(
@@ -369,14 +370,16 @@ def _add_pedestal(b: _Builder, T_base_pedestal: np.ndarray, T_pedestal_board: np
     )
     b.joint("pedestal_joint", "fixed", "base_link", "pedestal", T_base_pedestal)
     t, side = sensors.QR_BOARD_THICKNESS_M, sensors.QR_BOARD_SIDE_M
-    b.link(
-        "qr_board",
-        mass_kg=0.2,
-        inertia_diag=_box_inertia(0.2, (t, side, side)),
-        com_xyz=(-t / 2, 0, 0),
-        shapes=[("box", (t, side, side), (-t / 2, 0, 0), (0, 0, 0), "white", "both")],
-    )
-    b.joint("qr_board_joint", "fixed", "pedestal", "qr_board", T_pedestal_board)
+    for facing, T in T_pedestal_boards.items():
+        link = sensors.qr_board_link(facing)
+        b.link(
+            link,
+            mass_kg=0.2,
+            inertia_diag=_box_inertia(0.2, (t, side, side)),
+            com_xyz=(-t / 2, 0, 0),
+            shapes=[("box", (t, side, side), (-t / 2, 0, 0), (0, 0, 0), "white", "both")],
+        )
+        b.joint(f"{link}_joint", "fixed", "pedestal", link, T)
 
 
 def urdf_xml(robot: str) -> str:
@@ -386,7 +389,7 @@ def urdf_xml(robot: str) -> str:
     _add_base(b)
     _add_arm(b)
     if m.T_base_pedestal is not None:
-        _add_pedestal(b, m.T_base_pedestal, m.T_pedestal_qr_board)
+        _add_pedestal(b, m.T_base_pedestal, m.T_pedestal_qr_boards)
     _add_camera(b, m.camera_parent, m.T_parent_camera)
     if m.T_base_laser is not None:
         _add_laser(b, m.T_base_laser)

@@ -151,11 +151,12 @@ class ArmConfig(BaseModel):
     """The gripper counts as open within this of OPEN_GAP_M."""
     grasp_settle_s: float = Field(0.6, ge=0.0, le=5.0)
     """Time from the close command to the grasp judgement (a full close takes 0.46 s)."""
-    grasp_min_force_n: float = Field(3.0, gt=0.0, le=GRIP_FORCE_MAX_N)
-    """Held: each finger's contact force at least this ..."""
     grasp_min_opening_m: float = Field(CLOSED_GAP_M + 0.005, gt=CLOSED_GAP_M, lt=OPEN_GAP_M)
-    """... and the opening at least this (the fingers stopped on something, not on each other;
-    the 0.03 m cylinder holds them at 0.030 m, an empty grip closes to 0.020 m)."""
+    """Held: both fingers stalled while closing (the gripper reports no force: its drives
+    stopped short of the closed stop, at their force limit) and the opening at least this
+    (something between the pads, not the fingers on each other; the 0.03 m cylinder holds
+    them at 0.030 m, an empty grip closes to 0.020 m). The grasp descent and the take's
+    insertion fail as missed when a finger stalls on its open target (pushed off it)."""
     lost_after_s: float = Field(0.2, ge=0.0, le=5.0)
     """The grip counts as lost when the held test fails for this long."""
 

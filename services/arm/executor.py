@@ -14,6 +14,12 @@ and the statuses to publish.
 - While an object is held (after a successful grasp) the grip is checked every update; if it
   goes, the running goal, or the last one if it ended holding the object, fails with
   "object lost: ...".
+
+The gripper reports no force (the youBot has no such sensor), only finger positions and whether
+each finger stalled (stopped short of its drive's position, its force limit reached). An object
+is held while both fingers stall closing, the opening at least ``grasp_min_opening_m`` (something
+between the pads). A finger that stalls on its open target during a grasp descent was pushed off
+it: it touched something.
 """
 
 from __future__ import annotations
@@ -173,11 +179,10 @@ class ArmExecutor:
                 out.gripper = m.GripperCommand(stamp=now_s, opening_m=step.opening_m,
                                                max_force_n=step.force_n)
             elif isinstance(step, Move):
-                if step.stop_on_contact_n is not None and \
-                        max(state.finger_force_n) >= step.stop_on_contact_n:
-                    f_l, f_r = state.finger_force_n
+                # A finger pushed off its open target stalls: it touched something.
+                if step.stop_on_stall and any(state.finger_stalled):
                     self._finish(now_s, "failed", f"missed: a finger touched something during "
-                                 f"the {step.label} (forces {f_l:.1f}/{f_r:.1f} N)", out)
+                                 f"the {step.label} (stalled {_stalls(state)})", out)
                     out.arm = self._arm_cmd(now_s, state.arm_q_rad)  # stay where it is
                     return
                 if not self._move(now_s, state, run, step, out):
@@ -242,11 +247,12 @@ class ArmExecutor:
 
     # -- the grip -------------------------------------------------------------------------
     def _held(self, state: m.JointState) -> tuple[bool, str]:
-        f_l, f_r = state.finger_force_n
+        """Held: both fingers stalled (closing on something) and the opening at least the
+        minimum. Called only after a close command (a grasp, or while holding)."""
         gap = opening_m(state)
         c = self.c
-        ok = min(f_l, f_r) >= c.grasp_min_force_n and gap >= c.grasp_min_opening_m
-        why = (f"finger forces {f_l:.1f}/{f_r:.1f} N (need {c.grasp_min_force_n:g} each), "
+        ok = all(state.finger_stalled) and gap >= c.grasp_min_opening_m
+        why = (f"fingers stalled {_stalls(state)} (need both), "
                f"opening {gap * 1000:.1f} mm (need {c.grasp_min_opening_m * 1000:.1f})")
         return ok, why
 
@@ -282,6 +288,11 @@ class ArmExecutor:
         self._last = st
         out.statuses.append(st)
         self._last_emit_s = now_s
+
+
+def _stalls(state: m.JointState) -> str:
+    """'yes/no': whether the left/right finger stalled."""
+    return "/".join("yes" if s else "no" for s in state.finger_stalled)
 
 
 def _in_line(waypoints: tuple[tuple[float, ...], ...], k: int, cos_min: float = 0.999) -> bool:

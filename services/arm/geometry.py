@@ -85,9 +85,13 @@ def obstacles(robot: str) -> tuple[Box, ...]:
         cam = sensors.T_BASE_CAMERA2[:3, 3]
         across, deep, high = sensors.CAMERA_BODY_SIZE_M
         out.append(_box("camera", cam - np.array([deep / 2, 0.0, 0.0]), (deep, across, high)))
-        board = sensors.T_BASE_QR_BOARD[:3, 3]
         t, side = sensors.QR_BOARD_THICKNESS_M, sensors.QR_BOARD_SIDE_M
-        out.append(_box("qr_board", board - np.array([t / 2, 0.0, 0.0]), (t, side, side)))
+        for facing, T in sensors.T_PEDESTAL_QR_BOARDS.items():
+            T_base_board = sensors.T_BASE_PEDESTAL @ T
+            normal = T_base_board[:3, 0]  # out of the code's face
+            size = np.abs(T_base_board[:3, :3] @ np.array([t, side, side]))
+            centre = T_base_board[:3, 3] - normal * t / 2
+            out.append(_box(sensors.qr_board_link(facing), centre, tuple(size)))
     return tuple(out)
 
 

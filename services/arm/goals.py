@@ -73,9 +73,10 @@ class Move:
     waypoints: tuple[tuple[float, ...], ...]
     min_interval_s: float
     label: str
-    stop_on_contact_n: float | None = None
-    """Fail ("missed") and stop when a finger's contact force reaches this (grasp descent:
-    the open fingers must pass either side of the object, touching nothing)."""
+    stop_on_stall: bool = False
+    """Fail ("missed") and stop when a finger stalls, i.e. something pushed it off its open
+    target (grasp descent: the open fingers must pass either side of the object, touching
+    nothing)."""
     tolerance_rad: float | None = None
     """Intermediate waypoints count as reached this close (None: the config's
     ``waypoint_tolerance_rad``): tight where the path between them matters."""
@@ -198,7 +199,7 @@ def _in_and_close(path: list[np.ndarray], step_m: float, label: str, c: ArmConfi
     apart, at the cartesian speed), stopping as missed if a finger touches anything, then
     closing and judging the grip."""
     return [Move(_tuple(path), step_m / c.cartesian_speed_mps, label,
-                 stop_on_contact_n=c.grasp_min_force_n, tolerance_rad=tolerance_rad),
+                 stop_on_stall=True, tolerance_rad=tolerance_rad),
             SetGripper(CLOSED_GAP_M, c.grip_force_n), JudgeGrasp(c.grasp_settle_s)]
 
 

@@ -72,12 +72,21 @@ def corner_depths(depth_mm: np.ndarray, corners: np.ndarray, centre: np.ndarray,
 
 def decode_gray(gray: np.ndarray, config: PerceptionConfig) -> list[tuple[str, np.ndarray]]:
     """Texts and corners (4, 2) px of the codes in a grey image, with the configured decoder
-    and upscaling; corners in the input image's pixel-index coordinates."""
+    and upscaling; corners in the input image's pixel-index coordinates.
+
+    With upscaling, the image as it is is decoded too, and a code only it decodes is added:
+    the cubic upscale smears a small code seen obliquely (youbot2's board at 1.5 m and 30 deg
+    in a TinyRenderer frame) that decodes at 1x."""
     s = config.qr_upscale
-    img = gray if s == 1 else cv2.resize(gray, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
-    found = decoder(config.decoder)(img)
+    decode = decoder(config.decoder)
+    if s == 1:
+        return [(d.text, d.corners_px) for d in decode(gray)]
+    big = cv2.resize(gray, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
     # Pixel centres map as u_big = s (u + 0.5) - 0.5.
-    return [(d.text, d.corners_px if s == 1 else (d.corners_px + 0.5) / s - 0.5) for d in found]
+    out = [(d.text, (d.corners_px + 0.5) / s - 0.5) for d in decode(big)]
+    texts = {t for t, _ in out}
+    out += [(d.text, d.corners_px) for d in decode(gray) if d.text not in texts]
+    return out
 
 
 def detect_markers(rgb: np.ndarray, depth_mm: np.ndarray | None,

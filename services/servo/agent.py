@@ -96,8 +96,8 @@ def _phases(c: ServoConfig) -> dict[str, PhaseSpec]:
           f"|e_x|, |e_y| < {c.take_tol_px} px for {c.stop_hold_s} s", c.approach_object_timeout_s,
           "failed"),
         P("take", "target: the end face from the camera geometry",
-          "arm goal 'take'; then both finger forces held",
-          f">= {c.grasped_force_n} N for {c.grasped_settle_s} s: say 'grasped'",
+          "arm goal 'take'; then both fingers held stalled on it",
+          f"for {c.grasped_settle_s} s: say 'grasped'",
           c.take_timeout_s, "failed (a miss: open, back off, approach again)"),
         P("wait_left", "word 'grasped' said", "base still, holding", "word 'left' heard",
           c.wait_left_timeout_s, "failed, still holding, not moving"),
@@ -951,8 +951,9 @@ class Agent:
         return (v_l, v_t, 0.0), {"e_x_px": e_x, "e_y_px": e_y}
 
     def _fingers_pressing(self) -> bool:
-        f = self.joints.finger_force_n if self.joints is not None else (0.0, 0.0)
-        return min(f) >= self.c.grasped_force_n
+        """Both fingers stalled closing (the gripper reports no force): on the object, since
+        the take's grasp judgement (the arm's) found it between the pads."""
+        return self.joints is not None and all(self.joints.finger_stalled)
 
     def _run_take(self, now):
         c = self.c

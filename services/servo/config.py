@@ -76,7 +76,7 @@ class ServoConfig(BaseModel):
     """search_partner: step ahead this far after a full turn without the code."""
     explore_free_m: float = 0.8
     """... only while the laser sees at least this much free space ahead (m)."""
-    partner_marker: str = "youbot2"
+    partner_marker: str = "youbot2/front"
     partner_distance_m: float = 1.4
     """Distance kept from the partner's QR board while aligning (m, within the depth range)."""
     partner_ex_tol_px: float = 12.0
@@ -128,10 +128,9 @@ class ServoConfig(BaseModel):
     """A missed take (a finger touched, or no grip) is retried this often: open, back off by
     ``take_back_off_m``, approach again. youBot_1 keeps holding meanwhile."""
     take_back_off_m: float = 0.15
-    grasped_force_n: float = 3.0
-    """youBot_2 says "grasped" once both its fingers pressed at least this ..."""
     grasped_settle_s: float = 1.0
-    """... for this long without a break."""
+    """youBot_2 says "grasped" once both its fingers stalled on the object (the gripper's
+    effort limit reached: it holds) for this long without a break."""
     back_off2_m: float = 0.35
     """youBot_2 backs off this far with the object after "left"."""
     partner_base_behind_end_m: float = 0.51

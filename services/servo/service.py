@@ -81,7 +81,7 @@ class ServoService:
         self.pending: m.Clock | None = None
         self.frame_tick: int | None = None
         self.link_config = link or LinkConfig()
-        self.link = self._new_link(0)
+        self.link = self._new_link()
         self._link_stamp = 0.0
         self.blocked_goals = 0
         r = self.robot
@@ -99,10 +99,10 @@ class ServoService:
         self.queryable = None
         self.joined = False
 
-    def _new_link(self, sim_seed: int) -> LinkEnd:
-        """A fresh link end; its impairment is seeded by robot and the sim's seed, so the same
-        seed is impaired alike wherever it comes in a run."""
-        seed = sim_seed * 2 + (0 if self.robot == "youbot1" else 1)
+    def _new_link(self) -> LinkEnd:
+        """A fresh link end; its impairment is seeded by ``--link-seed`` and the robot (each end
+        draws its own), so a run with the same link seed is impaired alike."""
+        seed = self.link_config.seed * 2 + (0 if self.robot == "youbot1" else 1)
         return LinkEnd(self.robot, self.link_config, seed)
 
     def declare_link(self, session: zenoh.Session) -> None:
@@ -177,7 +177,7 @@ class ServoService:
             self.agent = Agent(self.robot, self.c)
             self.last_tick = (clock.episode, -1)
             self.frame_tick = None
-            self.link = self._new_link(clock.seed)
+            self.link = self._new_link()
         if (clock.episode, clock.tick) <= self.last_tick:
             return  # a repeat of a tick already answered
         self.pending = clock
@@ -246,8 +246,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def link_config_from_args(args: argparse.Namespace) -> LinkConfig:
     """The link settings of the flags; SystemExit with the reason when they are invalid."""
     try:
-        link_fault_args(args.link_loss, args.link_delay)  # the range checks, with their words
-        return LinkConfig(loss=args.link_loss, delay_s=args.link_delay)
+        # the range checks, with their words
+        link_fault_args(args.link_loss, args.link_delay, args.link_seed)
+        return LinkConfig(loss=args.link_loss, delay_s=args.link_delay, seed=args.link_seed)
     except ValueError as exc:
         raise SystemExit(f"handover servo: bad --link-loss/--link-delay: {exc}") from None
 
