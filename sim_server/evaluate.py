@@ -98,7 +98,7 @@ from protocol.launcher import Children, add_link_arguments, child_env, link_faul
 from protocol.processes import HEADLESS_TABLE, ProcessSpec
 from protocol.robot import OPEN_GAP_M, finger_positions_to_opening_m
 from protocol.router import RouterError, free_loopback_endpoint, open_router
-from protocol.session import ZenohSettings, open_session, wait_matching
+from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
 
 from .results import FORMAT
 
@@ -754,7 +754,9 @@ def run_episode(seed: int, config: EvalConfig, *, progress: Progress | None = No
     access control of ``handover up``), the sim in lockstep with ``seed`` and the six robot
     services, judged from ground truth; everything is stopped before it returns. Nothing
     carries over from any other episode, so the same seed gives the same episode wherever and
-    beside whatever it runs. Raises :class:`Interrupted` when ``stop`` is set."""
+    beside whatever it runs. Raises :class:`Interrupted` when ``stop`` is set; a child that
+    dies or a system that does not come up fails the episode ("eval: ...", its children's
+    output in ``log``) instead of the whole run."""
     keys = Keys(config.root)
     responders = [p.lockstep_responder for p in HEADLESS_TABLE if p.lockstep_responder]
     stop = stop or threading.Event()
@@ -771,9 +773,12 @@ def run_episode(seed: int, config: EvalConfig, *, progress: Progress | None = No
                         identity_env(spec.identity))
                 settings = ZenohSettings(connect=(endpoint,), root=config.root,
                                          connect_timeout_s=30, **credentials("observer"))
-                with open_session(settings) as session:
-                    episode, trace = _judge_episode(session, keys, seed, config, children,
-                                                    progress, stop)
+                try:
+                    with open_session(settings) as session:
+                        episode, trace = _judge_episode(session, keys, seed, config,
+                                                        children, progress, stop)
+                except (RuntimeError, RouterUnreachable) as exc:
+                    episode, trace = Episode(seed, failure=f"eval: {exc}"), ""
         finally:
             log.flush()
             log.seek(0)

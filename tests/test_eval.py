@@ -670,3 +670,15 @@ def test_ray_tasks_give_the_same_episodes_as_jobs_1(tmp_path):
 
     assert [comparable(r) for r in on_ray] == [comparable(r) for r in local]
     assert "===== seed 7 =====" in (tmp_path / "ray.log").read_text()
+
+
+@pytest.mark.timeout(120)
+def test_an_episode_whose_sim_cannot_start_fails_with_the_reason(tmp_path):
+    """A child that dies fails its episode, named, and the run goes on (its output kept)."""
+    from sim_server.evaluate import EvalConfig, run_episodes
+
+    config = EvalConfig(max_sim_time_s=5.0, camera_size="8x8")  # below the sim's 16 px minimum
+    (run,) = run_episodes([3], config, log_path=str(tmp_path / "log"))
+    assert not run.episode.success and run.episode.seed == 3
+    assert run.episode.failure.startswith("eval: a child exited during start-up")
+    assert "camera" in (tmp_path / "log").read_text()

@@ -52,7 +52,9 @@ COLS = slice(100, 221)
 def _sim(seed: int = SEED, **kw) -> Simulation:
     # TinyRenderer: several sims live at once here, and the EGL plugin of one client stops
     # drawing the bodies another client creates after it (one sim per process is the rule).
-    settings = dict(mode="lockstep", camera_hz=15.0, laser_hz=10.0, renderer="tiny") | kw
+    # The fixed room: the nominal light (a drawn room's light scales the colours too).
+    settings = dict(mode="lockstep", camera_hz=15.0, laser_hz=10.0, renderer="tiny",
+                    fixed_room=True) | kw
     return Simulation(SimConfig(seed=seed, **settings))
 
 
