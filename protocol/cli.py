@@ -1,7 +1,8 @@
-"""The ``handover`` console script: one entry point for every process (DESIGN.md).
+"""The ``handover`` console script: one entry point for every process.
 
 Each command's module provides ``add_arguments(parser)`` and ``run(args) -> int``; modules are
 imported only when their command runs, so ``handover perception`` never imports the simulator.
+The processes and tools it starts: docs/architecture.md, "Processes".
 """
 
 from __future__ import annotations

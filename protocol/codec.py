@@ -1,4 +1,4 @@
-"""Wire encodings (DESIGN.md, "Encodings").
+"""Wire encodings (docs/architecture.md, "Encodings").
 
 Every message but images is JSON from a pydantic model, sent with ``Encoding.APPLICATION_JSON``
 so any Zenoh client can read it. Images are raw pixels (``rgb8``, or ``mono16`` depth in

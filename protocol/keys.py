@@ -1,4 +1,4 @@
-"""Every Zenoh key expression of the system, in one place (DESIGN.md, "Key expressions").
+"""Every Zenoh key expression of the system, in one place (docs/architecture.md, "Key expressions").
 
 Nothing else in the project spells a key by hand: processes build their keys from a
 :class:`Keys` instance, so the root (``coop`` by default) can be changed to let several robot
@@ -51,7 +51,8 @@ class Keys:
 
     @property
     def status(self) -> str:
-        """Mode, seed, real-time factor, renderer, counters, episode outcome (sim -> all)."""
+        """Mode, seed, real-time factor, renderer, invalid-message counters, the robots' phases
+        and what the seed drew (sim -> tools; no robot service reads it)."""
         return f"{self.root}/sim/status"
 
     @property

@@ -1,9 +1,10 @@
-"""Pydantic v2 models of every message on the bus: the one schema source (DESIGN.md).
+"""Pydantic v2 models of every message on the bus: the one schema source.
 
 Conventions: SI units, carried in field names (``_m``, ``_rad``, ``_radps``, ``_n``, ``_s``);
 ``stamp`` is always the sim time in seconds that the message refers to (the sim owns the only
 clock). Models are strict about shape (``extra="forbid"``) and reject non-finite numbers, so a
-malformed or hostile message is refused before any process acts on it.
+malformed or hostile message is refused before any process acts on it. Which model travels on
+which key: docs/architecture.md, "Key expressions"; the conventions: "Encodings".
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ class Message(BaseModel):
 
 # -- sim --------------------------------------------------------------------------------------
 class Clock(Message):
-    """One sim tick: published once per control tick, before that tick's sensor data."""
+    """One sim tick: published once per control tick, after that tick's sensor data (the clock
+    closes the tick: a process with one ordered subscriber has every sensor message of it)."""
 
     tick: Tick
     dt_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False, description="tick period, s")]

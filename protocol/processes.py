@@ -1,8 +1,8 @@
-"""The process table (DESIGN.md, "Processes"): one source for `handover up`, eval and compose.
+"""The process table: one source for `handover up`, eval and compose.
 
 ``docker-compose.yml`` is generated from this table by ``handover compose`` and a test checks
 that the committed file matches it, so the local launcher and compose always run the same
-processes with the same commands.
+processes with the same commands (docs/architecture.md, "Processes").
 """
 
 from __future__ import annotations

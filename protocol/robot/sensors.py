@@ -11,8 +11,9 @@ workpiece's top, so the scan sees it); beams beyond about +/-90 deg hit the chas
 the real robot.
 
 youbot2: Asus Xtion on a pedestal at the rear of the base, 0.55 m above the floor, looking forward
-(+x). The QR board reading "youbot2" is on the same pedestal above the camera, facing +x, high
-enough that youbot2's own arm does not hide it (see ``Q_TUCKED`` in :mod:`protocol.robot.arm`).
+(+x). Four QR boards on the same pedestal above the camera, one facing each side
+(``youbot2/front``, ``/left``, ``/back``, ``/right``: ``T_PEDESTAL_QR_BOARDS``), high enough that
+youbot2's own arm does not hide the front one (see ``Q_TUCKED`` in :mod:`protocol.robot.arm`).
 """
 
 from __future__ import annotations
