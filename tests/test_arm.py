@@ -487,7 +487,11 @@ def test_the_object_lost_during_lift_and_after_present(y1_poses):
     t_drop = arm.t
     sts = run(ex, arm, 3.0, ends(3))
     assert states(sts, 3) == ["failed"] and sts[-1].reason.startswith("object lost:")
-    assert C.lost_after_s <= sts[-1].stamp - t_drop <= C.lost_after_s + 3 * DT_S
+    # Lost once the fingers, closing on nothing, are below the minimum opening for
+    # lost_after_s (the gripper reports positions, not forces).
+    closing_s = (0.03 - C.grasp_min_opening_m) / (2 * FINGER_MAX_SPEED_MPS)
+    assert C.lost_after_s + closing_s - DT_S <= sts[-1].stamp - t_drop \
+        <= C.lost_after_s + closing_s + 3 * DT_S
     assert not ex.holding
 
     # Held through present; a loss after "done" still fails that goal.

@@ -256,10 +256,21 @@ class ArmExecutor:
                f"opening {gap * 1000:.1f} mm (need {c.grasp_min_opening_m * 1000:.1f})")
         return ok, why
 
+    def _still_held(self, state: m.JointState) -> tuple[bool, str]:
+        """While holding (closed on the object): the fingers still stand apart by at least the
+        minimum opening. The stall flags are not asked here: a finger the held object jostles
+        (the base turning, the arm moving) moves for a moment and is not "stalled" then,
+        though nothing slipped; an object that slips out lets the fingers close to 20 mm."""
+        gap = opening_m(state)
+        c = self.c
+        return gap >= c.grasp_min_opening_m, (
+            f"opening {gap * 1000:.1f} mm (need {c.grasp_min_opening_m * 1000:.1f}): the "
+            f"fingers closed on nothing")
+
     def _monitor_grip(self, now_s: float, state: m.JointState, out: Output) -> None:
         if not self.holding:
             return
-        held, why = self._held(state)
+        held, why = self._still_held(state)
         if held:
             self._grip_bad_since = None
             return
