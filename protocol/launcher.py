@@ -98,7 +98,8 @@ def link_fault_args(loss: float, delay_s: float, seed: int = 0) -> tuple[str, ..
             "--link-seed", str(seed))
 
 
-def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True) -> None:
+def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True,
+                       seed_flag: bool = True) -> None:
     """``--link-loss P`` and ``--link-delay S`` on parser or group ``p``: passed on to the
     servos (``up``, ``eval``), or, ``to_servos=False``, the servo's own."""
     on = "; passed to the servos" if to_servos else ""
@@ -108,10 +109,10 @@ def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True)
     p.add_argument("--link-delay", type=float, default=0.0, metavar="S",
                    help="delay of every message on the link between the robots, s >= 0 of sim "
                         f"time, plus up to S/2 of jitter{on} (default %(default)s)")
-    p.add_argument("--link-seed", type=int, default=0, metavar="N",
-                   help="seeds which messages the impaired link loses and how long each is "
-                        f"delayed{on} (default %(default)s"
-                        + ("; eval: each episode's seed)" if to_servos else ")"))
+    if seed_flag:  # (eval seeds each episode's link with the episode's seed)
+        p.add_argument("--link-seed", type=int, default=0, metavar="N",
+                       help="seeds which messages the impaired link loses and how long each "
+                            f"is delayed{on} (default %(default)s)")
 
 
 def selected(config: UpConfig, table: Sequence[ProcessSpec] = PROCESS_TABLE) -> list[ProcessSpec]:

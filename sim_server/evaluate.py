@@ -490,7 +490,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", metavar="FILE",
                    help="children's output (default: a temporary file, named at the start)")
     p.add_argument("--root", default="coop")
-    add_link_arguments(p)
+    add_link_arguments(p, seed_flag=False)  # each episode's link is seeded by its seed
 
 
 CORES_PER_EPISODE = 1.5
