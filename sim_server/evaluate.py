@@ -101,6 +101,7 @@ from protocol.router import RouterError, free_loopback_endpoint, open_router
 from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
 
 from .results import FORMAT
+from .results import phase_durations as results_phase_durations
 
 CYLINDER_RADIUS_M = 0.015
 CYLINDER_HEIGHT_M = 0.09
@@ -564,14 +565,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def phase_durations(episode: Episode) -> dict[str, dict[str, float]]:
-    """Per robot, the sim time spent in each phase (s) until the episode's end."""
-    out: dict[str, dict[str, float]] = {}
-    for robot, entered in episode.phases.items():
-        ends = [t for _, t in entered[1:]] + [episode.sim_time_s]
-        d = out.setdefault(robot, {})
-        for (phase, start), end in zip(entered, ends, strict=True):
-            d[phase] = d.get(phase, 0.0) + max(0.0, end - start)
-    return out
+    """Per robot, the sim time spent in each phase (s) until the episode's end
+    (:func:`sim_server.results.phase_durations` of the episode's record)."""
+    return results_phase_durations(asdict(episode))
 
 
 def summary(episodes: list[Episode]) -> str:
