@@ -203,7 +203,10 @@ def canvas_renders(page) -> bool:
 @pytest.mark.timeout(900)
 def test_the_page_follows_the_running_task_and_resets_it():
     port, endpoint = free_port(), free_loopback_endpoint()
-    proc = start(["up", "--listen", endpoint, "--dashboard-port", str(port), "--seed", "6"])
+    # Lockstep, so the episode is the sweep's: seed 16 of the honest world, in which youBot_1
+    # says "view" at 48.6 s of sim time (README's baseline; most layouts never get there).
+    proc = start(["up", "--listen", endpoint, "--dashboard-port", str(port), "--seed", "16",
+                  "--sim-mode", "lockstep"])
     try:
         wait_http(port, proc, timeout_s=120)
         with browser_page(f"http://127.0.0.1:{port}/") as page:
