@@ -9,7 +9,8 @@ Three threads:
 - **page** (:meth:`Dashboard.run`, the main thread): ``ui_hz`` times a second it decodes the
   inbox into the :class:`~dashboard.state.DashboardState` and, while a browser is connected,
   updates the page: the 3D scene,
-  the panels' text, the plots (``plot_hz``) and the camera images (``image_hz``, JPEG). viser
+  the panels' text, the plots (``plot_hz``), the behaviour trees (``tree_hz``) and the camera
+  images (``image_hz``, JPEG). viser
   coalesces an update with the next one of the same element while the browser is behind, so
   a slow browser sees fewer frames, never a backlog.
 - viser's own web server.
@@ -53,6 +54,7 @@ from . import text
 from .overlay import draw_overlay
 from .scene import ROBOT_COLORS, SceneView
 from .state import DashboardState
+from .tree import tree_html
 
 log = logging.getLogger("dashboard")
 
@@ -73,6 +75,8 @@ class DashboardConfig(BaseModel):
     ui_hz: float = Field(10.0, gt=0.0, le=60.0)
     """Page updates per second: scene, text."""
     plot_hz: float = Field(2.0, gt=0.0, le=30.0)
+    tree_hz: float = Field(4.0, gt=0.0, le=30.0)
+    """Behaviour-tree redraws per second at most (a tree may change every tick)."""
     image_hz: float = Field(5.0, gt=0.0, le=30.0)
     """Camera images sent per second, per robot."""
     jpeg_quality: int = Field(80, ge=10, le=100)
@@ -144,7 +148,7 @@ class Bus:
         keys = [k.clock, k.status, k.truth_world, k.link("*", "*")]
         for r in ROBOTS:
             keys += [k.camera_rgb(r), k.perception_object(r), k.perception_markers(r),
-                     k.servo_error(r), k.agent_state(r)]
+                     k.servo_error(r), k.agent_state(r), k.agent_tree(r)]
         return keys
 
     def run(self, stop: threading.Event) -> None:
@@ -212,6 +216,9 @@ class Dashboard:
         self._build_panel()
         self._last_plot = 0.0
         self._last_image = 0.0
+        self._last_tree = 0.0
+        self._drawn_trees: dict[str, m.AgentTree | None] = {r: None for r in ROBOTS}
+        """The tree each robot's block last showed (None: "no tree yet")."""
         self._drawn_truth: m.TruthWorld | None = None
         self._drawn_plots: dict[tuple[str, str], tuple] = {}
         """What each plot last showed: (samples, last sample time, phases) - unchanged plots
@@ -231,6 +238,7 @@ class Dashboard:
                                           lambda msg, r=r: s.on_markers(r, msg))
             d[k.servo_error(r)] = (m.ServoError, lambda msg, r=r: s.on_error(r, msg))
             d[k.agent_state(r)] = (m.AgentState, s.on_agent)
+            d[k.agent_tree(r)] = (m.AgentTree, s.on_tree)
             for q in ROBOTS:
                 if q != r:
                     d[k.link(r, q)] = (m.LinkWord,
@@ -271,6 +279,8 @@ class Dashboard:
         self.md_robot = {r: gui.add_markdown(f"**{r}**: no phase yet") for r in ROBOTS}
         with gui.add_folder("Protocol"):
             self.md_timeline = gui.add_markdown("")
+        with gui.add_folder("Behaviour trees"):
+            self.html_tree = {r: gui.add_html(tree_html(None, r)) for r in ROBOTS}
         with gui.add_folder("Cameras"):
             blank = np.zeros((240, 320, 3), np.uint8)
             self.images = {r: gui.add_image(blank, label=f"{r} camera", format="jpeg",
@@ -347,6 +357,9 @@ class Dashboard:
         if now - self._last_image >= 1.0 / self.config.image_hz:
             self._last_image = now
             self._render_images()
+        if now - self._last_tree >= 1.0 / self.config.tree_hz:
+            self._last_tree = now
+            self._render_trees()
 
     def _render_plots(self) -> None:
         for (r, ch), handle in self.plots.items():
@@ -363,6 +376,13 @@ class Dashboard:
             handle.visible = True
         for r in ROBOTS:
             self.md_legend[r].content = "phase #: " + text.phase_legend(self.state, r)
+
+    def _render_trees(self) -> None:
+        for r in ROBOTS:
+            tree = self.state.robots[r].tree
+            if tree is not self._drawn_trees[r]:  # a new tree, or none (a new episode)
+                self._drawn_trees[r] = tree
+                self.html_tree[r].content = tree_html(tree, r)
 
     def _render_images(self) -> None:
         for r, (payload, attachment) in self.bus.take_images().items():

@@ -11,7 +11,8 @@ the words and acks on the link, and the processes' liveliness, and keeps, per ep
 - the outcome (a robot's failure, or both done);
 - which processes are alive;
 - the latest ground truth, and each robot's path on the floor from it (Figures 11 and 16);
-- each robot's latest perception results and servo error (drawn on its camera image).
+- each robot's latest perception results and servo error (drawn on its camera image);
+- each robot's latest behaviour tree, every node's status (``AgentTree``).
 
 A new episode (the clock's episode counter moves on) starts everything but liveliness afresh;
 the first episode number seen is adopted without clearing what came before it. Messages
@@ -62,6 +63,8 @@ class RobotView:
     markers: m.PerceptionMarkers | None = None
     error: m.ServoError | None = None
     """The latest perception results and servo error."""
+    tree: m.AgentTree | None = None
+    """The latest behaviour tree."""
     t_s: deque[float] = field(default_factory=deque)
     series: dict[str, deque[float]] = field(
         default_factory=lambda: {k: deque() for k in SERIES})
@@ -131,6 +134,12 @@ class DashboardState:
         if view.phase != state.phase:
             view.phases.append((state.phase, state.phase_since))
         view.failure = state.failure
+
+    def on_tree(self, tree: m.AgentTree) -> None:
+        view = self.robots[tree.robot]
+        if view.tree is not None and tree.stamp < view.tree.stamp:
+            return  # overtaken by a later one: the latest stays
+        view.tree = tree
 
     def on_error(self, robot: str, err: m.ServoError) -> None:
         view = self.robots[robot]

@@ -54,6 +54,7 @@ def catalog(keys: Keys | None = None) -> tuple[Entry, ...]:
         Entry(k.perception_markers(r), m.PerceptionMarkers, j, "perception", "servo, dashboard"),
         Entry(k.servo_error(r), m.ServoError, j, "servo", "dashboard"),
         Entry(k.agent_state(r), m.AgentState, j, "servo", "all"),
+        Entry(k.agent_tree(r), m.AgentTree, j, "servo", "dashboard, tools"),
         Entry(k.link(r, r), m.LinkWord, j, "servo", "servo"),
     )
 

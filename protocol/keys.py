@@ -129,6 +129,9 @@ class Keys:
     def agent_state(self, robot: str) -> str:
         return self._robot(robot, "agent/state")
 
+    def agent_tree(self, robot: str) -> str:
+        return self._robot(robot, "agent/tree")
+
     # -- between robots and liveliness -----------------------------------------------------
     def link(self, sender: str, receiver: str) -> str:
         """The handover words from ``sender`` to ``receiver``."""

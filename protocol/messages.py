@@ -424,6 +424,47 @@ class AgentState(Message):
     failure: str | None = Field(default=None, description="phase and reason, when failed")
 
 
+MAX_TREE_NODES = 256
+"""Most nodes of an :class:`AgentTree` on the wire."""
+NodeStatus = Literal["invalid", "running", "success", "failure"]
+NodeKind = Literal["sequence", "selector", "parallel", "decorator", "action", "condition"]
+
+
+class TreeNode(BaseModel):
+    """One node of a robot's behaviour tree, as it stood after the tick."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: Annotated[int, Field(ge=0, lt=MAX_TREE_NODES)]
+    parent: Annotated[int, Field(ge=0, lt=MAX_TREE_NODES)] | None = Field(
+        description="the parent's id; None for the root")
+    name: Annotated[str, Field(min_length=1, max_length=64)]
+    kind: NodeKind
+    status: NodeStatus
+    note: Annotated[str, Field(max_length=200)] = Field(
+        default="", description="the node's latest feedback (why it runs, failed, ...)")
+
+
+class AgentTree(Message):
+    """A robot's behaviour tree with every node's status: published whenever a status changes
+    (and once a second of sim time, for late subscribers). Nodes are in depth-first order,
+    the root first; the running path is the chain of ``running`` nodes from the root."""
+
+    robot: RobotField
+    phase: str = Field(description="the running phase (the tree's phase node), as AgentState")
+    nodes: Annotated[list[TreeNode], Field(min_length=1, max_length=MAX_TREE_NODES)]
+
+    @model_validator(mode="after")
+    def _a_tree(self) -> AgentTree:
+        ids = [n.id for n in self.nodes]
+        if ids != list(range(len(ids))):
+            raise ValueError("node ids must be 0, 1, 2, ... in order")
+        if self.nodes[0].parent is not None or any(
+                n.parent is None or n.parent >= n.id for n in self.nodes[1:]):
+            raise ValueError("node 0 is the root; every other node's parent comes before it")
+        return self
+
+
 Word = Literal["view", "grasped", "left"]
 
 

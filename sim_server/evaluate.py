@@ -619,15 +619,17 @@ def effective_configs(config: EvalConfig) -> dict[str, dict]:
             from .config import config_from_args
             out["sim"] = config_from_args(args).model_dump(mode="json", exclude={"seed"})
         elif spec.service == "perception":
-            from services.perception.service import config_from_args as perception_config
-            out[spec.name] = perception_config(args).model_dump(mode="json")
+            from services.perception.config import PerceptionConfig
+            from services.settings import config_from_args as settings_from
+            out[spec.name] = settings_from(args, PerceptionConfig, "perception").model_dump(
+                mode="json")
         elif spec.service == "arm":
-            from services.arm.config import config_from_args as arm_config
-            out[spec.name] = arm_config(args).model_dump(mode="json")
+            from services.arm.config import ArmConfig
+            from services.settings import config_from_args as settings_from
+            out[spec.name] = settings_from(args, ArmConfig, "arm").model_dump(mode="json")
         elif spec.service == "servo":
-            from services.servo.config import ServoConfig
-            from services.servo.service import link_config_from_args
-            out[spec.name] = {"servo": ServoConfig().model_dump(mode="json"),
+            from services.servo.service import link_config_from_args, servo_config_from_args
+            out[spec.name] = {"servo": servo_config_from_args(args).model_dump(mode="json"),
                               "link": link_config_from_args(args).model_dump(mode="json")}
     return out
 

@@ -38,11 +38,11 @@ from services.arm import (
     clearance,
     plan_goal,
 )
-from services.arm.config import add_config_arguments, config_from_args
 from services.arm.geometry import path_clearance
 from services.arm.goals import ArmState, JudgeGrasp, Move, SetGripper, joint_path
 from services.arm.service import ArmService
 from services.runtime import Node
+from services.settings import add_config_arguments, config_from_args
 from sim_server import render, world
 from sim_server.config import SimConfig
 from sim_server.simulation import Simulation, camera_spec
@@ -527,14 +527,16 @@ def test_reset_forgets_everything():
 
 def test_config_flags():
     parser = argparse.ArgumentParser()
-    add_config_arguments(parser)
+    add_config_arguments(parser, ArmConfig, "arm")
     args = parser.parse_args(["--present-tcp-height-m", "0.5",
                               "--stow-q-youbot1-rad", "0,0.5,-1,0.5,0"])
-    c = config_from_args(args)
+    c = config_from_args(args, ArmConfig, "arm")
     assert c.present_tcp_height_m == 0.5 and c.stow_q_youbot1_rad == (0, 0.5, -1, 0.5, 0)
-    assert config_from_args(parser.parse_args([])) == ArmConfig()
-    with pytest.raises(ValueError, match="joint 2"):
-        config_from_args(parser.parse_args(["--stow-q-youbot1-rad", "0,-1,0,0,0"]))
+    assert config_from_args(parser.parse_args([]), ArmConfig, "arm") == ArmConfig()
+    with pytest.raises(SystemExit, match=r"handover arm: invalid settings: "
+                                         r"--stow-q-youbot1-rad 0,-1,0,0,0: .*joint 2"):
+        config_from_args(parser.parse_args(["--stow-q-youbot1-rad", "0,-1,0,0,0"]),
+                         ArmConfig, "arm")
     steps = plan("youbot1", "grasp", Q_TUCKED, TARGET).steps
     assert isinstance(steps[-2], SetGripper) and isinstance(steps[-1], JudgeGrasp)
 

@@ -1,10 +1,11 @@
-"""The dashboard without a browser: overlays, panel text, plots and the scene from the messages
-it was fed; its command line; the `handover up` progress line."""
+"""The dashboard without a browser: overlays, panel text, plots, behaviour trees and the scene
+from the messages it was fed; its command line; the `handover up` progress line."""
 
 from __future__ import annotations
 
 import io
 import math
+from html.parser import HTMLParser
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from dashboard import text
 from dashboard.overlay import GREEN, MAGENTA, YELLOW, draw_overlay
 from dashboard.server import Bus, Dashboard, DashboardConfig, expected_processes
 from dashboard.state import DashboardState
+from dashboard.tree import NOTE_CHARS, running_path, shorten, tree_html
 from protocol import codec
 from protocol import messages as m
 from protocol.launcher import Console, UpConfig, child_extra_args, progress_line
@@ -119,6 +121,142 @@ def test_paths_grow_with_travel_and_restart_with_the_episode():
         DashboardState(path_step_m=0.0)
 
 
+HOSTILE = '<script>alert("x")</script>'
+LONG_NOTE = "blob lost for 12 frames; searching by turning left at 0.4 rad/s until it is seen"
+
+
+def sample_tree(robot: str = "youbot1", stamp: float = 12.0) -> m.AgentTree:
+    """A tree of 14 nodes as a servo's could stand mid-phase: the running path is task ->
+    phases -> approach -> search (ids 0, 4, 7, 9); a condition with a hostile name failed;
+    a stale running node (13) hangs under a node that is not running."""
+    rows = [  # id: (parent, name, kind, status, note)
+        (None, "task", "sequence", "running", ""),
+        (0, "guards", "sequence", "success", ""),
+        (1, "no_collision", "condition", "success", ""),
+        (1, "link_alive", "condition", "success", ""),
+        (0, "phases", "sequence", "running", ""),
+        (4, "align_wall", "sequence", "success", "e_d 0.003 m"),
+        (5, "turn_to_wall", "action", "success", ""),
+        (4, "approach", "selector", "running", ""),
+        (7, HOSTILE, "condition", "failure", 'not seen" onmouseover="alert(1)'),
+        (7, "search", "action", "running", LONG_NOTE),
+        (4, "grasp", "sequence", "invalid", ""),
+        (10, "close_gripper", "action", "invalid", ""),
+        (0, "recovery", "selector", "invalid", ""),
+        (12, "back_off", "action", "running", ""),
+    ]
+    return m.AgentTree(stamp=stamp, robot=robot, phase="approach", nodes=[
+        m.TreeNode(id=i, parent=p, name=n, kind=k, status=st, note=note)
+        for i, (p, n, k, st, note) in enumerate(rows)])
+
+
+class Lines(HTMLParser):
+    """A tree block parsed as a browser would: each ``div.bt-node``'s attributes and text, and
+    every tag the block holds."""
+
+    def __init__(self, html: str) -> None:
+        super().__init__()
+        self.nodes: list[dict[str, str]] = []
+        self.tags: list[str] = []
+        self._depth = 0  # nesting inside the current node's div
+        self.feed(html)
+        self.close()
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        a = {k: v or "" for k, v in attrs}
+        if tag == "div" and "bt-node" in a.get("class", "").split():
+            self.nodes.append({**a, "text": ""})
+            self._depth = 1
+        elif self._depth and tag in ("div", "span", "small"):
+            self._depth += 1
+
+    def handle_endtag(self, tag):
+        if self._depth and tag in ("div", "span", "small"):
+            self._depth -= 1
+
+    def handle_data(self, data):
+        if self._depth:
+            self.nodes[-1]["text"] += data
+
+    def ids(self, cls: str) -> list[int]:
+        return [int(n["data-id"]) for n in self.nodes if cls in n["class"].split()]
+
+
+def test_the_tree_highlights_exactly_the_running_path():
+    tree = sample_tree()
+    assert running_path(tree) == [0, 4, 7, 9]  # 13 runs, but under a node that does not
+    page = Lines(tree_html(tree, "youbot1"))
+    assert page.ids("running-path") == [0, 4, 7, 9]
+    shown = {int(n["data-id"]): n for n in page.nodes}
+    assert all(shown[i]["data-status"] == "running" and "font-weight:bold" in shown[i]["style"]
+               for i in (0, 4, 7, 9))
+    assert shown[13]["data-status"] == "running" and "running-path" not in shown[13]["class"]
+    # Depth-first, indented by depth.
+    assert [int(n["data-id"]) for n in page.nodes] == [0, 1, 4, 5, 7, 8, 9, 10, 12, 13]
+    assert [int(shown[i]["data-depth"]) for i in (0, 4, 7, 9)] == [0, 1, 2, 3]
+    # Nothing runs: no path.
+    idle = tree.model_copy(update={"nodes": [n.model_copy(update={"status": "invalid"})
+                                             for n in tree.nodes]})
+    assert running_path(idle) == [] and Lines(tree_html(idle, "youbot1")).ids("running-path") == []
+
+
+def test_the_tree_marks_failures_and_escapes_what_came_from_the_bus():
+    html = tree_html(sample_tree(), "youbot1")
+    page = Lines(html)
+    assert page.ids("failed") == [8]
+    failed = next(n for n in page.nodes if n["data-id"] == "8")
+    assert failed["data-status"] == "failure" and "✗" in failed["text"]
+    # The hostile name and note are text, not markup: no script element, no event handler.
+    assert "script" not in page.tags and "<script>" not in html
+    assert HOSTILE in failed["text"]
+    assert not any(k.startswith("on") for n in page.nodes for k in n)
+    assert failed["title"].endswith('not seen" onmouseover="alert(1)')
+    # A long note is cut on its line, whole in the tooltip.
+    search = next(n for n in page.nodes if n["data-id"] == "9")
+    assert shorten(LONG_NOTE) in search["text"] and LONG_NOTE not in search["text"]
+    assert len(shorten(LONG_NOTE)) == NOTE_CHARS and shorten(LONG_NOTE).endswith("…")
+    assert search["title"].endswith(LONG_NOTE)
+    assert shorten("short\nnote") == "short note"
+
+
+def test_the_tree_folds_subtrees_with_nothing_running_or_failed():
+    page = Lines(tree_html(sample_tree(), "youbot1"))
+    shown = {int(n["data-id"]): n for n in page.nodes}
+    assert not {2, 3, 6, 11} & set(shown)  # below done or untouched nodes
+    assert "(+2 below: 2 success)" in shown[1]["text"]
+    assert "(+1 below: 1 success)" in shown[5]["text"]
+    assert "(+1 below: 1 not ticked)" in shown[10]["text"] and "not ticked" in shown[10]["text"]
+    assert 12 in shown and 13 in shown  # a running node below keeps its branch open
+    # A tree of 60 nodes whose first phases are done and the rest not ticked yet: a few lines.
+    rows = [m.TreeNode(id=0, parent=None, name="task", kind="sequence", status="running")]
+    for phase in range(6):
+        head = len(rows)
+        status = "success" if phase < 2 else "running" if phase == 2 else "invalid"
+        rows.append(m.TreeNode(id=head, parent=0, name=f"phase{phase}", kind="sequence",
+                               status=status))
+        for leaf in range(8):
+            leaf_status = status if status != "running" else ("success" if leaf < 7 else
+                                                              "running")
+            rows.append(m.TreeNode(id=len(rows), parent=head, name=f"step{phase}.{leaf}",
+                                   kind="action", status=leaf_status))
+    big = m.AgentTree(stamp=1.0, robot="youbot2", phase="phase2", nodes=rows + [
+        m.TreeNode(id=len(rows) + i, parent=0, name=f"spare{i}", kind="condition",
+                   status="invalid") for i in range(5)])
+    assert len(big.nodes) == 60
+    page = Lines(tree_html(big, "youbot2"))
+    assert len(page.nodes) == 1 + 6 + 8 + 5
+    assert page.ids("running-path") == [0, 19, 27]
+    assert [int(n["data-id"]) for n in page.nodes if "(+8 below: " in n["text"]] == [
+        1, 10, 28, 37, 46]  # the phases done and those to come, one line each
+
+
+def test_the_tree_block_before_any_tree():
+    html = tree_html(None, "youbot2")
+    assert 'data-robot="youbot2"' in html and "no behaviour tree yet" in html
+    assert Lines(html).nodes == []
+
+
 @pytest.fixture()
 def dash():
     bus = Bus(ZenohSettings(connect=("tcp/127.0.0.1:1",)), DashboardConfig())
@@ -172,6 +310,40 @@ def test_the_page_from_the_messages_it_was_fed(dash):
     # A control without a router is refused on the page.
     dash._control(m.SimControl(command="pause"))
     assert "not sent" in dash.md_control.content
+
+
+def test_the_page_shows_each_robots_tree_at_most_tree_hz(dash):
+    k = dash.keys
+
+    def feed(msg: m.AgentTree) -> bool:
+        return dash.feed(k.agent_tree(msg.robot), codec.encode(msg), str(codec.JSON))
+
+    assert k.agent_tree("youbot1") in dash.bus.subscriptions()
+    assert k.agent_tree("youbot2") in dash.bus.subscriptions()
+    assert feed(sample_tree("youbot1", stamp=12.0))
+    dash.render(now=100.0)
+    assert Lines(dash.html_tree["youbot1"].content).ids("running-path") == [0, 4, 7, 9]
+    assert "no behaviour tree yet" in dash.html_tree["youbot2"].content
+    # A later tree is drawn no sooner than 1 / tree_hz after the last redraw.
+    done = sample_tree("youbot1", stamp=12.5)
+    done = done.model_copy(update={"nodes": [n.model_copy(update={"status": "success"})
+                                             for n in done.nodes]})
+    assert feed(done)
+    dash.render(now=100.0 + 0.5 / dash.config.tree_hz)
+    assert "running-path" in dash.html_tree["youbot1"].content
+    dash.render(now=100.0 + 1.0 / dash.config.tree_hz)
+    assert "running-path" not in dash.html_tree["youbot1"].content
+    assert 'data-nodes="14"' in dash.html_tree["youbot1"].content
+    # A broken tree is refused and counted; a new episode clears the trees from the page.
+    assert not dash.feed(k.agent_tree("youbot2"), b'{"stamp": 1.0, "robot": "youbot2", '
+                         b'"phase": "x", "nodes": []}', str(codec.JSON))
+    assert dash.invalid[k.agent_tree("youbot2")] == 1
+    assert dash.feed(k.clock, codec.encode(m.Clock(stamp=0.0, tick=0, dt_s=1 / 30, episode=0)),
+                     str(codec.JSON))
+    assert dash.feed(k.clock, codec.encode(m.Clock(stamp=0.0, tick=0, dt_s=1 / 30, episode=1)),
+                     str(codec.JSON))
+    dash.render(now=200.0)
+    assert "no behaviour tree yet" in dash.html_tree["youbot1"].content
 
 
 def test_health_expects_every_process_of_the_table():

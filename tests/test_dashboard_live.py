@@ -16,10 +16,12 @@ import time
 import numpy as np
 import pytest
 from _support import ROOT, free_port
+from test_dashboard import HOSTILE, sample_tree
 
 from dashboard.server import Bus, Dashboard, DashboardConfig
 from protocol import codec
 from protocol import messages as m
+from protocol.keys import ROBOTS
 from protocol.router import free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
@@ -131,6 +133,68 @@ def wait_text(page, pattern: str, timeout_s: float) -> re.Match:
         page.wait_for_timeout(250)
 
 
+def running_path(page, robot: str) -> list[tuple[int, str]]:
+    """(data-id, data-status) of every line of ``robot``'s tree highlighted as the running
+    path, top to bottom."""
+    return [tuple(x) for x in page.eval_on_selector_all(
+        f'.bt-tree[data-robot="{robot}"] .bt-node.running-path',
+        "els => els.map(e => [Number(e.dataset.id), e.dataset.status])")]
+
+
+def test_the_page_shows_both_trees_fed_over_zenoh_with_their_running_paths():
+    endpoint = free_loopback_endpoint()
+    config = DashboardConfig(port=free_port())
+    with open_router([endpoint]):
+        bus = Bus(ZenohSettings(connect=(endpoint,)), config)
+        dash = Dashboard(config, bus)
+        halt = threading.Event()
+        threads = [threading.Thread(target=bus.run, args=(halt,), daemon=True),
+                   threading.Thread(target=dash.run, args=(halt,), daemon=True)]
+        for t in threads:
+            t.start()
+        try:
+            k = bus.keys
+            with open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=10)) as s, \
+                    browser_page(dash.url) as page:
+                wait_until(lambda: bus.connected, 10, "the bus to connect")
+                pubs = {r: s.declare_publisher(k.agent_tree(r)) for r in ROBOTS}
+                assert wait_matching(list(pubs.values()), 10)
+                wait_text(page, r"youbot1: no behaviour tree yet", 30)
+                for r in ROBOTS:
+                    codec.put_json(pubs[r], None, sample_tree(r))
+                for r in ROBOTS:
+                    wait_until(lambda r=r: running_path(page, r), 10, f"{r}'s tree on the page",
+                               step_s=0.25)
+                    assert running_path(page, r) == [
+                        (0, "running"), (4, "running"), (7, "running"), (9, "running")]
+                    tree = f'.bt-tree[data-robot="{r}"]'
+                    assert page.locator(f"{tree} .bt-node").count() == 10  # 4 folded away
+                    line = page.locator(f"{tree} .running-path").first
+                    assert line.is_visible()
+                    look = line.evaluate("e => [getComputedStyle(e).fontWeight, "
+                                         "getComputedStyle(e).backgroundColor]")
+                    assert look == ["700", "rgb(232, 240, 254)"], look
+                    # The failed condition is marked; its hostile name is text, not markup.
+                    failed = page.locator(f'{tree} .bt-node.failed[data-status="failure"]')
+                    assert failed.count() == 1 and HOSTILE in failed.inner_text()
+                    assert page.locator(f"{tree} script, {tree} [onmouseover]").count() == 0
+                assert "running: task → phases → approach → search" in page_text(page)
+                # A new tree replaces the old one: youbot1's task is done, nothing runs.
+                done = sample_tree("youbot1", stamp=13.0)
+                codec.put_json(pubs["youbot1"], None, done.model_copy(update={"nodes": [
+                    n.model_copy(update={"status": "success"}) for n in done.nodes]}))
+                wait_until(lambda: not running_path(page, "youbot1"), 10,
+                           "youbot1's new tree", step_s=0.25)
+                assert page.locator('.bt-tree[data-robot="youbot1"] .bt-node').count() == 1
+                assert len(running_path(page, "youbot2")) == 4
+        finally:
+            halt.set()
+            for t in threads:
+                t.join(10)
+            dash.close()
+    assert not any(t.is_alive() for t in threads)
+
+
 def start(argv: list[str]) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-m", "protocol", *argv], cwd=ROOT, env=env,
@@ -214,6 +278,15 @@ def test_the_page_follows_the_running_task_and_resets_it():
             wait_until(lambda: canvas_renders(page), 60, "the 3D view to render", step_s=0.5)
             first = wait_text(page, r"youbot1: (\w+) since", 60).group(1)
             wait_text(page, r"youbot2: (\w+) since", 60)
+            # Both robots' behaviour trees, each with its running path from the root down.
+            for r in ROBOTS:
+                wait_until(lambda r=r: running_path(page, r)[:1] == [(0, "running")], 60,
+                           f"{r}'s behaviour tree with its running path", step_s=0.5)
+                path = running_path(page, r)
+                assert all(status == "running" for _, status in path), (r, path)
+                assert page.locator(f'.bt-tree[data-robot="{r}"] .bt-node[data-depth="0"]'
+                                    ).first.get_attribute("class").split() == [
+                                        "bt-node", "running-path"]
             # The phases change as the task runs; the first word appears in the timeline.
             wait_until(lambda: wait_text(page, r"youbot1: (\w+) since", 5).group(1) != first,
                        120, "youBot_1's next phase", step_s=0.5)

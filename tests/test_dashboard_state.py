@@ -119,3 +119,28 @@ def test_the_first_episode_seen_keeps_what_came_before_it():
     assert s.episode == 4 and s.robots["youbot2"].phase == "wait_view"
     s.on_clock(clock(0.0, episode=5))  # a real new episode clears it
     assert s.robots["youbot2"].phase is None
+
+
+def tree(robot: str, t: float, leaf: str = "running") -> m.AgentTree:
+    return m.AgentTree(stamp=t, robot=robot, phase="approach", nodes=[
+        m.TreeNode(id=0, parent=None, name="task", kind="sequence", status="running"),
+        m.TreeNode(id=1, parent=0, name="approach", kind="action", status=leaf)])
+
+
+def test_each_robots_latest_tree_is_kept_for_the_episode():
+    s = DashboardState()
+    s.on_clock(clock(5.0, episode=0))
+    first = tree("youbot1", 5.0)
+    s.on_tree(first)
+    assert s.robots["youbot1"].tree is first and s.robots["youbot2"].tree is None
+    later = tree("youbot1", 5.1, leaf="success")
+    s.on_tree(later)
+    s.on_tree(tree("youbot1", 5.0))  # an older one that came late: the latest stays
+    assert s.robots["youbot1"].tree is later
+    other = tree("youbot2", 5.1)
+    s.on_tree(other)
+    assert s.robots["youbot2"].tree is other and s.robots["youbot1"].tree is later
+    s.on_clock(clock(0.0, episode=1))  # a new episode: no tree until its servos publish one
+    assert s.robots["youbot1"].tree is None and s.robots["youbot2"].tree is None
+    s.on_tree(tree("youbot1", 0.0))
+    assert s.robots["youbot1"].tree.stamp == 0.0

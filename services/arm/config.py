@@ -8,11 +8,7 @@ angles of :mod:`protocol.robot.arm`. Times are sim seconds.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import typing
-from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -38,9 +34,13 @@ below 0.33 m, under youbot2's QR board (0.59 m up), and 18 mm clear of the chass
 
 
 class ArmConfig(BaseModel):
-    """Settings of one arm service. Defaults were chosen by measurement in the sim (README)."""
+    """Settings of one arm service. Defaults were chosen by measurement in the sim (README).
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Loaded by :mod:`services.settings` (``--arm-config FILE``, then one flag per field); the
+    attribute docstrings are the flags' help.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
     # -- youbot1 camera poses ---------------------------------------------------------------
     search_camera_x_m: float = Field(0.30, ge=0.1, le=0.6)
@@ -189,40 +189,3 @@ class ArmConfig(BaseModel):
     def timeout_s(self, goal_name: str) -> float:
         """The timeout of a named goal (sim s)."""
         return float(getattr(self, f"{goal_name}_timeout_s"))
-
-
-def _is_q5(annotation: object) -> bool:
-    return typing.get_origin(annotation) is tuple
-
-
-def add_config_arguments(p: argparse.ArgumentParser) -> None:
-    """One flag per :class:`ArmConfig` field (``--present-tcp-height-m 0.45``; joint poses as
-    five comma-separated radians) and ``--arm-config FILE`` (JSON object of fields, applied
-    first)."""
-    g = p.add_argument_group("arm")
-    g.add_argument("--arm-config", type=Path, default=None, metavar="FILE",
-                   help="JSON object of ArmConfig fields, applied before the flags")
-    for name, field in ArmConfig.model_fields.items():
-        flag = "--" + name.replace("_", "-")
-        if _is_q5(field.annotation):
-            g.add_argument(flag, dest=f"arm_{name}", default=None, metavar="Q,..",
-                           help=f"rad (default {','.join(f'{v:.4f}' for v in field.default)})")
-        else:
-            g.add_argument(flag, dest=f"arm_{name}", type=float, default=None, metavar="X",
-                           help=f"(default {field.default:.6g})")
-
-
-def config_from_args(args: argparse.Namespace) -> ArmConfig:
-    """The :class:`ArmConfig` the flags describe (flags > --arm-config file > defaults)."""
-    values: dict[str, object] = {}
-    if getattr(args, "arm_config", None) is not None:
-        values.update(json.loads(Path(args.arm_config).read_text()))
-    for name, field in ArmConfig.model_fields.items():
-        raw = getattr(args, f"arm_{name}", None)
-        if raw is None:
-            continue
-        if _is_q5(field.annotation):
-            values[name] = tuple(float(v) for v in str(raw).split(","))
-        else:
-            values[name] = raw
-    return ArmConfig(**values)

@@ -15,8 +15,9 @@ import argparse
 
 from protocol import messages as m
 from services.runtime import Node, add_service_arguments, run_node
+from services.settings import add_config_arguments, config_from_args
 
-from .config import ArmConfig, add_config_arguments, config_from_args
+from .config import ArmConfig
 from .executor import ArmExecutor, Output
 
 
@@ -118,18 +119,29 @@ class ArmService:
         return [k.arm_cmd(r), k.gripper_cmd(r), k.ack(r, "arm")]
 
 
+SERVICE = "arm"
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """``--robot``, ``--lockstep``, the Zenoh flags and one flag per ArmConfig field."""
+    """``--robot``, ``--lockstep``, the Zenoh flags, ``--arm-config FILE`` and one flag per
+    ArmConfig field (:mod:`services.settings`)."""
     add_service_arguments(p)
-    add_config_arguments(p)
+    add_config_arguments(p, ArmConfig, SERVICE)
 
 
-def build(node: Node, args: argparse.Namespace):
-    svc = ArmService(node, config_from_args(args), args.lockstep)
-    if args.lockstep and not node.wait_ready(svc.ready_keys()):
+def build(node: Node, config: ArmConfig, *, lockstep: bool) -> ArmService:
+    """Register the arm's handlers on ``node``; in lockstep wait (up to 30 s) for subscribers
+    to its commands and ack."""
+    svc = ArmService(node, config, lockstep)
+    if lockstep and not node.wait_ready(svc.ready_keys()):
         node.log.warning("no subscriber for %s yet; going on", svc.ready_keys())
-    return None
+    return svc
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_node(args, "arm", build)
+    config = config_from_args(args, ArmConfig, SERVICE)  # before any session: bad flags exit
+
+    def start(node: Node, a: argparse.Namespace) -> None:
+        build(node, config, lockstep=a.lockstep)  # acts in its handlers: no idle callback
+
+    return run_node(args, SERVICE, start)

@@ -23,10 +23,11 @@ from dataclasses import dataclass
 from protocol import messages as m
 from protocol.codec import Image
 from services.runtime import IMAGE, Node, add_service_arguments, run_node
+from services.settings import add_config_arguments, config_from_args
 
 from .blob import detect_blob
-from .config import PerceptionConfig
-from .decoders import DECODERS, DecoderUnavailable, decoder
+from .config import FLAG_ALIASES, PerceptionConfig
+from .decoders import DecoderUnavailable, decoder
 from .frames import Frame, FrameAssembler, FrameError, markers_message, object_message
 from .markers import detect_markers
 
@@ -110,37 +111,10 @@ class PerceptionService:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``--robot``, ``--lockstep``, the Zenoh flags, ``--perception-config FILE`` and one flag
+    per PerceptionConfig field, with the older flags as aliases (:mod:`services.settings`)."""
     add_service_arguments(p)
-    d = PerceptionConfig()
-    g = p.add_argument_group("perception")
-    g.add_argument("--hue", nargs=2, type=float, default=(d.hue_min_deg, d.hue_max_deg),
-                   metavar=("MIN", "MAX"), help="blue hue window, deg (default %(default)s)")
-    g.add_argument("--saturation-min", type=float, default=d.saturation_min,
-                   help="blue saturation floor, 0-1 (default %(default)s)")
-    g.add_argument("--value-min", type=float, default=d.value_min,
-                   help="blue value floor, 0-1 (default %(default)s)")
-    g.add_argument("--open", type=int, default=d.open_px, metavar="PX", dest="open_px",
-                   help="morphological opening kernel, px, 0 = off (default %(default)s)")
-    g.add_argument("--close", type=int, default=d.close_px, metavar="PX", dest="close_px",
-                   help="morphological closing kernel, px, 0 = off (default %(default)s)")
-    g.add_argument("--min-area", type=int, default=d.min_area_px, metavar="PX",
-                   help="smallest blob that counts, px (default %(default)s)")
-    g.add_argument("--decoder", choices=DECODERS, default=d.decoder,
-                   help="QR decoder (default %(default)s, chosen in bench/bench_qr_decoders.py)")
-    g.add_argument("--qr-upscale", type=int, default=d.qr_upscale,
-                   help="enlarge the image this many times before decoding (default %(default)s)")
-
-
-def config_from_args(args: argparse.Namespace) -> PerceptionConfig:
-    """Build the :class:`PerceptionConfig`; exits with a clear message on a bad value."""
-    try:
-        return PerceptionConfig(
-            hue_min_deg=args.hue[0], hue_max_deg=args.hue[1],
-            saturation_min=args.saturation_min, value_min=args.value_min,
-            open_px=args.open_px, close_px=args.close_px, min_area_px=args.min_area,
-            decoder=args.decoder, qr_upscale=args.qr_upscale)
-    except ValueError as exc:
-        raise SystemExit(f"handover perception: invalid settings: {exc}") from None
+    add_config_arguments(p, PerceptionConfig, SERVICE, aliases=FLAG_ALIASES)
 
 
 def build(node: Node, config: PerceptionConfig, *, lockstep: bool) -> PerceptionService:
@@ -161,5 +135,5 @@ def build(node: Node, config: PerceptionConfig, *, lockstep: bool) -> Perception
 
 
 def run(args: argparse.Namespace) -> int:
-    config = config_from_args(args)
+    config = config_from_args(args, PerceptionConfig, SERVICE)  # before any session
     return run_node(args, SERVICE, lambda node, a: build(node, config, lockstep=a.lockstep).idle)

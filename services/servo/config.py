@@ -1,4 +1,8 @@
-"""The servo controller's one typed config: gains and references per phase, limits, timeouts."""
+"""The servo controller's one typed config: the gains of its control laws, references,
+tolerances, limits and timeouts of its behaviour trees' leaves (sim seconds, SI units).
+
+Loaded like every service's config (:mod:`services.settings`): ``--servo-config FILE`` and one
+flag per field; every field is recorded in an eval's results."""
 
 from __future__ import annotations
 
@@ -10,7 +14,7 @@ from .pd import PdGains, TwistLimits
 class ServoConfig(BaseModel):
     """Every number of the task sequence, with its unit. Gains: output unit per error unit."""
 
-    model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
     # eq. 5 gains
     gains_x: PdGains = PdGains(kp=0.0025, kd=0.0004, u_max=0.20)
@@ -61,8 +65,6 @@ class ServoConfig(BaseModel):
     object_radius_m: float = 0.015
     object_centre_height_m: float = 0.045
     """The workpiece: 30 mm across, 90 mm tall, upright on the floor."""
-    laser_self_m: float = 0.08
-    """Laser returns nearer than this are the robot's own chassis."""
     laser_search_max_m: float = 3.0
     bump_guard_m: float = 0.4
     """approach_far and look_down's creep stop driving on when the laser sees anything this
@@ -100,20 +102,23 @@ class ServoConfig(BaseModel):
     heading_gain_per_s: float = 1.5
     """Turning towards a bearing (home, the laser's thin return, youBot_1's place): yaw rate
     (rad/s) per rad of bearing, within ``search_omega_radps``."""
-    home_tol_m: float = 0.15
-    """search_partner goes back to where youBot_1 started (youBot_2 faces that place) after
-    its first full turn: within this of it (odometry) it is there ..."""
-    home_heading_tol_rad: float = 0.2
-    """... and it turns towards it until it heads there within this, before driving."""
-    self_margin_m: float = 0.03
-    """Laser returns within the chassis footprint (wheels included) and this margin are
-    youBot_1's own body."""
+    point_tol_m: float = 0.15
+    """Driving to a point (odometry): within this of it, it is there ..."""
+    heading_tol_rad: float = 0.2
+    """... it turns towards it until it heads there within this, before driving; and turning
+    to a heading ends within this."""
+    explore_steps: int = 8
+    """A search that did not see its target in a full turn moves to a new vantage point (and
+    turns again) at most this often."""
+    lost_retries: int = 5
+    """A target lost while servoing on it (unseen for ``lost_s``): the search again, at most
+    this often."""
+    partner_clear_m: float = 1.1
+    """youBot_1 driving round youBot_2 with the object held out keeps its base centre this
+    far from youBot_2's pedestal (youBot_2's half diagonal 0.35 m, the held object's sweep
+    0.65 m, a margin)."""
 
     # youBot_2: the take
-    gains_x_take: PdGains = PdGains(kp=0.0020, kd=0.0003, u_max=0.10)
-    """e_x (px, the held object's end face) -> v_t (m/s)."""
-    gains_y_take: PdGains = PdGains(kp=0.0040, kd=0.0004, u_max=0.12)
-    """e_y (px, the end face's lower edge) -> v_l (m/s)."""
     handover_height_m: float = 0.45
     """The height youBot_1 holds the object out at (the agreed handover height); youBot_2
     measures it with its depth camera while it is beyond the depth's 0.8 m minimum and uses
@@ -178,9 +183,8 @@ class ServoConfig(BaseModel):
     """The task's convention: the set-down spot is this far in front of the place code, on the
     floor, straight below its centre line."""
     place_depth_tol_m: float = 0.01
-    place_lateral_kp: float = 0.8
-    """approach_place: the spot's lateral offset (m) -> v_t (m/s) ..."""
-    place_lateral_max_mps: float = 0.06
+    gains_lat_place: PdGains = PdGains(kp=0.8, kd=0.0, u_max=0.06)
+    """approach_place: the spot's lateral offset e_lat (m) -> v_t (m/s) ..."""
     place_lateral_tol_m: float = 0.02
     """... until it is under this (the arm sets down straight ahead of its shoulder)."""
     explore_free_depth_m: float = 1.2

@@ -10,15 +10,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from pydantic import BaseModel, ConfigDict, Field
 
-@dataclass(frozen=True)
-class PdGains:
+
+class PdGains(BaseModel):
     """Gains of one error channel: ``u = kp * e + kd * de/dt``, output clipped to ``u_max``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
     kp: float
     kd: float = 0.0
-    u_max: float = math.inf
-    tau_s: float = 0.1
+    u_max: float = Field(math.inf, gt=0.0)
+    tau_s: float = Field(0.1, gt=0.0, le=10.0)
     """Derivative low-pass time constant, s."""
 
 
@@ -55,14 +58,15 @@ class PdChannel:
         return self._de
 
 
-@dataclass(frozen=True)
-class TwistLimits:
+class TwistLimits(BaseModel):
     """Base twist bounds: speeds (m/s, rad/s) and accelerations (m/s^2, rad/s^2)."""
 
-    v_max_mps: float = 0.30
-    omega_max_radps: float = 0.8
-    a_max_mps2: float = 0.6
-    alpha_max_radps2: float = 2.0
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    v_max_mps: float = Field(0.30, gt=0.0, le=1.0)
+    omega_max_radps: float = Field(0.8, gt=0.0, le=3.0)
+    a_max_mps2: float = Field(0.6, gt=0.0, le=5.0)
+    alpha_max_radps2: float = Field(2.0, gt=0.0, le=10.0)
 
 
 @dataclass

@@ -24,8 +24,9 @@ from protocol.handover import LinkConfig, LinkEnd, ProtocolError
 from protocol.launcher import add_link_arguments, link_fault_args
 from protocol.robot import WHEEL_MAX_SPEED_RADPS, wheels_from_twist
 from services.runtime import IMAGE, Node, add_service_arguments, run_node
+from services.settings import add_config_arguments, config_from_args
 
-from .agent import Agent, pixel_depth_points
+from .agent import Agent
 from .config import ServoConfig
 
 DEPTH_WINDOW_PX = 2
@@ -34,6 +35,15 @@ FLOOR_ROWS_FRAC = 0.08
 """youBot_2's free-floor check: the lowest rows (this fraction of the height) ..."""
 FLOOR_COLS_FRAC = 0.30
 """... of the centre columns (this fraction of the width)."""
+TREE_REPEAT_S = 1.0
+"""The tree goes out when a node's status changes and at least this often (sim s)."""
+
+
+def pixel_depth_points(info: m.CameraInfo, c: ServoConfig) -> tuple[tuple[int, int], ...]:
+    """The two depth-image points (u, v) of the wall alignment: left, right."""
+    v = int(round(c.wall_row_frac * (info.height - 1)))
+    return ((int(round(c.wall_col_frac * (info.width - 1))), v),
+            (int(round((1.0 - c.wall_col_frac) * (info.width - 1))), v))
 
 
 def wheel_command(twist: tuple[float, float, float], stamp: float) -> m.BaseCommand:
@@ -84,18 +94,20 @@ class ServoService:
         self.link = self._new_link()
         self._link_stamp = 0.0
         self.blocked_goals = 0
+        self._tree_sig: tuple | None = None
+        self._tree_sent_s = -1.0
         r = self.robot
         node.on(k.clock, m.Clock, self.on_clock)
-        node.on(k.perception_object(r), m.PerceptionObject, self.agent_call("on_object"))
-        node.on(k.perception_markers(r), m.PerceptionMarkers, self.agent_call("on_markers"))
+        node.on(k.perception_object(r), m.PerceptionObject, self.senses_call("on_object"))
+        node.on(k.perception_markers(r), m.PerceptionMarkers, self.senses_call("on_markers"))
         node.on(k.camera_info(r), m.CameraInfo, self.on_info)
-        node.on(k.joints_state(r), m.JointState, self.agent_call("on_joints"))
-        node.on(k.base_odom(r), m.Odometry, self.agent_call("on_odom"))
-        node.on(k.arm_status(r), m.ArmStatus, self.agent_call("on_arm_status"))
+        node.on(k.joints_state(r), m.JointState, self.senses_call("on_joints"))
+        node.on(k.base_odom(r), m.Odometry, self.senses_call("on_odom"))
+        node.on(k.arm_status(r), m.ArmStatus, self.senses_call("on_arm_status"))
         node.on(k.link(self.partner, r), m.LinkWord, self.on_word)
         node.on(k.camera_depth(r), IMAGE, self.on_depth)
         if r == "youbot1":
-            node.on(k.laser_scan(r), m.LaserScan, self.agent_call("on_laser"))
+            node.on(k.laser_scan(r), m.LaserScan, self.senses_call("on_laser"))
         self.queryable = None
         self.joined = False
 
@@ -125,7 +137,7 @@ class ServoService:
                 self.node.log.warning("bad link log from %s: %s", self.partner, exc)
                 continue
             for word in heard:
-                self.agent.on_word(word)
+                self.agent.senses.on_word(word)
             if self.link.state != "idle":
                 self.joined = True  # the agent resumes at the first clock (its phase timer)
             self.node.log.info("joined the handover: %s (partner said %s)", self.link.state,
@@ -142,24 +154,25 @@ class ServoService:
             log = self.link.log(self._link_stamp)
             q.reply(q.key_expr, codec.encode(log), encoding=codec.JSON)
 
-    def agent_call(self, name: str):
-        return lambda msg: getattr(self.agent, name)(msg)
+    def senses_call(self, name: str):
+        return lambda msg: getattr(self.agent.senses, name)(msg)
 
     def on_info(self, info: m.CameraInfo) -> None:
-        self.agent.on_camera_info(info)
+        self.agent.senses.on_camera_info(info)
         self.frame_tick = info.tick
 
     def on_depth(self, img) -> None:
-        info = self.agent.info
+        s = self.agent.senses
+        info = s.info
         if info is None or (img.header.width, img.header.height) != (info.width, info.height):
             return
+        s.on_depth(img.pixels, img.header.stamp)
         if self.robot == "youbot2":
-            self.agent.on_floor_ahead(floor_ahead_m(img.pixels))
-            self.agent.on_depth(img.pixels)
+            s.on_floor_ahead(floor_ahead_m(img.pixels))
             return
         (ul, vl), (ur, vr) = pixel_depth_points(info, self.c)
-        self.agent.on_wall_depth(img.header.stamp, depth_at(img.pixels, ul, vl),
-                                 depth_at(img.pixels, ur, vr))
+        s.on_wall_depth(img.header.stamp, depth_at(img.pixels, ul, vl),
+                        depth_at(img.pixels, ur, vr))
 
     def on_word(self, msg: m.LinkWord) -> None:
         try:
@@ -175,6 +188,7 @@ class ServoService:
         if clock.episode != self.episode:
             self.episode = clock.episode
             self.agent = Agent(self.robot, self.c)
+            self._tree_sig = None
             self.last_tick = (clock.episode, -1)
             self.frame_tick = None
             self.link = self._new_link()
@@ -186,9 +200,9 @@ class ServoService:
     def _perception_ready(self, clock: m.Clock) -> bool:
         if not self.lockstep or self.frame_tick != clock.tick:
             return True
-        a = self.agent
-        return (a.obj is not None and a.obj.tick == clock.tick and a.markers is not None
-                and a.markers.tick == clock.tick)
+        s = self.agent.senses
+        return (s.obj is not None and s.obj.tick == clock.tick and s.markers is not None
+                and s.markers.tick == clock.tick)
 
     def try_act(self) -> None:
         clock = self.pending
@@ -200,7 +214,7 @@ class ServoService:
         node, k, r = self.node, self.k, self.robot
         first = self.link.step(clock.stamp)
         for word in first.heard:
-            self.agent.on_word(word)
+            self.agent.senses.on_word(word)
             node.log.info("heard %r at %.2f s", word, clock.stamp)
         out = self.agent.step(clock.stamp, clock.dt_s)
         node.publish(k.base_cmd(r), wheel_command(out.twist, clock.stamp))
@@ -230,8 +244,18 @@ class ServoService:
         node.publish(k.agent_state(r), m.AgentState(
             stamp=clock.stamp, robot=r, phase=a.phase, phase_since=a.phase_since,
             failure=a.failure))
+        self.publish_tree(clock.stamp)
         if self.lockstep:
             node.ack(clock.tick, clock.episode, clock.stamp)
+
+    def publish_tree(self, stamp: float) -> None:
+        """The tree on ``agent/tree`` when a node's status changed, and once a sim second."""
+        tree = self.agent.tree(stamp)
+        sig = (tree.phase, tuple(n.status for n in tree.nodes))
+        if sig == self._tree_sig and stamp - self._tree_sent_s < TREE_REPEAT_S:
+            return
+        self._tree_sig, self._tree_sent_s = sig, stamp
+        self.node.publish(self.k.agent_tree(self.robot), tree)
 
     def ready_keys(self) -> list[str]:
         k, r = self.k, self.robot
@@ -241,6 +265,12 @@ class ServoService:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p)
     add_link_arguments(p.add_argument_group("link"), to_servos=False)
+    add_config_arguments(p, ServoConfig, "servo")
+
+
+def servo_config_from_args(args: argparse.Namespace) -> ServoConfig:
+    """The :class:`ServoConfig` of ``--servo-config`` and the flags (SystemExit when bad)."""
+    return config_from_args(args, ServoConfig, "servo")
 
 
 def link_config_from_args(args: argparse.Namespace) -> LinkConfig:
@@ -254,7 +284,8 @@ def link_config_from_args(args: argparse.Namespace) -> LinkConfig:
 
 
 def build(node: Node, args: argparse.Namespace):
-    svc = ServoService(node, ServoConfig(), args.lockstep, link_config_from_args(args))
+    svc = ServoService(node, servo_config_from_args(args), args.lockstep,
+                       link_config_from_args(args))
     svc.declare_link(node.session)
     if args.lockstep and not node.wait_ready(svc.ready_keys()):
         node.log.warning("no subscriber for %s yet; going on", svc.ready_keys())
@@ -267,4 +298,5 @@ def build(node: Node, args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     link_config_from_args(args)  # bad flags: exit with the reason before any session opens
+    servo_config_from_args(args)
     return run_node(args, "servo", build)

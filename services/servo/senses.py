@@ -1,0 +1,296 @@
+"""What one robot knows of the world: its latest sensor-derived messages and the geometry on them.
+
+Pure: no I/O and no decisions. The servo service feeds it (``on_*``); the behaviour trees'
+leaves read it. Everything is in the robot's own frames: ``base_link`` (x ahead, y left, z up,
+on the floor under the chassis centre), the camera from the joint angles and the mounts of
+:mod:`protocol.robot`, and the odometry frame (where the robot started, by dead reckoning).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from protocol import messages as m
+from protocol.robot import CHASSIS_SIZE_M, T_base_camera, mounts
+
+from .geometry import object_on_floor, pixel_ray_base, ray_plane_z
+
+FRONT_X_M = float(CHASSIS_SIZE_M[0]) / 2.0
+"""The front bumper's x in base_link (the 0.58 m long chassis is centred)."""
+LASER_XY_M = mounts("youbot1").T_base_laser[:2, 3].copy()
+"""youBot_1's laser in base_link (m)."""
+LASER_SELF_M = 0.08
+"""Laser returns nearer than this are the robot's own chassis."""
+SELF_MARGIN_M = 0.03
+"""Laser returns within the chassis footprint (wheels included) and this margin are the
+robot's own body."""
+
+Twist = tuple[float, float, float]
+"""v_long (m/s), v_trans (m/s), omega (rad/s) in base_link."""
+
+
+class Senses:
+    """One robot's latest inputs (``None`` until the first arrives) and geometry on them."""
+
+    def __init__(self, robot: str) -> None:
+        self.robot = robot
+        self.obj: m.PerceptionObject | None = None
+        self.markers: m.PerceptionMarkers | None = None
+        self.joints: m.JointState | None = None
+        self.odom: m.Odometry | None = None
+        self.info: m.CameraInfo | None = None
+        self.laser: m.LaserScan | None = None
+        self.depth_mm: np.ndarray | None = None
+        """The latest depth image (mm, 0 = no return), None before one of the camera's size."""
+        self.depth_stamp = -1.0
+        self.wall_depth: tuple[float | None, float | None] | None = None
+        """Depth (m, None if invalid) at the wall alignment's two image points: left, right."""
+        self.wall_depth_stamp = -1.0
+        self.floor_ahead_m: float | None = None
+        """The nearest valid depth in the lowest image rows' centre (m), None if invalid."""
+        self.arm_status: dict[int, m.ArmStatus] = {}
+        self.words: list[str] = []
+        """The partner's words heard so far, in order."""
+
+    # -- inputs -------------------------------------------------------------------------------
+    def on_object(self, msg: m.PerceptionObject) -> None:
+        self.obj = msg
+
+    def on_markers(self, msg: m.PerceptionMarkers) -> None:
+        self.markers = msg
+
+    def on_joints(self, msg: m.JointState) -> None:
+        self.joints = msg
+
+    def on_odom(self, msg: m.Odometry) -> None:
+        self.odom = msg
+
+    def on_camera_info(self, msg: m.CameraInfo) -> None:
+        self.info = msg
+
+    def on_laser(self, msg: m.LaserScan) -> None:
+        self.laser = msg
+
+    def on_arm_status(self, msg: m.ArmStatus) -> None:
+        self.arm_status[msg.goal_id] = msg
+
+    def on_word(self, word: str) -> None:
+        self.words.append(word)
+
+    def on_wall_depth(self, stamp: float, left_m: float | None, right_m: float | None) -> None:
+        self.wall_depth = (left_m, right_m)
+        self.wall_depth_stamp = stamp
+
+    def on_floor_ahead(self, depth_m: float | None) -> None:
+        self.floor_ahead_m = depth_m
+
+    def on_depth(self, depth_mm: np.ndarray, stamp: float) -> None:
+        self.depth_mm, self.depth_stamp = depth_mm, stamp
+
+    # -- the camera -----------------------------------------------------------------------------
+    def T_base_camera(self) -> np.ndarray | None:
+        if self.joints is None:
+            return None
+        return T_base_camera(self.robot, self.joints.arm_q_rad)
+
+    def blob(self) -> m.BlobDetection | None:
+        """The blob of the latest frame, or None."""
+        return self.obj.blob if self.obj is not None else None
+
+    def marker(self, text: str) -> m.Marker | None:
+        """The code reading ``text`` in the latest frame, or None."""
+        if self.markers is None:
+            return None
+        return next((mk for mk in self.markers.markers if mk.text == text), None)
+
+    def camera_point(self, u_px: float, v_px: float, depth_m: float) -> np.ndarray | None:
+        """Base-frame point (m) of pixel (u, v) at z-depth ``depth_m`` (camera frame)."""
+        T = self.T_base_camera()
+        if T is None or self.info is None:
+            return None
+        i = self.info
+        p_cam = np.array([(u_px - i.cx_px) / i.fx_px, (v_px - i.cy_px) / i.fy_px, 1.0]) * depth_m
+        return (T @ np.array([*p_cam, 1.0]))[:3]
+
+    def project(self, p_base: np.ndarray) -> tuple[float, float] | None:
+        """Pixel (u, v) of a base-frame point in the current camera pose (None behind it)."""
+        T = self.T_base_camera()
+        if T is None or self.info is None:
+            return None
+        p = np.linalg.inv(T) @ np.array([*p_base, 1.0])
+        if p[2] <= 1e-3:
+            return None
+        i = self.info
+        return i.fx_px * p[0] / p[2] + i.cx_px, i.fy_px * p[1] / p[2] + i.cy_px
+
+    def image_centre_u_px(self) -> float | None:
+        """The principal point's column (px), None before the camera info."""
+        return None if self.info is None else float(self.info.cx_px)
+
+    def object_on_floor(self, radius_m: float, centre_height_m: float) -> np.ndarray | None:
+        """The upright cylinder's centre in base_link from the latest blob (None unseen)."""
+        blob, T = self.blob(), self.T_base_camera()
+        if blob is None or T is None or self.info is None:
+            return None
+        return object_on_floor(T, self.info, blob, radius_m, centre_height_m)
+
+    def blob_foot_at_height(self, blob: m.BlobDetection, z_m: float) -> np.ndarray | None:
+        """Where the ray through the middle of the blob's lower edge meets z = ``z_m`` (m)."""
+        T = self.T_base_camera()
+        if T is None or self.info is None:
+            return None
+        x, y, w, h = blob.bbox_px
+        origin, direction = pixel_ray_base(T, self.info, x + (w - 1) / 2.0, y + h - 0.5)
+        return ray_plane_z(origin, direction, z_m)
+
+    # -- codes --------------------------------------------------------------------------------
+    @staticmethod
+    def marker_depth_m(mk: m.Marker) -> float | None:
+        """The mean of the code's valid corner depths (m), None without one."""
+        depths = [d for d in mk.corner_depth_m if d is not None]
+        return float(np.mean(depths)) if depths else None
+
+    def marker_pose(self, mk: m.Marker) -> tuple[np.ndarray, np.ndarray] | None:
+        """(centre (3,), unit normal (2,) pointing out of the code towards the robot) in
+        base_link, from the centroid and corner depths; the normal from the top corners'
+        depths (straight back towards the robot without them). None without a depth."""
+        depth = self.marker_depth_m(mk)
+        centre = None if depth is None else self.camera_point(*mk.centroid_px, depth)
+        if centre is None:
+            return None
+        normal = np.array([-1.0, 0.0])
+        d_tl, d_tr = mk.corner_depth_m[0], mk.corner_depth_m[1]
+        if d_tl is not None and d_tr is not None:
+            tl = self.camera_point(*mk.corners_px[0], d_tl)
+            tr = self.camera_point(*mk.corners_px[1], d_tr)
+            along = (tr - tl)[:2]
+            length = float(np.linalg.norm(along))
+            if length > 0.05:
+                normal = np.array([-along[1], along[0]]) / length
+                if normal @ centre[:2] > 0.0:  # the side the robot is on
+                    normal = -normal
+        return centre, normal
+
+    def spot_before_marker(self, mk: m.Marker, distance_m: float) -> np.ndarray | None:
+        """The floor point ``distance_m`` in front of a code (base_link, m), None unknown."""
+        pose = self.marker_pose(mk)
+        if pose is None:
+            return None
+        centre, normal = pose
+        xy = centre[:2] + distance_m * normal
+        return np.array([xy[0], xy[1], 0.0])
+
+    # -- the laser ----------------------------------------------------------------------------
+    def laser_returns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The latest scan's valid returns off the robot's own body: ranges (m), beam angles
+        (rad, CCW from ahead) and the points in base_link (m, (N, 2)). Empty without a scan."""
+        if self.laser is None:
+            return np.zeros(0), np.zeros(0), np.zeros((0, 2))
+        scan = self.laser
+        r = np.asarray(scan.ranges_m)
+        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+        ok = (r > LASER_SELF_M) & (r < scan.range_max_m)
+        r, ang = r[ok], ang[ok]
+        pts = LASER_XY_M + np.c_[r * np.cos(ang), r * np.sin(ang)]
+        own = np.all(np.abs(pts) <= CHASSIS_SIZE_M[:2] / 2.0 + SELF_MARGIN_M, axis=1)
+        return r[~own], ang[~own], pts[~own]
+
+    def laser_ahead_m(self, bearing_rad: float = 0.0, half_width_rad: float = math.radians(15)
+                      ) -> float | None:
+        """Nearest laser return within ``half_width_rad`` of ``bearing_rad`` (CCW from ahead,
+        m from the laser; the range maximum when there is none), None without a scan."""
+        if self.laser is None:
+            return None
+        r, ang, _ = self.laser_returns()
+        off = np.abs(np.remainder(ang - bearing_rad + math.pi, 2 * math.pi) - math.pi)
+        sel = r[off < half_width_rad]
+        return float(sel.min()) if sel.size else self.laser.range_max_m
+
+    def narrow_return(self, max_range_m: float) -> tuple[float, float] | None:
+        """(beam angle rad CCW from ahead, range m) of the nearest narrow laser return within
+        ``max_range_m`` (a thin upright object, much nearer than the beams a few either side),
+        None if there is none."""
+        if self.laser is None:
+            return None
+        scan = self.laser
+        r = np.asarray(scan.ranges_m)
+        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+        valid = (r > LASER_SELF_M) & (r < max_range_m)
+        best = None
+        for i in np.flatnonzero(valid):
+            lo, hi = max(0, i - 6), min(len(r) - 1, i + 6)
+            if r[lo] - r[i] > 0.15 and r[hi] - r[i] > 0.15 and (best is None or r[i] < r[best]):
+                best = i
+        return None if best is None else (float(ang[best]), float(r[best]))
+
+    # -- odometry -----------------------------------------------------------------------------
+    def pose_xy_yaw(self) -> tuple[float, float, float] | None:
+        """(x m, y m, yaw rad) in the odometry frame, None before odometry."""
+        if self.odom is None:
+            return None
+        p = self.odom.pose
+        return p.x_m, p.y_m, p.yaw_rad
+
+    def to_odom(self, p_base) -> np.ndarray | None:
+        """A base_link point's (x, y) in the odometry frame (m), None before odometry."""
+        pose = self.pose_xy_yaw()
+        if pose is None:
+            return None
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([x + c * p_base[0] - s * p_base[1], y + s * p_base[0] + c * p_base[1]])
+
+    def to_base(self, xy_odom) -> np.ndarray | None:
+        """An odometry-frame point (m) in base_link (m), None before odometry."""
+        pose = self.pose_xy_yaw()
+        if pose is None:
+            return None
+        x, y, yaw = pose
+        rel = np.asarray(xy_odom, dtype=float)[:2] - np.array([x, y])
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
+
+    def bearing_to(self, xy_odom) -> float | None:
+        """Bearing (rad, CCW from ahead, in (-pi, pi]) of an odometry-frame point."""
+        b = self.to_base(xy_odom)
+        return None if b is None else math.atan2(b[1], b[0])
+
+    def partner_box_empty(self, centre_odom: np.ndarray, half_m: float,
+                          heights_m: tuple[float, ...], occupied_margin_m: float,
+                          in_frame_frac: float, min_samples: int) -> bool | None:
+        """Whether a box of sample points about an odometry-frame point (``half_m`` each way,
+        at ``heights_m``) is free in the latest depth image: True when at least
+        ``min_samples`` of them are seen through (a valid depth beyond them) and none is at or
+        behind a surface, False when one is (even with the box partly in view), None when the
+        box is not in view (less than ``in_frame_frac`` of it within the image's columns and
+        beyond the depth minimum) or too few samples have a return."""
+        i, depth, T = self.info, self.depth_mm, self.T_base_camera()
+        centre = self.to_base(centre_odom)
+        if i is None or depth is None or T is None or centre is None:
+            return None
+        if depth.shape != (i.height, i.width):
+            return None
+        g = np.linspace(-half_m, half_m, 7)
+        gx, gy, gz = np.meshgrid(g, g, np.asarray(heights_m), indexing="ij")
+        pts = np.c_[gx.ravel() + centre[0], gy.ravel() + centre[1], gz.ravel(),
+                    np.ones(gx.size)]
+        pc = (np.linalg.inv(T) @ pts.T)[:3]
+        z = pc[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.floor(i.fx_px * pc[0] / z + i.cx_px + 0.5)
+            v = np.floor(i.fy_px * pc[1] / z + i.cy_px + 0.5)
+        in_frame = (z > i.depth_min_m) & (u >= 0) & (u < i.width)
+        seen = in_frame & (v >= 0) & (v < i.height)
+        meas = np.zeros(z.shape)
+        meas[seen] = depth[v[seen].astype(int), u[seen].astype(int)] / 1000.0
+        seen &= meas > 0.0
+        if np.any(seen & (meas < z + occupied_margin_m)):
+            return False
+        if in_frame.mean() < in_frame_frac:
+            return None  # not all in view: the part outside may hold the partner
+        return True if int(seen.sum()) >= min_samples else None
+
+
+__all__ = ["FRONT_X_M", "LASER_XY_M", "Senses", "Twist"]

@@ -1,0 +1,137 @@
+"""The features the leaves servo on: errors of eq. 4 measured in the latest sensor data.
+
+Each function takes the :class:`~.core.Context` (and the feature's reference) and returns a
+:class:`~.leaves.Measurement`, or None when the target is not in view. Errors are reference
+minus measurement, in the units of their names.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .core import Context
+from .leaves import Measurement
+
+
+def blob_seen(ctx: Context) -> bool:
+    """The blob of the latest frame is large enough to count."""
+    blob = ctx.s.blob()
+    return blob is not None and blob.area_px >= ctx.c.min_blob_area_px
+
+
+def object_centroid(ctx: Context, target_x_m: float) -> Measurement | None:
+    """e_x, e_y (px): where the cylinder standing ``target_x_m`` ahead of the base centre
+    would show (its centre's height) minus the blob's centroid."""
+    c, s = ctx.c, ctx.s
+    blob = s.blob()
+    if blob is None or blob.area_px < c.min_blob_area_px:
+        return None
+    ref = s.project(np.array([target_x_m, 0.0, c.object_centre_height_m]))
+    if ref is None:
+        return None
+    cx, cy = blob.centroid_px
+    return Measurement({"e_x_px": ref[0] - cx, "e_y_px": ref[1] - cy}, s.obj.stamp,
+                       (float(ref[0]), float(ref[1])))
+
+
+def measure_end_face_height(ctx: Context) -> None:
+    """youBot_2, while the held object's end face is beyond the depth minimum: its centre's
+    height from the blob's lower edge (the face's lowest point) at the blob's depth, plus the
+    radius; the median of the last 15 is remembered."""
+    blob = ctx.s.blob()
+    if blob is None or blob.depth_m is None:
+        return
+    x, y, w, h = blob.bbox_px
+    p = ctx.s.camera_point(x + (w - 1) / 2.0, y + h - 0.5, blob.depth_m)
+    if p is None:
+        return
+    mem = ctx.mem
+    mem.end_face_heights = (mem.end_face_heights + [float(p[2]) + ctx.c.object_radius_m])[-15:]
+    mem.end_face_height_m = float(np.median(mem.end_face_heights))
+
+
+def end_face_height_m(ctx: Context) -> float:
+    """The held object's end-face height: measured, or the agreed handover height."""
+    h = ctx.mem.end_face_height_m
+    return h if h is not None else ctx.c.handover_height_m
+
+
+def end_face(ctx: Context) -> Measurement | None:
+    """youBot_2's approach to the object youBot_1 holds out: e_x, e_y (px) of the end face's
+    lower edge against where it shows with the face ``take_end_x_m`` ahead at its height."""
+    c, s = ctx.c, ctx.s
+    blob = s.blob()
+    if blob is None or blob.area_px < c.min_blob_area_px:
+        return None
+    measure_end_face_height(ctx)
+    h = end_face_height_m(ctx)
+    ref = s.project(np.array([c.take_end_x_m, 0.0, h - c.object_radius_m]))
+    if ref is None:
+        return None
+    x, y, w, hgt = blob.bbox_px
+    return Measurement({"e_x_px": ref[0] - (x + (w - 1) / 2.0), "e_y_px": ref[1] - (y + hgt - 0.5)},
+                       s.obj.stamp, (float(ref[0]), float(ref[1])))
+
+
+def end_face_point(ctx: Context) -> np.ndarray | None:
+    """The held object's end-face centre in base_link (m), from its blob's lower edge (a disc
+    of the known radius, at the measured height)."""
+    blob = ctx.s.blob()
+    if blob is None:
+        return None
+    h = end_face_height_m(ctx)
+    hit = ctx.s.blob_foot_at_height(blob, h - ctx.c.object_radius_m)
+    return None if hit is None else np.array([hit[0], hit[1], h])
+
+
+def code_alignment(ctx: Context, text: str, distance_m: float, top_depths: bool
+                   ) -> Measurement | None:
+    """Eq. 4 on a QR code: e_x (px) of its centroid against the image centre, e_d (m) the
+    depth difference of its top corners (TR - TL, the decoder's most precise), e_z (m) its
+    depth minus ``distance_m`` (from the top corners' depths with ``top_depths``, else every
+    valid corner). Without a depth, a push of ``back_off_speed_mps`` away when the code is
+    larger than ``partner_close_area_px`` (closer than the depth range), towards it else."""
+    c, s = ctx.c, ctx.s
+    mk = s.marker(text)
+    ref_u = s.image_centre_u_px()
+    if mk is None or ref_u is None:
+        return None
+    left, right = mk.corner_depth_m[0], mk.corner_depth_m[1]
+    e_d = None if left is None or right is None else float(right - left)
+    corners = mk.corner_depth_m[:2] if top_depths else mk.corner_depth_m
+    depths = [d for d in corners if d is not None]
+    e_z = float(np.mean(depths)) - distance_m if depths else None
+    push = 0.0
+    if e_z is None:
+        push = -c.back_off_speed_mps if mk.area_px > c.partner_close_area_px else \
+            c.back_off_speed_mps
+    return Measurement({"e_x_px": ref_u - mk.centroid_px[0], "e_d_m": e_d, "e_z_m": e_z},
+                       s.markers.stamp, (ref_u, None), feedforward=(push, 0.0, 0.0))
+
+
+def place_spot(ctx: Context) -> np.ndarray | None:
+    """The set-down spot in base_link (m): ``place_spot_from_board_m`` in front of the place
+    code, on the floor, from the latest frame's code."""
+    mk = ctx.s.marker(ctx.c.place_marker)
+    return None if mk is None else ctx.s.spot_before_marker(mk, ctx.c.place_spot_from_board_m)
+
+
+def place_approach(ctx: Context) -> Measurement | None:
+    """youBot_2's approach to the place (Figure 15, and a lateral law not in the paper): e_z
+    (m) the spot's distance ahead minus the arm's reach for a straight-down set-down, e_lat
+    (m) its lateral offset, e_d (m) of the code's top corners."""
+    c, s = ctx.c, ctx.s
+    mk = s.marker(c.place_marker)
+    spot = place_spot(ctx)
+    if mk is None or spot is None:
+        return None
+    left, right = mk.corner_depth_m[0], mk.corner_depth_m[1]
+    e_d = None if left is None or right is None else float(right - left)
+    ref_u = s.image_centre_u_px()
+    return Measurement({"e_z_m": float(spot[0]) - c.place_reach_x_m, "e_lat_m": float(spot[1]),
+                        "e_d_m": e_d}, s.markers.stamp, (ref_u, None),
+                       extra={"e_x_px": None if ref_u is None else ref_u - mk.centroid_px[0]})
+
+
+__all__ = ["blob_seen", "code_alignment", "end_face", "end_face_height_m", "end_face_point",
+           "measure_end_face_height", "object_centroid", "place_approach", "place_spot"]

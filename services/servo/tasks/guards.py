@@ -1,0 +1,176 @@
+"""Guards that hold over a stretch of the task, checked every tick the stretch runs.
+
+- :class:`SweepClear` (youBot_1 turning with the object held out): before its child runs, the
+  circle the held object sweeps must be free of laser returns; it steps away first.
+- :class:`KeepClear` (youBot_2 after "left"): never drives closer to where youBot_1 stands;
+  held back for long, it turns to look whether youBot_1 is still there.
+- :func:`bump_guard`: a twist filter, no driving on into a laser return near ahead.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from ..senses import Twist
+from .core import Context
+from .leaves import turn_rate
+
+
+def bump_guard(ctx: Context, twist: Twist) -> Twist:
+    """No driving on while the laser shows anything within ``bump_guard_m`` ahead."""
+    ahead = ctx.s.laser_ahead_m()
+    v_l, v_t, w = twist
+    if ahead is not None and ahead < ctx.c.bump_guard_m:
+        return (min(v_l, 0.0), v_t, w)
+    return twist
+
+
+class SweepClear(py_trees.decorators.Decorator):
+    """youBot_1 with the object held out: while a laser return lies inside the circle the
+    object sweeps when the base turns (``sweep_radius_m`` about the base centre; out to
+    ``sweep_radius_m + sweep_margin_m`` once stepping), the child pauses and the base steps
+    straight away from the nearest such return."""
+
+    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, ctx: Context) -> None:
+        super().__init__(name=name, child=child)
+        self.ctx = ctx
+        self.stepping = False
+
+    def initialise(self) -> None:
+        self.stepping = False
+
+    def away(self) -> Twist | None:
+        c, s = self.ctx.c, self.ctx.s
+        if s.laser is None:
+            return None
+        _, _, pts = s.laser_returns()
+        dist = np.linalg.norm(pts, axis=1)
+        radius = c.sweep_radius_m + (c.sweep_margin_m if self.stepping else 0.0)
+        if not dist.size or dist.min() >= radius:
+            self.stepping = False
+            return None
+        self.stepping = True
+        nearest = pts[int(np.argmin(dist))]
+        v = -c.back_off_speed_mps * nearest / float(np.linalg.norm(nearest))
+        return (float(v[0]), float(v[1]), 0.0)
+
+    def tick(self):
+        if self.status != Status.RUNNING:
+            self.initialise()
+        twist = self.away()
+        if twist is None:
+            self.feedback_message = ""
+            yield from super().tick()
+            return
+        self.ctx.drive(*twist)
+        self.feedback_message = "stepping away from a return inside the held object's sweep"
+        self.status = Status.RUNNING
+        yield self
+
+    def update(self) -> Status:
+        return self.decorated.status
+
+
+class KeepClear(py_trees.decorators.Decorator):
+    """youBot_2 after the handover: never drive closer to where youBot_1 stands.
+
+    youBot_2 has no laser and its depth camera is blind below 0.8 m, but it knows where
+    youBot_1 stood at the take (``mem.partner_xy_odom``) and follows itself by odometry.
+    Within ``keep_clear_m`` of that point (``keep_clear_rear_m`` with the point behind it: the
+    carried object sticks out in front only) the part of the child's twist towards it is
+    removed (turning stays allowed). Held back for ``glance_after_s``, it turns to face the
+    point so that the depth image shows whether youBot_1 is still there, for at most
+    ``glance_timeout_s`` (or until the place is seen occupied), and not again for
+    ``glance_pause_s``. Once the depth image shows the place empty in ``partner_gone_frames``
+    frames in a row, the point is forgotten."""
+
+    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, ctx: Context) -> None:
+        super().__init__(name=name, child=child)
+        self.ctx = ctx
+        self._blocked_since: float | None = None
+        self._glancing_since: float | None = None
+        self._no_glance_until = -math.inf
+        self._empty_frames = 0
+        self._occupied_s = -math.inf
+        self._depth_stamp = -1.0
+
+    def tick(self):
+        self._watch_partner()
+        yield from super().tick()
+
+    def update(self) -> Status:
+        st = self.decorated.status
+        if st == Status.RUNNING:
+            self.ctx.cmd.twist = self._glance(self._keep_clear(self.ctx.cmd.twist))
+        return st
+
+    def _watch_partner(self) -> None:
+        ctx, c, mem = self.ctx, self.ctx.c, self.ctx.mem
+        s = ctx.s
+        if mem.partner_xy_odom is None or s.depth_stamp == self._depth_stamp:
+            return
+        self._depth_stamp = s.depth_stamp
+        empty = s.partner_box_empty(mem.partner_xy_odom, c.partner_box_half_m,
+                                    c.partner_box_heights_m, c.partner_occupied_margin_m,
+                                    c.partner_in_frame_frac, c.partner_min_samples)
+        if empty is None:
+            return  # not in view: no news
+        self._empty_frames = self._empty_frames + 1 if empty else 0
+        if empty is False:
+            self._occupied_s = ctx.now
+        if self._empty_frames >= c.partner_gone_frames:
+            mem.partner_xy_odom = None
+            mem.partner_gone_s = ctx.now
+            self.feedback_message = f"youbot1 seen gone at {ctx.now:.1f} s"
+
+    def _keep_clear(self, want: Twist) -> Twist:
+        ctx, c = self.ctx, self.ctx.c
+        pose = ctx.s.pose_xy_yaw()
+        if ctx.mem.partner_xy_odom is None or pose is None:
+            return want
+        d = np.array(pose[:2]) - ctx.mem.partner_xy_odom
+        dist = float(np.linalg.norm(d))
+        cy, sy = math.cos(pose[2]), math.sin(pose[2])
+        behind = float(cy * d[0] + sy * d[1]) > 0.0  # the point is in the rear half-plane
+        if dist >= (c.keep_clear_rear_m if behind else c.keep_clear_m) or dist < 1e-6:
+            return want
+        v_l, v_t, w = want
+        v = np.array([cy * v_l - sy * v_t, sy * v_l + cy * v_t])  # odometry frame
+        away = d / dist
+        toward = -float(v @ away)
+        if toward <= 0.0:
+            return want
+        v = v + toward * away
+        ctx.held_back = (ctx.now, "youbot1 is in the way (kept clear of where it stands)")
+        self.feedback_message = f"kept clear of youbot1 ({dist:.2f} m)"
+        return (float(cy * v[0] + sy * v[1]), float(-sy * v[0] + cy * v[1]), w)
+
+    def _glance(self, want: Twist) -> Twist:
+        ctx, c, now = self.ctx, self.ctx.c, self.ctx.now
+        if ctx.mem.partner_xy_odom is None:
+            self._blocked_since = self._glancing_since = None
+            return want
+        if self._glancing_since is None:
+            if ctx.held_back is None or ctx.held_back[0] != now:
+                self._blocked_since = None
+                return want
+            if self._blocked_since is None:
+                self._blocked_since = now
+            if now - self._blocked_since < c.glance_after_s or now < self._no_glance_until:
+                return want
+            self._glancing_since = now
+        if now - self._glancing_since > c.glance_timeout_s or \
+                self._occupied_s >= self._glancing_since:
+            self._glancing_since = self._blocked_since = None
+            self._no_glance_until = now + c.glance_pause_s
+            return want
+        bearing = ctx.s.bearing_to(ctx.mem.partner_xy_odom)
+        self.feedback_message = "glancing at where youbot1 stood"
+        return (0.0, 0.0, turn_rate(ctx, bearing or 0.0))
+
+
+__all__ = ["KeepClear", "SweepClear", "bump_guard"]

@@ -1,0 +1,467 @@
+"""The leaves both robots' trees are built from: small, parametrised, ticked without Zenoh.
+
+Each leaf reads the robot's senses and memory through its :class:`~.core.Context` and writes the
+tick's command (twist, arm goal, words, errors). What a leaf measures is passed in as a
+function of the context (a *feature*, see :mod:`.features`), so one leaf serves every use:
+e.g. :class:`Servo` is youBot_1's approach to the cylinder, its alignment with youBot_2's code,
+youBot_2's approach to the held object and its alignment with the place code.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from py_trees.common import Status
+
+from ..laws import ServoTask
+from ..senses import Twist
+from .core import Condition, Context, FailureKind, Leaf
+
+
+@dataclass
+class Measurement:
+    """One tick's errors of a :class:`Servo` feature (``None`` entries: not measured)."""
+
+    errors: dict[str, float | None]
+    stamp_s: float
+    """The sim time the errors were measured at (the frame's), for the derivative."""
+    ref_px: tuple[float | None, float | None] = (None, None)
+    feedforward: Twist = (0.0, 0.0, 0.0)
+    """A twist added to the task's (e.g. an open-loop push where a depth is missing)."""
+    extra: dict[str, float | None] = field(default_factory=dict)
+    """Errors reported, not servoed on."""
+
+
+Feature = Callable[[Context], Measurement | None]
+"""Measures a target in the latest sensor data; None when the target is not in view."""
+TwistFilter = Callable[[Context, Twist], Twist]
+"""Changes a leaf's twist before it is commanded (e.g. no driving on into a near return)."""
+
+
+class ArmGoal(Leaf):
+    """Send the arm goal ``goal`` (with the base_link target ``target(ctx)`` when given) and
+    wait for the arm's verdict: SUCCESS when done, FAILURE (``kind``) when the arm fails it or
+    when the target is not known (``no_target`` says why)."""
+
+    def __init__(self, name: str, ctx: Context, goal: str,
+                 target: Callable[[Context], np.ndarray | None] | None = None,
+                 no_target: str = "its target is not known", kind: FailureKind = "arm") -> None:
+        super().__init__(name, ctx)
+        self.goal, self.target, self.no_target, self.kind = goal, target, no_target, kind
+        self.goal_id: int | None = None
+
+    def initialise(self) -> None:
+        self.goal_id = None
+        self.feedback_message = ""
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        if self.goal_id is None:
+            target = None
+            if self.target is not None:
+                target = self.target(ctx)
+                if target is None:
+                    self.feedback_message = self.no_target
+                    return ctx.fail("unseen", self.no_target)
+            self.goal_id = ctx.send_goal(self.goal, target)
+            self.feedback_message = f"goal {self.goal_id} sent"
+            return Status.RUNNING
+        state, reason = ctx.goal_state(self.goal_id)
+        if state == "done":
+            return Status.SUCCESS
+        if state == "failed":
+            self.feedback_message = f"failed: {reason}"
+            return ctx.fail(self.kind, f"arm goal {self.goal} failed: {reason}", str(reason))
+        self.feedback_message = state or "sent"
+        return Status.RUNNING
+
+
+class Search(Leaf):
+    """Turn about z until ``seen`` holds in ``frames`` ticks in a row (SUCCESS); after
+    ``turns`` full turns (by odometry) without it, FAILURE ("unseen"). ``direction(ctx)``
+    picks the turn's sign (+1 CCW) at the start."""
+
+    def __init__(self, name: str, ctx: Context, seen: Callable[[Context], bool],
+                 turns: float = 1.0, frames: int = 2,
+                 direction: Callable[[Context], float] | None = None) -> None:
+        super().__init__(name, ctx)
+        self.seen, self.turns, self.frames, self.direction = seen, turns, frames, direction
+        self.count = 0
+        self.turned_rad = 0.0
+        self._yaw: float | None = None
+        self.sign = 1.0
+
+    def initialise(self) -> None:
+        self.count, self.turned_rad, self._yaw = 0, 0.0, None
+        self.sign = 1.0 if self.direction is None else (
+            1.0 if self.direction(self.ctx) >= 0.0 else -1.0)
+        self.feedback_message = ""
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        self.count = self.count + 1 if self.seen(ctx) else 0
+        if self.count >= self.frames:
+            self.feedback_message = "seen"
+            return Status.SUCCESS
+        pose = ctx.s.pose_xy_yaw()
+        if pose is not None:
+            if self._yaw is not None:
+                self.turned_rad += abs(math.remainder(pose[2] - self._yaw, 2 * math.pi))
+            self._yaw = pose[2]
+        if self.turned_rad >= self.turns * 2.0 * math.pi:
+            self.feedback_message = f"not seen in {self.turns:g} turn(s)"
+            return ctx.fail("unseen", self.feedback_message)
+        self.feedback_message = f"turned {math.degrees(self.turned_rad):.0f} deg"
+        ctx.drive(0.0, 0.0, self.sign * ctx.c.search_omega_radps)
+        return Status.RUNNING
+
+
+class Servo(Leaf):
+    """The paper's visual servoing: the task's twist from ``feature``'s errors each tick (eq.
+    4-5) until every error named in ``tolerances`` stays within it for ``hold_s`` (SUCCESS).
+    The target unseen for ``lost_s``: FAILURE ("lost"). ``post`` filters the twist."""
+
+    def __init__(self, name: str, ctx: Context, task: ServoTask, feature: Feature,
+                 tolerances: dict[str, float], hold_s: float, lost_s: float,
+                 post: TwistFilter | None = None) -> None:
+        super().__init__(name, ctx)
+        self.task, self.feature, self.tolerances = task, feature, tolerances
+        self.hold_s, self.lost_s, self.post = hold_s, lost_s, post
+        self._held_since: float | None = None
+        self._last_seen_s = 0.0
+
+    def initialise(self) -> None:
+        self.task.reset()
+        self._held_since = None
+        self._last_seen_s = self.ctx.now
+        self.feedback_message = ""
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        meas = self.feature(ctx)
+        if meas is None:
+            ctx.cmd.error = {name: None for name in self.tolerances}
+            self._held_since = None
+            unseen = ctx.now - self._last_seen_s
+            if unseen > self.lost_s:
+                self.feedback_message = f"lost: not seen for {unseen:.1f} s"
+                return ctx.fail("lost", f"lost the target: not seen for {unseen:.1f} s")
+            self.feedback_message = "target not in view"
+            return Status.RUNNING
+        self._last_seen_s = ctx.now
+        ctx.cmd.error = {**meas.errors, **meas.extra}
+        ctx.cmd.ref_px = meas.ref_px
+        ok = all(meas.errors.get(k) is not None and abs(meas.errors[k]) < tol
+                 for k, tol in self.tolerances.items())
+        if ok:
+            self._held_since = ctx.now if self._held_since is None else self._held_since
+            if ctx.now - self._held_since >= self.hold_s:
+                self.feedback_message = "converged"
+                return Status.SUCCESS
+        else:
+            self._held_since = None
+        v = self.task.twist(meas.errors, meas.stamp_s)
+        twist = tuple(a + b for a, b in zip(v, meas.feedforward, strict=True))
+        if self.post is not None:
+            twist = self.post(ctx, twist)
+        ctx.drive(*twist)
+        self.feedback_message = ", ".join(
+            f"{k} {v:+.3g}" for k, v in meas.errors.items() if v is not None)
+        return Status.RUNNING
+
+
+class DriveByOdometry(Leaf):
+    """Drive at ``velocity`` (v_l, v_t m/s, base_link) until odometry shows ``distance_m``
+    moved (SUCCESS), or ``until(ctx)`` holds (SUCCESS); with ``fail_at_distance``, reaching
+    the distance fails instead (kind "lost", that text). ``post`` filters the twist;
+    ``stop_when`` ends it early (SUCCESS, as far as it got) when it returns a reason."""
+
+    def __init__(self, name: str, ctx: Context, distance_m: float,
+                 velocity: tuple[float, float] | Callable[[Context], tuple[float, float]],
+                 until: Callable[[Context], bool] | None = None,
+                 fail_at_distance: str | None = None, post: TwistFilter | None = None,
+                 stop_when: Callable[[Context], str | None] | None = None) -> None:
+        super().__init__(name, ctx)
+        self.distance_m, self.velocity, self.until = distance_m, velocity, until
+        self.fail_at_distance, self.post, self.stop_when = fail_at_distance, post, stop_when
+        self._start: np.ndarray | None = None
+        self._v: tuple[float, float] = (0.0, 0.0)
+
+    def initialise(self) -> None:
+        pose = self.ctx.s.pose_xy_yaw()
+        self._start = None if pose is None else np.array(pose[:2])
+        self._v = self.velocity(self.ctx) if callable(self.velocity) else self.velocity
+        self.feedback_message = ""
+
+    def moved_m(self) -> float:
+        pose = self.ctx.s.pose_xy_yaw()
+        if pose is None:
+            return 0.0
+        if self._start is None:
+            self._start = np.array(pose[:2])
+        return float(np.hypot(pose[0] - self._start[0], pose[1] - self._start[1]))
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        if self.until is not None and self.until(ctx):
+            self.feedback_message = "there"
+            return Status.SUCCESS
+        moved = self.moved_m()
+        if moved >= self.distance_m:
+            if self.fail_at_distance is not None:
+                self.feedback_message = self.fail_at_distance
+                return ctx.fail("lost", self.fail_at_distance)
+            self.feedback_message = f"{moved:.2f} m moved"
+            return Status.SUCCESS
+        why = self.stop_when(ctx) if self.stop_when is not None else None
+        if why is not None:
+            self.feedback_message = f"stopped after {moved:.2f} m: {why}"
+            return Status.SUCCESS
+        twist = (self._v[0], self._v[1], 0.0)
+        if self.post is not None:
+            twist = self.post(ctx, twist)
+        ctx.drive(*twist)
+        self.feedback_message = f"{moved:.2f} of {self.distance_m:.2f} m"
+        return Status.RUNNING
+
+
+class DriveToPoint(Leaf):
+    """Go to ``goal(ctx)`` (x, y in the odometry frame, m; re-read every tick, so a moving
+    estimate is followed): turn on the spot towards it until heading within
+    ``heading_tol_rad``, then drive ahead, steering on, while ``way_free(ctx, distance)`` says
+    the way is free; SUCCESS within ``tol_m`` of it. FAILURE ("unseen") without a goal,
+    ("blocked") when the way stays blocked for ``blocked_s``; SUCCESS early once ``until``
+    holds. The path is the straight line, or, when it passes within the circle ``avoid(ctx)``
+    ((centre in the odometry frame, radius m): something to go round), towards a point on
+    the circle's side first, re-chosen every tick. (The planner of the next issue plugs in
+    here.)"""
+
+    def __init__(self, name: str, ctx: Context,
+                 goal: Callable[[Context], np.ndarray | None], tol_m: float,
+                 way_free: Callable[[Context, float], bool], blocked_s: float = 3.0,
+                 speed_mps: float | None = None,
+                 until: Callable[[Context], bool] | None = None,
+                 avoid: Callable[[Context], tuple[np.ndarray, float] | None] | None = None
+                 ) -> None:
+        super().__init__(name, ctx)
+        self.goal, self.tol_m, self.way_free = goal, tol_m, way_free
+        self.blocked_s, self.speed_mps = blocked_s, speed_mps
+        self.until, self.avoid = until, avoid
+        self._blocked_since: float | None = None
+
+    def initialise(self) -> None:
+        self._blocked_since = None
+        self.feedback_message = ""
+
+    def update(self) -> Status:
+        ctx, c = self.ctx, self.ctx.c
+        if self.until is not None and self.until(ctx):
+            self.feedback_message = "found on the way"
+            return Status.SUCCESS
+        goal = self.goal(ctx)
+        rel = None if goal is None else ctx.s.to_base(goal)
+        if rel is None:
+            self.feedback_message = "no goal"
+            return ctx.fail("unseen", "no goal to drive to")
+        dist = float(np.hypot(*rel))
+        if dist < self.tol_m:
+            self.feedback_message = "there"
+            return Status.SUCCESS
+        circle = self.avoid(ctx) if self.avoid is not None else None
+        if circle is not None:
+            centre = ctx.s.to_base(circle[0])
+            via = detour(np.zeros(2), rel, centre, circle[1])
+            if via is not None:
+                rel = via
+                dist = float(np.hypot(*rel))
+        bearing = math.atan2(rel[1], rel[0])
+        omega = turn_rate(ctx, bearing)
+        self.feedback_message = f"{dist:.2f} m to go, bearing {math.degrees(bearing):+.0f} deg"
+        if abs(bearing) > c.heading_tol_rad:
+            ctx.drive(0.0, 0.0, omega)
+            return Status.RUNNING
+        if not self.way_free(ctx, dist):
+            self._blocked_since = ctx.now if self._blocked_since is None else \
+                self._blocked_since
+            if ctx.now - self._blocked_since > self.blocked_s:
+                return ctx.fail("blocked", f"the way is blocked {dist:.2f} m from the goal")
+            ctx.drive(0.0, 0.0, 0.0)
+            return Status.RUNNING
+        self._blocked_since = None
+        ctx.drive(self.speed_mps or c.back_off_speed_mps, 0.0, omega)
+        return Status.RUNNING
+
+
+def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: float
+           ) -> np.ndarray | None:
+    """A point to head for first when the segment start-goal passes within ``radius_m`` of
+    ``centre`` (all 2-D, one frame): on the circle of 1.2 x the radius, on the side of the
+    segment's nearest point (to the left of the way when it runs through the centre); None
+    when the segment is clear or the goal itself lies inside the circle."""
+    d = goal - start
+    if float(np.linalg.norm(goal - centre)) < radius_m:
+        return None
+    length2 = float(d @ d)
+    t = 0.0 if length2 < 1e-12 else min(1.0, max(0.0, float((centre - start) @ d) / length2))
+    nearest = start + t * d
+    off = nearest - centre
+    if float(np.linalg.norm(off)) >= radius_m:
+        return None
+    if float(np.linalg.norm(off)) < 1e-3:
+        off = np.array([-d[1], d[0]])
+    return centre + 1.2 * radius_m * off / float(np.linalg.norm(off))
+
+
+def turn_rate(ctx: Context, bearing_rad: float) -> float:
+    """The yaw rate (rad/s) that turns towards ``bearing_rad`` (CCW from ahead): proportional,
+    within the search turn rate."""
+    c = ctx.c
+    return max(-c.search_omega_radps, min(c.search_omega_radps,
+                                          c.heading_gain_per_s * bearing_rad))
+
+
+class TurnTo(Leaf):
+    """Turn on the spot to the odometry-frame heading ``heading(ctx)`` (rad), SUCCESS within
+    ``tol_rad``; FAILURE ("unseen") without one."""
+
+    def __init__(self, name: str, ctx: Context, heading: Callable[[Context], float | None],
+                 tol_rad: float) -> None:
+        super().__init__(name, ctx)
+        self.heading, self.tol_rad = heading, tol_rad
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        want, pose = self.heading(ctx), ctx.s.pose_xy_yaw()
+        if want is None or pose is None:
+            return ctx.fail("unseen", "no heading to turn to")
+        err = math.remainder(want - pose[2], 2 * math.pi)
+        if abs(err) < self.tol_rad:
+            return Status.SUCCESS
+        self.feedback_message = f"{math.degrees(err):+.0f} deg to turn"
+        ctx.drive(0.0, 0.0, turn_rate(ctx, err))
+        return Status.RUNNING
+
+
+class WaitForWord(Leaf):
+    """Stand still until the partner's ``word`` has been heard (SUCCESS)."""
+
+    def __init__(self, name: str, ctx: Context, word: str) -> None:
+        super().__init__(name, ctx)
+        self.word = word
+
+    def update(self) -> Status:
+        if self.word in self.ctx.s.words:
+            self.feedback_message = f"heard {self.word!r}"
+            return Status.SUCCESS
+        self.feedback_message = f"waiting for {self.word!r}"
+        return Status.RUNNING
+
+
+class SayWord(Leaf):
+    """Say ``word`` to the partner, once (SUCCESS at once; the link delivers it). A word
+    already said (a restarted servo resuming) is not said again."""
+
+    def __init__(self, name: str, ctx: Context, word: str) -> None:
+        super().__init__(name, ctx)
+        self.word = word
+        self.said = False
+
+    def update(self) -> Status:
+        if not self.said:
+            self.ctx.say(self.word)
+            self.said = True
+        self.feedback_message = f"said {self.word!r}"
+        return Status.SUCCESS
+
+
+class HeldFor(Leaf):
+    """Stand still until ``condition(ctx)`` has held without a break for ``hold_s`` (SUCCESS);
+    ``describe`` words the condition for the tree."""
+
+    def __init__(self, name: str, ctx: Context, condition: Callable[[Context], bool],
+                 hold_s: float) -> None:
+        super().__init__(name, ctx)
+        self.condition, self.hold_s = condition, hold_s
+        self._since: float | None = None
+
+    def initialise(self) -> None:
+        self._since = None
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        if not self.condition(ctx):
+            self._since = None
+            self.feedback_message = "not yet"
+            return Status.RUNNING
+        self._since = ctx.now if self._since is None else self._since
+        held = ctx.now - self._since
+        self.feedback_message = f"held {held:.1f} s"
+        return Status.SUCCESS if held >= self.hold_s else Status.RUNNING
+
+
+class Fail(Leaf):
+    """Fail at once with the kind and reason given (to loop a :class:`~.core.Recover`)."""
+
+    def __init__(self, name: str, ctx: Context, kind: FailureKind, text: str) -> None:
+        super().__init__(name, ctx)
+        self.kind, self.text = kind, text
+
+    def update(self) -> Status:
+        return self.ctx.fail(self.kind, self.text)
+
+
+class Do(Leaf):
+    """Run ``action(ctx)`` once and succeed (remembering a measurement, say)."""
+
+    def __init__(self, name: str, ctx: Context, action: Callable[[Context], None]) -> None:
+        super().__init__(name, ctx)
+        self.action = action
+
+    def update(self) -> Status:
+        self.action(self.ctx)
+        return Status.SUCCESS
+
+
+# -- conditions -------------------------------------------------------------------------------
+class Holding(Condition):
+    """The arm still holds the object: it has not failed the latest goal (the arm fails the
+    goal it works on, or the latest one, when the grip goes)."""
+
+    kind: FailureKind = "dropped"
+
+    def check(self) -> str | None:
+        st = self.ctx.s.arm_status.get(self.ctx.mem.last_goal_id)
+        if st is not None and st.state == "failed":
+            return f"arm: {st.reason}"
+        return None
+
+
+class ArmPoseIs(Condition):
+    """The arm's latest goal was ``pose``."""
+
+    def __init__(self, name: str, ctx: Context, pose: str) -> None:
+        super().__init__(name, ctx)
+        self.pose = pose
+
+    def check(self) -> str | None:
+        p = self.ctx.mem.arm_pose
+        return None if p == self.pose else f"the arm is in {p!r}, not {self.pose!r}"
+
+
+class Known(Condition):
+    """``value(ctx)`` is known (not None): a remembered landmark, say."""
+
+    def __init__(self, name: str, ctx: Context, value: Callable[[Context], object]) -> None:
+        super().__init__(name, ctx)
+        self.value = value
+
+    def check(self) -> str | None:
+        return None if self.value(self.ctx) is not None else "not known"
+
+
+__all__ = ["ArmGoal", "ArmPoseIs", "Do", "DriveByOdometry", "DriveToPoint", "Fail", "Feature",
+           "HeldFor", "Holding", "Known", "Measurement", "Search", "SayWord", "Servo",
+           "TurnTo", "TwistFilter", "WaitForWord", "detour", "turn_rate"]

@@ -1,0 +1,337 @@
+"""youBot_1's task as a behaviour tree: align to the wall, find the cylinder, approach it by
+visual servoing, grasp it, find youBot_2's code, align with it, say "view", wait for
+"grasped", open, say "left", back off, stow and clear the way.
+
+:func:`build` returns the tree; :func:`observe` is what youBot_1 remembers from every frame
+(youBot_2's front from any of its four codes, the set-down spot from the place code).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
+
+from ..laws import Feature, ServoTask
+from ..senses import FRONT_X_M
+from . import features as f
+from .core import Context, Leaf, Phase, Recover, guarded
+from .guards import SweepClear, bump_guard
+from .leaves import (
+    ArmGoal,
+    ArmPoseIs,
+    Do,
+    DriveByOdometry,
+    DriveToPoint,
+    Fail,
+    Holding,
+    Known,
+    SayWord,
+    Search,
+    Servo,
+    TurnTo,
+    WaitForWord,
+)
+
+Seq = py_trees.composites.Sequence
+Sel = py_trees.composites.Selector
+
+
+class AlignWall(Leaf):
+    """The paper's first step: v_a = PD(e_d) with e_d the depth difference of two points on
+    the wall (right - left), until |e_d| < ``align_tol_m`` for ``hold_s``. With no wall
+    within the depth range, turn until one is; with one point valid and nearer than
+    ``wall_near_m`` (the other closer than the depth minimum), that wall is too near: turn
+    ``wall_turn_away_rad`` away before trying again."""
+
+    def __init__(self, name: str, ctx: Context) -> None:
+        super().__init__(name, ctx)
+        c = ctx.c
+        self.task = ServoTask(Feature("e_d_m", "omega", c.gains_d))
+        self._turn_from: float | None = None
+        self._held_since: float | None = None
+
+    def initialise(self) -> None:
+        self.task.reset()
+        self._turn_from = self._held_since = None
+
+    def update(self) -> Status:
+        ctx, c, s = self.ctx, self.ctx.c, self.ctx.s
+        valid = [d for d in s.wall_depth or () if d is not None]
+        pose = s.pose_xy_yaw()
+        if self._turn_from is None and len(valid) == 1 and valid[0] < c.wall_near_m \
+                and pose is not None:
+            self._turn_from = pose[2]
+        if self._turn_from is not None and pose is not None:
+            turned = abs(math.remainder(pose[2] - self._turn_from, 2 * math.pi))
+            if turned < c.wall_turn_away_rad:
+                self.feedback_message = "turning away from a wall too near"
+                ctx.cmd.error = {"e_d_m": None}
+                ctx.drive(0.0, 0.0, c.search_omega_radps)
+                return Status.RUNNING
+            self._turn_from = None
+        if len(valid) < 2:
+            self.feedback_message = "no wall in range: turning"
+            ctx.cmd.error = {"e_d_m": None}
+            ctx.drive(0.0, 0.0, c.search_omega_radps)
+            return Status.RUNNING
+        left, right = s.wall_depth
+        e_d = right - left
+        ctx.cmd.error = {"e_d_m": e_d}
+        self.feedback_message = f"e_d_m {e_d:+.3f}"
+        if abs(e_d) < c.align_tol_m:
+            self._held_since = ctx.now if self._held_since is None else self._held_since
+            if ctx.now - self._held_since >= c.hold_s:
+                return Status.SUCCESS
+        else:
+            self._held_since = None
+        ctx.drive(*self.task.twist({"e_d_m": e_d}, s.wall_depth_stamp))
+        return Status.RUNNING
+
+
+class ClearPlace(Leaf):
+    """youBot_1, done: it moves sideways (youBot_2 is in front of it; the laser covers both
+    sides), so that youBot_2 finds the way to the place free: ``clear_side_m`` at least, to
+    the side that takes it further from the set-down spot if it saw the spot on the way (and
+    on until it is ``clear_place_m`` from it), else to the freer side. It stops early where
+    the laser shows less than ``explore_free_m`` free on that side."""
+
+    def __init__(self, name: str, ctx: Context) -> None:
+        super().__init__(name, ctx)
+        self.side = 0.0
+        self._start: np.ndarray | None = None
+
+    def initialise(self) -> None:
+        self.side, self._start = 0.0, None
+
+    def update(self) -> Status:
+        ctx, c, s = self.ctx, self.ctx.c, self.ctx.s
+        pose = s.pose_xy_yaw()
+        if pose is None:
+            return Status.SUCCESS
+        here = np.array(pose[:2])
+        spot = ctx.mem.place_spot_odom
+        if self._start is None:  # choose the side, once
+            if spot is not None:
+                left = np.array([-math.sin(pose[2]), math.cos(pose[2])])
+                self.side = 1.0 if float(left @ (here - spot)) >= 0.0 else -1.0
+            else:
+                free_l = s.laser_ahead_m(math.pi / 2) or 0.0
+                free_r = s.laser_ahead_m(-math.pi / 2) or 0.0
+                self.side = 1.0 if free_l >= free_r else -1.0
+            self._start = here
+        moved = float(np.linalg.norm(here - self._start))
+        far = moved >= c.clear_side_m and (
+            spot is None or float(np.linalg.norm(here - spot)) >= c.clear_place_m)
+        free = s.laser_ahead_m(self.side * math.pi / 2)
+        if far or free is None or free < c.explore_free_m:
+            self.feedback_message = f"{moved:.2f} m aside"
+            return Status.SUCCESS  # clear, or blocked: as far as it goes
+        self.feedback_message = f"{moved:.2f} m aside, going on"
+        ctx.drive(0.0, self.side * c.back_off_speed_mps, 0.0)
+        return Status.RUNNING
+
+
+def _rot(v: np.ndarray, angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+_SIDE_BY_TEXT = {text: side for side, text in PARTNER_CODE_TEXTS.items()}
+_FACE_YAW_RAD = {side: math.atan2(T[1, 0], T[0, 0]) for side, T in T_PEDESTAL_QR_BOARDS.items()}
+"""Each board's outward normal as a yaw in youBot_2's pedestal frame (front 0, left +90 deg)."""
+
+
+def partner_front_from_code(ctx: Context) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """From any of youBot_2's codes in the latest frame (the front one first): the point
+    ``partner_distance_m`` in front of its front code, the heading facing it and the
+    pedestal's centre, in the odometry frame. The code's pose (centre, normal) gives the
+    pedestal's pose, and the robot description where the front code is on it."""
+    s = ctx.s
+    if s.markers is None or s.odom is None:
+        return None
+    seen = sorted((mk for mk in s.markers.markers if mk.text in _SIDE_BY_TEXT),
+                  key=lambda mk: mk.text != ctx.c.partner_marker)
+    for mk in seen:
+        pose = s.marker_pose(mk)
+        if pose is None:
+            continue
+        centre, normal = pose
+        side = _SIDE_BY_TEXT[mk.text]
+        forward = _rot(normal, -_FACE_YAW_RAD[side])  # the pedestal's x axis, base_link
+        yaw = math.atan2(forward[1], forward[0])
+        origin = centre[:2] - _rot(T_PEDESTAL_QR_BOARDS[side][:2, 3], yaw)
+        front = origin + _rot(T_PEDESTAL_QR_BOARDS["front"][:2, 3], yaw)
+        stand = front + ctx.c.partner_distance_m * forward
+        heading = s.pose_xy_yaw()[2] + math.atan2(-forward[1], -forward[0])
+        return s.to_odom(stand), math.remainder(heading, 2 * math.pi), s.to_odom(origin)
+    return None
+
+
+def observe(ctx: Context) -> None:
+    """What youBot_1 remembers of this tick's frame: youBot_2's front (from any of its codes)
+    and the set-down spot (from the place code), in the odometry frame."""
+    front = partner_front_from_code(ctx)
+    if front is not None:
+        (ctx.mem.partner_front_odom, ctx.mem.partner_front_heading_rad,
+         ctx.mem.partner_centre_odom) = front
+    spot = f.place_spot(ctx)
+    if spot is not None:
+        ctx.mem.place_spot_odom = ctx.s.to_odom(spot)
+
+
+def _laser_direction(ctx: Context) -> float:
+    """+1 (CCW) or -1: towards the laser's nearest narrow return, CCW without one."""
+    n = ctx.s.narrow_return(ctx.c.laser_search_max_m)
+    return 1.0 if n is None or n[0] >= 0.0 else -1.0
+
+
+def _thin_return_odom(ctx: Context) -> np.ndarray | None:
+    """The laser's nearest narrow return (a thin upright object) in the odometry frame."""
+    n = ctx.s.narrow_return(ctx.c.laser_search_max_m)
+    if n is None:
+        return None
+    from ..senses import LASER_XY_M
+    bearing, rng = n
+    return ctx.s.to_odom(LASER_XY_M + rng * np.array([math.cos(bearing), math.sin(bearing)]))
+
+
+def _partner_circle(ctx: Context) -> tuple[np.ndarray, float] | None:
+    """youBot_2's pedestal centre (odometry frame) and the distance to keep from it while
+    driving round it with the object held out."""
+    centre = ctx.mem.partner_centre_odom
+    return None if centre is None else (centre, ctx.c.partner_clear_m)
+
+
+def _way_free(ctx: Context, dist_m: float) -> bool:
+    ahead = ctx.s.laser_ahead_m()
+    return ahead is not None and ahead >= min(dist_m, ctx.c.explore_free_m)
+
+
+def _code_seen(text: str):
+    return lambda ctx: ctx.s.marker(text) is not None
+
+
+def _any_partner_code(ctx: Context) -> bool:
+    s = ctx.s
+    return s.markers is not None and any(mk.text in _SIDE_BY_TEXT for mk in s.markers.markers)
+
+
+def build(ctx: Context) -> py_trees.behaviour.Behaviour:
+    """youBot_1's tree."""
+    c = ctx.c
+    approach = ServoTask(Feature("e_x_px", "v_t", c.gains_x), Feature("e_y_px", "v_l", c.gains_y))
+    align = ServoTask(Feature("e_x_px", "v_t", c.gains_x_partner),
+                      Feature("e_d_m", "omega", c.gains_d_partner),
+                      Feature("e_z_m", "v_l", c.gains_z_partner))
+    near_x_m = FRONT_X_M + c.stop_gap_m + c.object_radius_m
+
+    look_around = Sel("look around", memory=True, children=[
+        Search("turn in the search pose", ctx, f.blob_seen, direction=_laser_direction),
+        Seq("turn in the approach pose", memory=True, children=[
+            ArmGoal("arm to approach pose", ctx, "approach"),
+            Search("turn looking down", ctx, f.blob_seen)]),
+        Seq("go to the laser's thin return", memory=True, children=[
+            ArmGoal("arm to search pose", ctx, "search"),
+            Sel("towards the thin return", memory=True, children=[
+                DriveToPoint("drive at the thin return", ctx, _thin_return_odom,
+                             c.object_drive_stop_m, _way_free, until=f.blob_seen),
+                Search("turn on the spot", ctx, f.blob_seen, turns=math.inf)]),
+            Search("look there", ctx, f.blob_seen, turns=math.inf)]),
+    ])
+    reach = Seq("find and reach the object", memory=True, children=[
+        Phase("search_object", look_around, ctx, c.search_timeout_s),
+        Sel("in the near view", memory=True, children=[
+            ArmPoseIs("arm looking down", ctx, "approach"),
+            Seq("from afar", memory=True, children=[
+                Phase("approach_far", Servo(
+                    "servo to the handover distance", ctx, approach,
+                    lambda x: f.object_centroid(x, c.far_handover_x_m),
+                    {"e_x_px": c.far_tol_px, "e_y_px": c.far_tol_px}, c.stop_hold_s, c.lost_s,
+                    post=bump_guard), ctx, c.approach_timeout_s),
+                Phase("look_down", Seq("look down", memory=True, children=[
+                    ArmGoal("arm to approach pose", ctx, "approach"),
+                    DriveByOdometry("creep ahead", ctx, c.creep_max_m, (c.creep_speed_mps, 0.0),
+                                    until=f.blob_seen, post=bump_guard,
+                                    fail_at_distance=f"crept {c.creep_max_m:g} m without "
+                                                     "seeing the object")]),
+                    ctx, c.arm_timeout_s)])]),
+        Phase("approach_near", Servo(
+            "servo to the paper's stop", ctx, approach,
+            lambda x: f.object_centroid(x, near_x_m),
+            {"e_x_px": c.stop_ex_px, "e_y_px": c.stop_ey_px}, c.stop_hold_s, c.lost_s),
+            ctx, c.approach_timeout_s),
+    ])
+    target = lambda x: x.mem.grasp_target_m  # noqa: E731
+    grasp = Seq("grasp", memory=True, children=[
+        Do("fix the target", ctx, lambda x: setattr(
+            x.mem, "grasp_target_m",
+            x.s.object_on_floor(c.object_radius_m, c.object_centre_height_m))),
+        ArmGoal("pre-grasp", ctx, "pre_grasp", target, "object not in view for the grasp"),
+        ArmGoal("close on it", ctx, "grasp", target, "object not in view for the grasp"),
+        ArmGoal("lift", ctx, "lift")])
+
+    front_seen = _code_seen(c.partner_marker)
+    find_partner = Recover("look from elsewhere", Sel("look for youbot2's front", memory=True,
+                                                      children=[
+        Known("front code in view", ctx, lambda x: x.s.marker(c.partner_marker)),
+        Seq("go round to its front", memory=True, children=[
+            Known("youbot2's front known", ctx, lambda x: x.mem.partner_front_odom),
+            DriveToPoint("drive in front of youbot2", ctx, lambda x: x.mem.partner_front_odom,
+                         c.point_tol_m, _way_free, avoid=_partner_circle),
+            TurnTo("face youbot2's front", ctx, lambda x: x.mem.partner_front_heading_rad,
+                   c.heading_tol_rad),
+            Search("look for its front code", ctx, front_seen)]),
+        Seq("turn for any of its codes", memory=True, children=[
+            Search("turn", ctx, _any_partner_code),
+            Fail("a code seen: go round", ctx, "again", "a code seen")])]),
+        ctx, on={"unseen", "blocked", "again"}, attempts=c.explore_steps,
+        reason="youbot2's front not in view from here",
+        recovery=DriveByOdometry("step ahead", ctx, c.explore_step_m,
+                                 (c.back_off_speed_mps, 0.0),
+                                 stop_when=lambda x: None if _way_free(
+                                     x, x.c.explore_free_m) else "not free ahead"),
+        recover_on={"unseen", "blocked"})
+    partner = Recover("find youbot2 again", Seq("find and align", memory=True, children=[
+        Phase("search_partner", SweepClear("keep the sweep clear", find_partner, ctx), ctx,
+              c.search_partner_timeout_s),
+        Phase("align_partner", SweepClear("keep the sweep clear", Servo(
+            "align with youbot2's code", ctx, align,
+            lambda x: f.code_alignment(x, c.partner_marker, c.partner_distance_m, True),
+            {"e_d_m": c.align_tol_m, "e_x_px": c.partner_ex_tol_px}, c.hold_s, c.lost_s), ctx),
+            ctx, c.align_partner_timeout_s)]),
+        ctx, on={"lost"}, attempts=c.lost_retries, reason="lost youbot2's code: search again")
+
+    return Seq("youbot1", memory=True, children=[
+        Phase("init", ArmGoal("arm to search pose", ctx, "search"), ctx, c.arm_timeout_s),
+        Phase("align_wall", AlignWall("align to the wall", ctx), ctx, c.align_wall_timeout_s,
+              timeout_ok=True),
+        Recover("reach the object", reach, ctx, on={"lost"}, attempts=c.lost_retries,
+                reason="lost the object: search again",
+                recovery=ArmGoal("arm to search pose", ctx, "search")),
+        Phase("grasp", grasp, ctx, c.grasp_timeout_s),
+        Phase("back_off", DriveByOdometry("back off", ctx, c.back_off_m,
+                                          (-c.back_off_speed_mps, 0.0)), ctx,
+              c.back_off_timeout_s),
+        Phase("present", ArmGoal("arm to present pose", ctx, "present"), ctx, c.arm_timeout_s),
+        guarded("holding the object", Holding("still holding", ctx),
+                partner,
+                SayWord("say view", ctx, "view"),
+                Phase("wait_grasped", WaitForWord("wait for grasped", ctx, "grasped"), ctx,
+                      c.wait_grasped_timeout_s)),
+        Phase("release", ArmGoal("open", ctx, "release"), ctx, c.release_timeout_s),
+        SayWord("say left", ctx, "left"),
+        Phase("retreat", DriveByOdometry("back off", ctx, c.retreat_m,
+                                         (-c.back_off_speed_mps, 0.0)), ctx,
+              c.retreat_timeout_s),
+        Phase("stow", ArmGoal("arm to stow pose", ctx, "stow"), ctx, c.arm_timeout_s),
+        Phase("clear_place", ClearPlace("move aside", ctx), ctx, c.clear_place_timeout_s,
+              timeout_ok=True),
+    ])
+
+
+__all__ = ["AlignWall", "ClearPlace", "build", "observe", "partner_front_from_code"]
