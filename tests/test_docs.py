@@ -124,3 +124,28 @@ def test_nothing_refers_to_the_old_design_file():
         if OLD_DESIGN in text:
             offenders.append(str(path.relative_to(ROOT)))
     assert not offenders, f"these files still refer to {OLD_DESIGN}: {offenders}"
+
+
+def test_the_servo_readme_describes_the_trees_the_code_builds():
+    from services.servo.tasks.describe import README, readme_with_trees
+
+    text = README.read_text()
+    assert "<!-- tree:youbot1 -->" in text and "<!-- tree:youbot2 -->" in text
+    assert readme_with_trees(text) == text, (
+        "services/servo/README.md's trees are stale: python -m services.servo.tasks.describe "
+        "--write")
+    for phase in ("search_partner", "approach_place", "wait_grasped", "take"):
+        assert f"**`{phase}`**" in text
+
+
+def test_the_tree_description_names_every_phase_and_changes_with_the_config():
+    from services.servo.agent import Agent
+    from services.servo.config import ServoConfig
+    from services.servo.tasks.describe import tree_markdown
+
+    for robot in ROBOTS:
+        text = tree_markdown(robot)
+        for phase in Agent(robot, ServoConfig()).phase_names:
+            assert f"**`{phase}`**" in text
+    assert "timeout 70 s" in tree_markdown("youbot1")
+    assert "timeout 71 s" in tree_markdown("youbot1", ServoConfig(search_partner_timeout_s=71))

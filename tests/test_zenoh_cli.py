@@ -27,7 +27,7 @@ ZENOH_CLI = str(ZENOH) if ZENOH.exists() else shutil.which("zenoh")
 
 PER_ROBOT = ("camera/info", "joints/state", "base/odom", "base/cmd", "arm/goal", "arm/status",
              "arm/cmd", "gripper/cmd", "perception/object", "perception/markers",
-             "servo/error", "agent/state")
+             "servo/error", "agent/state", "agent/tree")
 """What each robot's processes and the sim publish from the start. Not here: the link words
 (only at the handover, after ~50 s) and the lockstep acks (only from services run with
 --lockstep, as `handover eval` does; never under `up`)."""
