@@ -35,6 +35,7 @@ from .leaves import (
     Servo,
     TurnTo,
     WaitForWord,
+    turn_rate,
 )
 
 Seq = py_trees.composites.Sequence
@@ -133,6 +134,55 @@ class ClearPlace(Leaf):
             return Status.SUCCESS  # clear, or blocked: as far as it goes
         self.feedback_message = f"{moved:.2f} m aside, going on"
         ctx.drive(0.0, self.side * c.back_off_speed_mps, 0.0)
+        return Status.RUNNING
+
+
+class StepToFreeSpace(Leaf):
+    """youBot_1's move to a new vantage point after a fruitless turn: towards the laser's
+    freest direction (the largest nearest-return range within +-15 deg, favouring the way it
+    stepped last so that it does not shuttle), turning first, then ``explore_step_m`` ahead
+    while the laser shows ``explore_free_m`` free (SUCCESS as far as it got)."""
+
+    def __init__(self, name: str, ctx: Context) -> None:
+        super().__init__(name, ctx)
+        self.heading: float | None = None
+        self.last_heading: float | None = None
+        self._start: np.ndarray | None = None
+
+    def initialise(self) -> None:
+        self.heading, self._start = None, None
+        pose = self.ctx.s.pose_xy_yaw()
+        if pose is None or self.ctx.s.laser is None:
+            return
+        best, best_score = None, -math.inf
+        for bearing in np.radians(np.arange(-180.0, 180.0, 15.0)):
+            free = self.ctx.s.laser_ahead_m(float(bearing)) or 0.0
+            heading = pose[2] + float(bearing)
+            score = min(free, 3.0)
+            if self.last_heading is not None:
+                score += 0.5 * math.cos(heading - self.last_heading)
+            if score > best_score:
+                best, best_score = heading, score
+        self.heading = self.last_heading = best
+
+    def update(self) -> Status:
+        ctx, c, s = self.ctx, self.ctx.c, self.ctx.s
+        pose = s.pose_xy_yaw()
+        if self.heading is None or pose is None:
+            return Status.SUCCESS
+        err = math.remainder(self.heading - pose[2], 2 * math.pi)
+        if self._start is None:
+            if abs(err) > c.heading_tol_rad:
+                self.feedback_message = f"turning to the freest way ({math.degrees(err):+.0f} deg)"
+                ctx.drive(0.0, 0.0, turn_rate(ctx, err))
+                return Status.RUNNING
+            self._start = np.array(pose[:2])
+        moved = float(np.hypot(pose[0] - self._start[0], pose[1] - self._start[1]))
+        if moved >= c.explore_step_m or not _way_free(ctx, c.explore_free_m):
+            self.feedback_message = f"{moved:.2f} m stepped"
+            return Status.SUCCESS
+        self.feedback_message = f"{moved:.2f} m towards free space"
+        ctx.drive(c.back_off_speed_mps, 0.0, turn_rate(ctx, err))
         return Status.RUNNING
 
 
@@ -291,10 +341,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             Fail("a code seen: go round", ctx, "again", "a code seen")])]),
         ctx, on={"unseen", "blocked", "again"}, attempts=c.explore_steps,
         reason="youbot2's front not in view from here",
-        recovery=DriveByOdometry("step ahead", ctx, c.explore_step_m,
-                                 (c.back_off_speed_mps, 0.0),
-                                 stop_when=lambda x: None if _way_free(
-                                     x, x.c.explore_free_m) else "not free ahead"),
+        recovery=StepToFreeSpace("step towards free space", ctx),
         recover_on={"unseen", "blocked"})
     partner = Recover("find youbot2 again", Seq("find and align", memory=True, children=[
         Phase("search_partner", SweepClear("keep the sweep clear", find_partner, ctx), ctx,
@@ -334,4 +381,5 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     ])
 
 
-__all__ = ["AlignWall", "ClearPlace", "build", "observe", "partner_front_from_code"]
+__all__ = ["AlignWall", "ClearPlace", "StepToFreeSpace", "build", "observe",
+           "partner_front_from_code"]
