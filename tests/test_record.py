@@ -110,6 +110,10 @@ def every_key_messages(stamp: float = 2.0) -> list[tuple[str, object]]:
                                             e_y_px=None, e_z_px2=None, e_d_m=-0.02)),
             (K.agent_state(r), m.AgentState(stamp=s, robot=r, phase="align_wall",
                                             phase_since=1.0)),
+            (K.agent_tree(r), m.AgentTree(stamp=s, robot=r, phase="align_wall", nodes=[
+                m.TreeNode(id=0, parent=None, name=r, kind="sequence", status="running"),
+                m.TreeNode(id=1, parent=0, name="align_wall", kind="decorator",
+                           status="running", note="e_d_m -0.020")])),
         ]
     out.append((K.link("youbot1", "youbot2"), m.LinkWord(stamp=s, kind="word", seq=1,
                                                           word="view", said_s=s)))

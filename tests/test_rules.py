@@ -58,6 +58,10 @@ def test_each_service_subscribes_only_to_its_robots_sensors_and_words(session, s
         from services.perception.config import PerceptionConfig
 
         module.build(node, PerceptionConfig(), lockstep=True)
+    elif service == "arm":
+        from services.arm.config import ArmConfig
+
+        module.build(node, ArmConfig(), lockstep=True)
     else:
         args.lockstep = True
         module.build(node, args)

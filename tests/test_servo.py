@@ -13,6 +13,7 @@ from _support import (
     camera_info,
     joints,
     kinematic_base,
+    laser_angles,
     laser_scan,
     odom,
     scan_with_post,
@@ -95,3 +96,545 @@ def test_ray_to_floor_recovers_a_projected_point():
     assert mounts("youbot1").camera_parent == "tcp"
 
 
+# -- closed loop against a kinematic base ---------------------------------------------------
+def synthetic_blob(T_world_cam: np.ndarray, obj_w: np.ndarray) -> m.BlobDetection | None:
+    """Project an upright 30 x 90 mm cylinder: centroid of its axis, bbox of its outline."""
+    pts = []
+    for z in np.linspace(0.0, 0.09, 10):
+        for a in np.linspace(0, 2 * math.pi, 16, endpoint=False):
+            pts.append(obj_w + np.array([0.015 * math.cos(a), 0.015 * math.sin(a), z]))
+    pc = (np.linalg.inv(T_world_cam) @ np.c_[np.array(pts), np.ones(len(pts))].T)[:3]
+    if np.any(pc[2] <= 0.05):
+        return None
+    u = INFO.fx_px * pc[0] / pc[2] + INFO.cx_px
+    v = INFO.fy_px * pc[1] / pc[2] + INFO.cy_px
+    if u.min() < 0 or u.max() > 319 or v.min() < 0 or v.max() > 239:
+        return None
+    x0, y0 = int(math.floor(u.min())), int(math.floor(v.min()))
+    w, h = int(math.ceil(u.max())) - x0 + 1, int(math.ceil(v.max())) - y0 + 1
+    centre = np.linalg.inv(T_world_cam) @ np.array([*(obj_w + [0, 0, 0.045]), 1.0])
+    cu = INFO.fx_px * centre[0] / centre[2] + INFO.cx_px
+    cv = INFO.fy_px * centre[1] / centre[2] + INFO.cy_px
+    return m.BlobDetection(centroid_px=(float(cu), float(cv)), area_px=float(w * h),
+                           bbox_px=(x0, y0, w, h), depth_m=None)
+
+
+def planar(x, y, yaw) -> np.ndarray:
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    T[:2, 3] = (x, y)
+    return T
+
+
+def seen(blob: m.BlobDetection | None, t: float) -> m.PerceptionObject:
+    return m.PerceptionObject(stamp=t, frame_seq=0, tick=0, latency_s=0.0, blob=blob)
+
+
+def run_approach(obj_xy, start=(0.0, 0.0, 0.0), seconds: float = 40.0):
+    """youBot_1 in approach_near with a look-down camera, against a kinematic base."""
+    q = look_down_q()
+    agent = agent_in("approach_near", q)
+    x, y, yaw = start
+    obj = np.array([*obj_xy, 0.0])
+    history = []
+    T_base_cam = T_base_camera("youbot1", q)
+    for tick in range(int(seconds / DT)):
+        now = tick * DT
+        if tick % 2 == 0:  # 15 Hz camera
+            blob = synthetic_blob(planar(x, y, yaw) @ T_base_cam, obj)
+            agent.senses.on_object(m.PerceptionObject(stamp=now, frame_seq=tick, tick=tick,
+                                                      latency_s=0.0, blob=blob))
+        out = agent.step(now, DT)
+        v_l, v_t, w = out.twist
+        x += (math.cos(yaw) * v_l - math.sin(yaw) * v_t) * DT
+        y += (math.sin(yaw) * v_l + math.cos(yaw) * v_t) * DT
+        yaw += w * DT
+        history.append((now, agent.phase, out.error.get("e_x_px"), out.error.get("e_y_px"),
+                        (x, y, yaw), out.ref_px, blob, out))
+        if agent.phase != "approach_near":
+            break
+    return agent, history
+
+
+def test_the_servo_reports_its_image_reference_with_the_errors():
+    """The dashboard draws (C_xd, C_yd): each error is the reference minus the blob's
+    centroid, and the reference is the same point from tick to tick of one approach."""
+    _, hist = run_approach((0.75, 0.12), seconds=3.0)
+    refs = set()
+    for _, _, e_x, e_y, _, ref, blob, _ in hist:
+        if e_x is None or blob is None:
+            continue
+        assert ref[0] - blob.centroid_px[0] == pytest.approx(e_x, abs=1e-6)
+        assert ref[1] - blob.centroid_px[1] == pytest.approx(e_y, abs=1e-6)
+        refs.add((round(ref[0], 6), round(ref[1], 6)))
+    assert len(refs) == 1
+    # A phase without an image reference reports none.
+    agent = agent_in("search_object")
+    assert agent.step(0.0, DT).ref_px == (None, None)
+
+
+def test_approach_converges_to_the_paper_stop_without_overshoot():
+    agent, hist = run_approach((0.75, 0.12))
+    assert agent.phase == "grasp", (agent.phase, agent.failure, hist[-1])
+    x, y, _ = hist[-1][4]
+    # The object ends 0.1 m ahead of the front bumper, centred (|e_x| < 5 px).
+    assert 0.75 - 0.015 - (x + FRONT_X_M) == pytest.approx(0.10, abs=0.01)
+    assert abs(0.12 - y) < 0.01
+    e_y = [h[3] for h in hist if h[3] is not None]
+    e_x = [h[2] for h in hist if h[2] is not None]
+    # Stated bound: overshoot past the reference (against the initial error's sign) under 5 px.
+    for errors in (e_x, e_y):
+        assert abs(errors[0]) > 40.0  # it started far off
+        overshoot = max(-math.copysign(1.0, errors[0]) * e for e in errors)
+        assert overshoot < 5.0
+    # The grasp starts at once, at the object (its centre's height) in base_link.
+    goal = hist[-1][-1].arm_goal
+    assert goal is not None and goal.name == "pre_grasp"
+    assert goal.target_base_m == pytest.approx((0.75 - x, 0.12 - y, 0.045), abs=0.01)
+
+
+def test_lost_target_goes_back_to_search():
+    agent = agent_in("search_object", look_down_q())
+    agent.ctx.mem.arm_pose = "approach"  # found looking down: the near view follows
+    blob = m.BlobDetection(centroid_px=(100.0, 150.0), area_px=200.0, bbox_px=(95, 140, 10, 20),
+                           depth_m=None)
+    t = 0.0
+    for _ in range(2):
+        agent.senses.on_object(seen(blob, t))
+        out = agent.step(t, DT)
+        t += DT
+    assert agent.phase == "approach_near"
+    seen_s = t - DT
+    while out.arm_goal is None and t < 5.0:
+        agent.senses.on_object(seen(None, t))
+        out = agent.step(t, DT)
+        assert agent.ctx.cmd.twist == (0.0, 0.0, 0.0)  # nothing seen: stand still ...
+        t += DT
+    # ... until lost: the arm back to the search pose ...
+    assert out.arm_goal is not None and out.arm_goal.name == "search"
+    assert t - DT - seen_s == pytest.approx(C.lost_s, abs=0.05)
+    assert out.twist == pytest.approx((0.0, 0.0, 0.0))
+    arm_answer(agent, t)
+    for i in range(2):  # (a tick for the recovery's end, one for the search's start)
+        out = agent.step(t + i * DT, DT)
+    assert agent.phase == "search_object" and out.twist[2] > 0.0  # ... and search again
+
+
+@pytest.mark.xfail(strict=True, reason="bug: the recovery of reach the object (the arm back "
+                   "to the search pose after a lost target) runs outside any Phase, so it "
+                   "has no timeout: an arm that never answers leaves youBot_1 in "
+                   "'approach_near' for ever")
+def test_a_lost_target_whose_search_pose_never_comes_times_out():
+    agent = agent_in("search_object", look_down_q())
+    agent.ctx.mem.arm_pose = "approach"
+    blob = m.BlobDetection(centroid_px=(100.0, 150.0), area_px=200.0, bbox_px=(95, 140, 10, 20),
+                           depth_m=None)
+    for i in range(2):
+        agent.senses.on_object(seen(blob, i * DT))
+        agent.step(i * DT, DT)
+    agent.senses.on_object(seen(None, 1.0))
+    for t in np.arange(1.0, 400.0, 0.5):  # the arm never answers the search goal
+        agent.step(float(t), DT)
+    longest = max(p.timeout_s or 0.0 for p in phases(agent.root))
+    assert 400.0 > longest + C.lost_s
+    assert agent.phase == "failed" and "timeout" in agent.failure
+
+
+# -- the tree's phases ------------------------------------------------------------------------
+def test_init_waits_for_the_search_pose_then_aligns_to_the_wall():
+    agent = Agent("youbot1", C)
+    out = agent.step(0.0, DT)
+    assert out.arm_goal.name == "search" and agent.phase == "init"
+    assert agent.step(0.05, DT).arm_goal is None and agent.phase == "init"  # sent once
+    arm_answer(agent, 0.1)
+    agent.step(0.1, DT)
+    assert agent.phase == "align_wall"
+    # No valid depth: it turns to find a wall.
+    assert agent.step(0.2, DT).twist[2] > 0
+    # Right point farther than the left: turn left (CCW) ... e_d = right - left > 0.
+    agent.senses.on_wall_depth(0.3, 1.50, 1.60)
+    for i in range(20):
+        out = agent.step(0.3 + i * DT, DT)
+    assert out.twist[2] > 0 and out.error["e_d_m"] == pytest.approx(0.10)
+    agent.senses.on_wall_depth(1.0, 1.60, 1.50)
+    for i in range(60):
+        out = agent.step(1.0 + i * DT, DT)
+    assert out.twist[2] < 0
+    agent.senses.on_wall_depth(3.0, 1.500, 1.505)
+    for i in range(30):
+        agent.step(3.0 + i * DT, DT)
+    assert agent.phase == "search_object"
+
+
+def front_code(t: float, d_left: float, d_right: float, cx: float = 159.5,
+               text: str = "youbot2/front") -> m.PerceptionMarkers:
+    """youBot_2's code, 40 px across, its top corners at these depths (m)."""
+    mk = m.Marker(text=text,
+                  corners_px=((cx - 20, 100), (cx + 20, 100), (cx + 20, 140), (cx - 20, 140)),
+                  centroid_px=(cx, 120.0), area_px=1600.0, orientation_rad=0.0,
+                  corner_depth_m=(d_left, d_right, d_right, d_left))
+    return m.PerceptionMarkers(stamp=t, frame_seq=0, tick=0, latency_s=0.0, markers=[mk])
+
+
+def stalled_inputs(agent: Agent, phase: str) -> None:
+    """What keeps youBot_1's ``phase`` running without ending it: the arm never answers, the
+    base never moves, a target in view that the servo never reaches."""
+    q = look_down_q()
+    agent.senses.on_joints(joints(q))
+    if phase in ("approach_far", "approach_near", "grasp"):
+        blob = synthetic_blob(T_base_camera("youbot1", q), np.array([0.42, 0.12, 0.0]))
+        agent.senses.on_object(seen(blob, 0.0))
+    if phase == "align_partner":
+        agent.senses.on_markers(front_code(0.0, 1.40, 1.50))
+    if phase == "clear_place":
+        agent.senses.on_odom(odom(0.0))
+        agent.senses.on_laser(laser_scan(3.0))
+
+
+def test_every_timeout_is_defined():
+    names = Agent("youbot1", C).phase_names
+    assert names[0] == "init" and names[-1] == "clear_place" and len(names) == 16
+    for node in phases(Agent("youbot1", C).root):
+        phase, timeout_s = node.name, node.timeout_s
+        assert timeout_s is not None, phase
+        agent = agent_in(phase)
+        stalled_inputs(agent, phase)
+        agent.step(0.0, DT)
+        agent.step(timeout_s - 0.1, DT)
+        assert agent.phase == phase, (phase, agent.failure)  # running until its timeout
+        out = agent.step(timeout_s + 0.1, DT)
+        if phase == "align_wall":
+            assert node.timeout_ok and agent.phase == "search_object"  # go on unaligned
+        elif phase == "clear_place":
+            assert node.timeout_ok and agent.phase == "done"  # as far as it got
+        else:
+            assert not node.timeout_ok
+            assert agent.phase == "failed", phase
+            assert agent.failure.startswith(f"{phase}: timeout after {timeout_s:g} s"), \
+                agent.failure
+            assert out.arm_goal is None
+            for i in range(30):  # it stands (the limiter ramps the twist down)
+                out = agent.step(timeout_s + 0.2 + i * DT, DT)
+            assert out.twist == (0.0, 0.0, 0.0) and agent.phase == "failed"
+
+
+def test_search_turns_then_switches_to_the_near_view_and_finds_the_blob():
+    agent = agent_in("search_object")
+    pose, t, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
+                                   lambda t, out: out.arm_goal is not None)
+    assert outs[0].twist[2] > 0.0
+    assert all(o.twist[:2] == (0.0, 0.0) for o in outs)  # on the spot
+    # A full turn by odometry in the search pose, then the approach pose (the near floor).
+    assert outs[-1].arm_goal.name == "approach"
+    assert pose[2] == pytest.approx(2 * math.pi, abs=0.05)
+    assert agent.phase == "search_object"
+    arm_answer(agent, t)
+    blob = m.BlobDetection(centroid_px=(100.0, 150.0), area_px=200.0, bbox_px=(95, 140, 10, 20),
+                           depth_m=None)
+    agent.senses.on_object(seen(blob, t))
+    agent.step(t, DT)
+    assert agent.phase == "search_object"  # one frame is not enough
+    agent.senses.on_object(seen(blob, t + DT))
+    agent.step(t + DT, DT)
+    assert agent.phase == "approach_near"  # looking down already: no approach_far
+
+
+def post_scan(post_xy: np.ndarray):
+    """youBot_1's scan of open space with a thin post at ``post_xy`` (odometry frame), by its
+    pose."""
+    def scan(pose) -> m.LaserScan:
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        laser = np.array([x, y]) + np.array([[c, -s], [s, c]]) @ LASER_XY_M
+        d = post_xy - laser
+        return scan_with_post(math.remainder(math.atan2(d[1], d[0]) - yaw, 2 * math.pi),
+                              float(np.hypot(*d)))
+    return scan
+
+
+def laser_range(pose, post_xy) -> float:
+    x, y, yaw = pose
+    laser = np.array([x, y]) + LASER_XY_M[0] * np.array([math.cos(yaw), math.sin(yaw)])
+    return float(np.hypot(*(post_xy - laser)))
+
+
+def bearing(pose, xy) -> float:
+    return math.remainder(math.atan2(xy[1] - pose[1], xy[0] - pose[0]) - pose[2], 2 * math.pi)
+
+
+def test_search_turns_towards_the_lasers_thin_return():
+    for post_bearing in (0.6, -0.6):
+        agent = agent_in("search_object")
+        agent.senses.on_laser(scan_with_post(post_bearing, 2.5))
+        assert math.copysign(1.0, agent.step(0.0, DT).twist[2]) == math.copysign(1.0,
+                                                                                post_bearing)
+
+
+def two_turns_without_the_blob(agent: Agent, scan):
+    """Step youBot_1 in search_object through its two turns (search pose, approach pose),
+    answering its arm goals; returns the pose and time it looks ahead again at."""
+    pose, t = (0.0, 0.0, 0.0), 0.0
+    for name, turns in (("approach", 1), ("search", 2)):
+        pose, t, outs = kinematic_base(agent, pose, t, DT,
+                                       lambda t, out: out.arm_goal is not None, laser=scan)
+        assert outs[-1].arm_goal.name == name
+        assert pose[2] == pytest.approx(turns * 2 * math.pi, abs=0.05)
+        arm_answer(agent, t)
+    return pose, t
+
+
+def test_search_drives_at_the_lasers_thin_return_after_two_turns():
+    post = LASER_XY_M + 2.5 * np.array([math.cos(0.6), math.sin(0.6)])
+    agent = agent_in("search_object")
+    scan = post_scan(post)
+    pose, t = two_turns_without_the_blob(agent, scan)  # then looks ahead again
+    # Turns to face it first ...
+    assert abs(bearing(pose, post)) > C.heading_tol_rad
+    pose, t, outs = kinematic_base(agent, pose, t, DT, lambda t, out: out.twist[0] > 0.0,
+                                   laser=scan)
+    assert all(o.twist[0] == 0.0 for o in outs[:-1]) and outs[len(outs) // 2].twist[2] > 0.0
+    assert abs(bearing(pose, post)) < C.heading_tol_rad + 0.05
+    # ... then drives at it, straight ...
+    start = pose
+    pose, t, outs = kinematic_base(agent, pose, t, DT, lambda t, out: out.twist[0] == 0.0,
+                                   laser=scan)
+    assert math.dist(start[:2], pose[:2]) > 0.5
+    assert abs(bearing(pose, post)) < 0.05
+    # ... and near it, stops and turns on the spot to look.
+    assert laser_range(pose, post) < C.object_drive_stop_m
+    pose, t, outs = kinematic_base(agent, pose, t, DT,
+                                   lambda t, out: abs(out.twist[2]) > 0.2 or t > 60.0,
+                                   laser=scan)
+    assert all(o.twist[0] == 0.0 for o in outs) and abs(outs[-1].twist[2]) > 0.2
+    assert agent.phase == "search_object"
+
+
+@pytest.mark.xfail(strict=True, reason="bug: DriveToPoint's goal tolerance object_drive_stop_m "
+                   "is measured from the base centre, not the laser, and _way_free then "
+                   "blocks at explore_free_m (0.8 m) from the laser: the drive at the thin "
+                   "return can never reach its goal, stands 'blocked' for 3 s 0.8 m from it "
+                   "(nearer than the search pose sees the floor) before it turns")
+def test_the_drive_at_the_thin_return_stops_where_the_search_pose_sees_it():
+    post = LASER_XY_M + 2.5 * np.array([math.cos(0.6), math.sin(0.6)])
+    agent = agent_in("search_object")
+    scan = post_scan(post)
+    pose, t = two_turns_without_the_blob(agent, scan)
+    pose, t, _ = kinematic_base(agent, pose, t, DT, lambda t, out: out.twist[0] > 0.0,
+                                laser=scan)
+    pose, t, _ = kinematic_base(agent, pose, t, DT,
+                                lambda t, out: agent.ctx.cmd.twist[0] == 0.0, laser=scan)
+    stopped_s = t
+    # Where the laser shows it object_drive_stop_m away ...
+    assert laser_range(pose, post) == pytest.approx(C.object_drive_stop_m, abs=0.05)
+    # ... it turns to look at once.
+    kinematic_base(agent, pose, t, DT,
+                   lambda t, out: abs(agent.ctx.cmd.twist[2]) > 0.0 or t > stopped_s + 5.0,
+                   laser=scan)
+    assert abs(agent.ctx.cmd.twist[2]) > 0.0 and agent.ctx.now - stopped_s < 0.5
+
+
+def test_grasp_sequence_and_arm_failure():
+    q = look_down_q()
+    agent = agent_in("grasp", q)
+    blob = synthetic_blob(T_base_camera("youbot1", q), np.array([0.42, 0.0, 0.0]))
+    agent.senses.on_object(seen(blob, 0.0))
+    out = agent.step(0.0, DT)
+    assert out.arm_goal.name == "pre_grasp"
+    assert out.arm_goal.target_base_m == pytest.approx((0.42, 0.0, 0.045), abs=0.005)
+    agent.senses.on_object(seen(None, 0.05))  # the target stays fixed from the start
+    for name in ("grasp", "lift"):
+        arm_answer(agent, 0.1)
+        out = agent.step(0.1, DT)
+        assert out.arm_goal.name == name
+        if name == "grasp":
+            assert out.arm_goal.target_base_m == pytest.approx((0.42, 0.0, 0.045), abs=0.005)
+    arm_answer(agent, 0.2, "failed", "object lost")
+    agent.step(0.2, DT)
+    assert agent.phase == "failed" and "object lost" in agent.failure
+    assert agent.failure.startswith("grasp: arm goal lift failed")
+
+
+def test_align_partner_sends_view_once_aligned():
+    agent = agent_in("align_partner")
+    agent.senses.on_markers(front_code(0.0, 1.40, 1.50))
+    out = agent.step(0.0, DT)
+    assert out.error["e_d_m"] == pytest.approx(0.10) and not out.words
+    assert out.twist[2] > 0.0  # the right corner farther: turn left (CCW)
+    t = 0.0
+    words = []
+    while t < 2.0 and not words:
+        t += DT
+        agent.senses.on_markers(front_code(t, 1.40, 1.401))
+        words = agent.step(t, DT).words
+    assert words == ["view"] and agent.phase == "wait_grasped"
+    assert t >= C.hold_s  # aligned for hold_s first
+    assert agent.step(t + 0.1, DT).words == []  # said once
+
+
+def room_scan(x_min: float, x_max: float, y_min: float, y_max: float):
+    """youBot_1's scan in an empty rectangular room (odometry frame, m), by its pose."""
+    ang = laser_angles()
+
+    def scan(pose) -> m.LaserScan:
+        x, y, yaw = pose
+        lx = x + LASER_XY_M[0] * math.cos(yaw)
+        ly = y + LASER_XY_M[0] * math.sin(yaw)
+        dx, dy = np.cos(yaw + ang), np.sin(yaw + ang)
+        with np.errstate(divide="ignore"):
+            tx = np.where(dx > 0, (x_max - lx) / dx, (x_min - lx) / dx)
+            ty = np.where(dy > 0, (y_max - ly) / dy, (y_min - ly) / dy)
+        return laser_scan(np.minimum(np.minimum(np.abs(tx), np.abs(ty)), 5.5))
+    return scan
+
+
+ROOM = (-1.0, 3.0, -1.0, 1.0)
+"""A room with youBot_1 at the origin: free ahead (+x, 3 m), walls 1 m away elsewhere."""
+
+
+def test_search_partner_steps_to_a_new_vantage_point_after_a_full_turn():
+    agent = agent_in("search_partner")
+    scan = room_scan(*ROOM)
+    pose, t, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
+                                   lambda t, out: out.twist[0] > 0.0, laser=scan)
+    assert all(o.twist[:2] == (0.0, 0.0) for o in outs[:-1]) and outs[0].twist[2] > 0
+    assert pose[2] > 2 * math.pi - 0.05  # a full turn on the spot first (at least)
+    assert math.hypot(*pose[:2]) < 0.002  # (the first tick of the step integrated)
+    assert agent.phase == "search_partner"
+    start = pose
+    # Then ahead into free space (the twist limiter ramps the speeds) ...
+    pose, t, outs = kinematic_base(agent, pose, t, DT,
+                                   lambda t, out: agent.ctx.cmd.twist[:2] == (0.0, 0.0),
+                                   laser=scan)
+    assert math.dist(start[:2], pose[:2]) == pytest.approx(C.explore_step_m, abs=0.03)
+    assert all(o.twist[0] >= 0.0 and o.twist[1] == 0.0 for o in outs)  # ahead, steering
+    heading = math.atan2(pose[1] - start[1], pose[0] - start[0])
+    assert abs(math.remainder(heading - start[2], 2 * math.pi)) < C.heading_tol_rad  # ahead
+    assert ROOM[0] + 0.65 < pose[0] < ROOM[1] - 0.65 and ROOM[2] + 0.65 < pose[1] < ROOM[3] - 0.65
+    # ... and turns there again.
+    kinematic_base(agent, pose, t, DT, lambda t, out: agent.ctx.cmd.twist != (0.0, 0.0, 0.0),
+                   laser=scan)
+    assert agent.ctx.cmd.twist[:2] == (0.0, 0.0) and agent.ctx.cmd.twist[2] > 0.0
+    assert agent.phase == "search_partner"
+
+
+@pytest.mark.xfail(strict=True, reason="bug: StepToFreeSpace scores bearings outside the "
+                   "laser's 240 deg view (laser_ahead_m gives range_max there: no beam) as "
+                   "free, so after a fruitless turn youBot_1 first turns about to its blind "
+                   "rear (bearing -180 deg wins the tie), not to the freest way the laser "
+                   "shows")
+def test_search_partner_steps_towards_the_lasers_freest_way():
+    agent = agent_in("search_partner")
+    scan = room_scan(*ROOM)  # the freest way: straight ahead after the full turn
+    pose, t, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
+                                   lambda t, out: out.twist[0] > 0.0 or t > 60.0, laser=scan)
+    turned = pose[2] - 2 * math.pi
+    assert abs(turned) < C.heading_tol_rad + 0.1, f"turned {math.degrees(turned):.0f} deg more"
+
+
+def test_search_partner_does_not_step_into_something_near_ahead():
+    agent = agent_in("search_partner")
+    ranges = np.full(683, 3.0)
+    ranges[np.abs(np.linspace(-120.0, 120.0, 683)) < 20.0] = C.explore_free_m - 0.1
+    near = lambda pose: laser_scan(ranges)  # noqa: E731
+    turn_s = 2 * math.pi / C.search_omega_radps
+    pose, _, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
+                                   lambda t, out: t > 2.5 * turn_s, laser=near)
+    assert all(o.twist[:2] == (0.0, 0.0) for o in outs)  # turns on, never steps
+    assert pose[2] > 4.5 * math.pi and agent.phase == "search_partner"
+
+
+def test_a_code_of_youbot2s_side_remembered_takes_youbot1_round_to_its_front():
+    """youbot1.observe remembers youBot_2's front from any of its codes: here youBot_2 stands
+    2.5 m ahead facing left (+y), showing youBot_1 its left side. youBot_1 turns towards the
+    point 1.4 m in front of its front code, drives there, turns to face the code, and aligns
+    once the code is in view."""
+    agent = agent_in("search_partner")
+    centre = np.array([2.5, 0.0])
+    front = centre + np.array([0.0, 0.035 + C.partner_distance_m])
+    mem = agent.ctx.mem
+    mem.partner_centre_odom = centre
+    mem.partner_front_odom = front
+    mem.partner_front_heading_rad = -math.pi / 2
+    free = lambda pose: laser_scan(3.0)  # noqa: E731
+    pose, t, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
+                                   lambda t, out: out.twist[0] > 0.0, laser=free)
+    # Turning towards it first (CCW, on the spot) ...
+    assert len(outs) > 10 and all(o.twist[:2] == (0.0, 0.0) for o in outs[:-1])
+    assert outs[0].twist[2] > 0.0
+    assert abs(bearing(pose, front)) < C.heading_tol_rad + 0.02
+    # ... then there, clear of youBot_2 on the way ...
+    path = [pose]
+    pose, t, outs = kinematic_base(
+        agent, pose, t, DT,
+        lambda t, out: path.append(agent.senses.pose_xy_yaw()) or out.twist[:2] == (0.0, 0.0),
+        laser=free)
+    assert math.dist(pose[:2], front) < C.point_tol_m
+    assert min(math.dist(p[:2], centre) for p in path) > C.partner_clear_m
+    # ... turns to face its front code ...
+    pose, t, outs = kinematic_base(
+        agent, pose, t, DT,
+        lambda t, out: agent.ctx.cmd.twist[2] > 0.0 and out.twist[2] > 0.0 or t > 60.0,
+        laser=free)
+    assert abs(math.remainder(pose[2] + math.pi / 2, 2 * math.pi)) < C.heading_tol_rad + 0.05
+    assert agent.phase == "search_partner"
+    # ... and aligns with it once it is in view.
+    for i in range(2):
+        agent.senses.on_markers(front_code(t + i * DT, 1.4, 1.45))
+        agent.step(t + i * DT, DT)
+    assert agent.phase == "align_partner"
+
+
+@pytest.mark.xfail(strict=True, reason="bug: DriveToPoint's detour round youBot_2 heads for "
+                   "a point on 1.2 x partner_clear_m re-chosen every tick and cuts the chord: "
+                   "youBot_1's base centre comes within about 0.93 m of the pedestal, not "
+                   "partner_clear_m (1.1 m) as the config states")
+def test_youbot1_behind_youbot2_goes_round_it_keeping_partner_clear_m():
+    agent = agent_in("search_partner")
+    centre = np.array([1.8, 0.0])  # youBot_2 facing away: youBot_1 saw its back code
+    front = centre + np.array([0.035 + C.partner_distance_m, 0.0])
+    mem = agent.ctx.mem
+    mem.partner_centre_odom, mem.partner_front_odom = centre, front
+    mem.partner_front_heading_rad = math.pi
+    path = []
+    pose, _, _ = kinematic_base(
+        agent, (0.0, 0.0, 0.0), 0.0, DT,
+        lambda t, out: path.append(agent.senses.pose_xy_yaw()) or (
+            math.dist(path[-1][:2], front) < C.point_tol_m and out.twist[:2] == (0.0, 0.0)
+        ) or t > 80.0,
+        laser=lambda pose: laser_scan(3.0))
+    assert math.dist(pose[:2], front) < C.point_tol_m
+    assert max(abs(p[1]) for p in path) > 0.9  # round it, not through it
+    assert min(math.dist(p[:2], centre) for p in path) >= C.partner_clear_m - 0.02
+
+
+def test_losing_the_object_after_present_fails_the_later_phases():
+    agent = agent_in("present")
+    out = agent.step(0.0, DT)
+    assert out.arm_goal.name == "present"
+    present_id = out.arm_goal.goal_id
+    arm_answer(agent, 0.1)
+    agent.step(0.1, DT)
+    assert agent.phase == "search_partner"
+    agent.step(0.2, DT)
+    agent.senses.on_arm_status(m.ArmStatus(stamp=0.3, goal_id=present_id, name="present",
+                                           state="failed", reason="object lost: grip gone"))
+    out = agent.step(0.3, DT)
+    assert agent.phase == "failed" and "object lost" in agent.failure
+    assert agent.failure.startswith("search_partner:")
+    assert out.arm_goal is None and agent.step(0.4, DT).twist == pytest.approx((0.0, 0.0, 0.0),
+                                                                                abs=0.02)
+
+
+def test_the_approach_does_not_drive_into_something_near_ahead():
+    agent = agent_in("look_down")
+    assert agent.step(0.0, DT).arm_goal.name == "approach"
+    arm_answer(agent, 0.0)  # the approach pose reached: creeping on
+    agent.senses.on_laser(scan_with_post(0.0, 3.0, background_m=3.0))
+    for i in range(30):
+        out = agent.step(i * DT, DT)
+    assert out.twist[0] == pytest.approx(C.creep_speed_mps)
+    agent.senses.on_laser(scan_with_post(0.0, 3.0, background_m=C.bump_guard_m - 0.05))
+    for i in range(30):
+        out = agent.step(1.0 + i * DT, DT)
+    assert out.twist[0] == pytest.approx(0.0, abs=1e-9)
+    assert agent.phase == "look_down"

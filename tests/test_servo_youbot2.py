@@ -1,4 +1,5 @@
-"""youBot_2's phases and their exit conditions, and youBot_1's after "view" (pure, no Zenoh)."""
+"""youBot_2's tree and its phases' exit conditions, and youBot_1's after "view" (pure, no Zenoh:
+the senses filled by hand, the trees ticked)."""
 
 from __future__ import annotations
 
@@ -6,39 +7,29 @@ import math
 
 import numpy as np
 import pytest
+from _support import agent_at, arm_answer, camera_info, joints, kinematic_base, laser_scan, odom
+from py_trees.common import Status
 
 from protocol import messages as m
 from protocol.robot import T_base_camera, ik_closest
-from services.servo.agent import Agent
+from services.servo.agent import RESUME_PHASES, Agent
 from services.servo.config import ServoConfig
+from services.servo.tasks.core import Leaf, phases
+from services.servo.tasks.guards import KeepClear
 
 C = ServoConfig()
 DT = 1.0 / 30.0
-INFO = m.CameraInfo(stamp=0.0, seq=0, tick=0, frame="youbot2/camera_optical", width=320,
-                    height=240, fx_px=289.7056274847714, fy_px=289.7056274847714, cx_px=159.5,
-                    cy_px=119.5, hfov_deg=57.8, vfov_deg=45.0, depth_min_m=0.8, depth_max_m=3.5,
-                    rate_hz=15.0)
+INFO = camera_info("youbot2")
 T_CAM = T_base_camera("youbot2", np.zeros(5))
 HELD_HEIGHT_M = 0.451  # where youBot_1 holds the end face out (a little off the agreed 0.45)
 
 
-def agent_in(robot: str, phase: str) -> Agent:
-    agent = Agent(robot, C)
-    agent._pending_goal = None
-    agent._enter(phase, 0.0)
-    agent.on_camera_info(INFO)
-    agent.on_joints(joints())
+def agent_in(robot: str, phase: str, config: ServoConfig = C, now: float = 0.0) -> Agent:
+    """``robot``'s agent started at ``phase``, with the camera info and joints."""
+    agent = agent_at(robot, phase, config, now)
+    agent.senses.on_camera_info(camera_info(robot))
+    agent.senses.on_joints(joints())
     return agent
-
-
-def joints(stalled: bool = False) -> m.JointState:
-    return m.JointState(stamp=0.0, tick=0, arm_q_rad=(0.0,) * 5, arm_dq_radps=(0.0,) * 5,
-                        finger_position_m=(0.005, 0.005), finger_stalled=(stalled, stalled))
-
-
-def odom(x: float, y: float = 0.0, yaw: float = 0.0) -> m.Odometry:
-    return m.Odometry(stamp=0.0, tick=0, pose=m.Pose2D(x_m=x, y_m=y, yaw_rad=yaw), v_long_mps=0.0,
-                      v_trans_mps=0.0, omega_radps=0.0, wheel_speeds_radps=(0.0,) * 4)
 
 
 def end_face_blob(end_base: np.ndarray) -> m.BlobDetection:
@@ -60,21 +51,22 @@ def end_face_blob(end_base: np.ndarray) -> m.BlobDetection:
                            area_px=float(w * h), bbox_px=(x0, y0, w, h), depth_m=depth)
 
 
-def done(agent: Agent, now: float, state: str = "done", reason: str | None = None) -> None:
-    g = agent._goal
-    agent.on_arm_status(m.ArmStatus(stamp=now, goal_id=g.goal_id, name=g.name, state=state,
-                                    reason=reason))
+def seen(blob: m.BlobDetection | None, t: float) -> m.PerceptionObject:
+    return m.PerceptionObject(stamp=t, tick=0, frame_seq=0, latency_s=0.0, blob=blob)
 
 
 # -- youBot_2 ---------------------------------------------------------------------------------
 def test_youbot2_stays_put_until_it_hears_view():
     agent = Agent("youbot2", C)
     assert agent.step(0.0, DT).arm_goal.name == "search"
-    done(agent, 0.1)
+    arm_answer(agent, 0.1)
     for i in range(60):
         out = agent.step(0.1 + i * DT, DT)
         assert out.twist == (0.0, 0.0, 0.0) and agent.phase == "wait_view"
-    agent.on_word("view")
+    agent.senses.on_word("left")  # not its cue
+    agent.step(2.4, DT)
+    assert agent.phase == "wait_view"
+    agent.senses.on_word("view")
     agent.step(2.5, DT)
     assert agent.phase == "approach_object"
 
@@ -89,7 +81,7 @@ def run_approach(start_gap_m: float, lateral_m: float, seconds: float = 60.0):
     for tick in range(int(seconds / DT)):
         now = tick * DT
         if tick % 2 == 0:
-            agent.on_object(m.PerceptionObject(
+            agent.senses.on_object(m.PerceptionObject(
                 stamp=now, tick=tick, frame_seq=tick, latency_s=0.0,
                 blob=end_face_blob(end_w - [x, y, 0.0])))
         out = agent.step(now, DT)
@@ -107,26 +99,23 @@ def test_approach_object_stops_at_the_take_point_and_targets_the_measured_end_fa
     assert end_base[0] == pytest.approx(C.take_end_x_m, abs=0.03)  # 2 px: 1.4 cm a pixel
     assert abs(end_base[1]) < 0.005
     # The height came from depth while the face was beyond 0.8 m, not from the agreed 0.45 m.
-    assert agent.obj_height_m == pytest.approx(HELD_HEIGHT_M, abs=0.002)
-    out = agent.step(agent.phase_since + DT, DT)
-    assert out.arm_goal.name == "take"
+    assert agent.ctx.mem.end_face_height_m == pytest.approx(HELD_HEIGHT_M, abs=0.002)
+    assert out.arm_goal.name == "take"  # at once
     np.testing.assert_allclose(out.arm_goal.target_base_m, end_base, atol=0.006)
 
 
 def test_approach_object_errors_point_the_way():
     agent = agent_in("youbot2", "approach_object")
-    agent.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
-                                       blob=end_face_blob(np.array([1.2, -0.1, 0.45]))))
+    agent.senses.on_object(seen(end_face_blob(np.array([1.2, -0.1, 0.45])), 0.0))
     out = agent.step(0.0, DT)
     assert out.error["e_y_px"] > 0 and out.twist[0] > 0  # far: forward
     assert out.error["e_x_px"] < 0 and out.twist[1] < 0  # to the right (-y): sideways right
 
 
-def in_take_stage(force_n: float = 0.0) -> Agent:
+def in_take_stage() -> Agent:
     agent = agent_in("youbot2", "take")
-    agent.obj_height_m = HELD_HEIGHT_M
-    agent.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
-                                       blob=end_face_blob(np.array([0.48, 0.0, 0.451]))))
+    agent.ctx.mem.end_face_height_m = HELD_HEIGHT_M
+    agent.senses.on_object(seen(end_face_blob(np.array([0.48, 0.0, 0.451])), 0.0))
     out = agent.step(0.0, DT)
     assert out.arm_goal.name == "take"
     return agent
@@ -134,66 +123,121 @@ def in_take_stage(force_n: float = 0.0) -> Agent:
 
 def test_grasped_only_after_the_fingers_held_for_the_settling_time():
     agent = in_take_stage()
-    done(agent, 0.5)
+    arm_answer(agent, 0.5)
     t = 0.5
-    agent.on_joints(joints(stalled=True))
+    agent.senses.on_joints(joints(stalled=True))
     for _ in range(int(0.8 * C.grasped_settle_s / DT)):  # most of the settling time ...
         t += DT
         assert agent.step(t, DT).words == []
-    agent.on_joints(joints(stalled=False))  # ... then a slip: it starts over
+    agent.senses.on_joints(joints(stalled=False))  # ... then a slip: it starts over
     t += DT
     assert agent.step(t, DT).words == []
-    agent.on_joints(joints(stalled=True))
+    agent.senses.on_joints(joints(stalled=True))
     words, start = [], t
     while not words and t < start + 3.0:
         t += DT
         words = agent.step(t, DT).words
     assert words == ["grasped"] and agent.phase == "wait_left"
     assert t - start >= C.grasped_settle_s
+    assert agent.step(t + DT, DT).words == []  # said once
+
+
+AT_TAKE = np.array([C.take_end_x_m, 0.0, HELD_HEIGHT_M])
+"""The held end face where youBot_2's approach ends."""
+
+
+def step_until(agent: Agent, t: float, until, blob=None, limit_s: float = 5.0):
+    """Step ``agent`` (the blob ``blob`` in view each tick, given one) until ``until(out)``;
+    returns the time after it and the output."""
+    end = t + limit_s
+    while t < end:
+        if blob is not None:
+            agent.senses.on_object(seen(blob, t))
+        out = agent.step(t, DT)
+        t += DT
+        if until(out):
+            return t, out
+    raise AssertionError(f"not within {limit_s} s: {agent.phase} {agent.failure}")
 
 
 def test_a_missed_take_backs_off_and_approaches_again_then_fails():
-    agent = in_take_stage()
-    x, t = 0.0, 1.0
-    agent.on_odom(odom(x))
+    agent = agent_in("youbot2", "approach_object")
+    agent.ctx.mem.end_face_height_m = HELD_HEIGHT_M
+    blob = end_face_blob(AT_TAKE)
+    x, t = 0.0, 0.0
+    agent.senses.on_odom(odom(x))
     for attempt in range(C.take_retries + 1):
-        done(agent, t, "failed", "missed: a finger touched something during the insertion")
-        out = agent.step(t, DT)
+        # The approach ends at once (the face at the take point), then the take.
+        t, out = step_until(agent, t, lambda out: out.arm_goal is not None, blob)
+        assert out.arm_goal.name == "take" and agent.phase == "take"
+        arm_answer(agent, t, "failed", "missed: a finger touched something during the insertion")
         if attempt == C.take_retries:
+            agent.step(t, DT)
             break
-        assert out.arm_goal.name == "search"  # open and out of the way; youBot_1 still holds
-        done(agent, t + 0.5)
-        assert agent.step(t + 0.5, DT).twist[0] < 0  # backing off
+        # Open and out of the way; youBot_1 still holds it.
+        t, out = step_until(agent, t, lambda out: out.arm_goal is not None, blob, 0.2)
+        assert out.arm_goal.name == "search"
+        arm_answer(agent, t)
+        t, out = step_until(agent, t, lambda out: out.twist[0] < 0.0, blob, 0.2)  # backing off
+        assert agent.phase == "take"  # (the failed phase's name until the next one runs)
         x -= C.take_back_off_m + 0.01
-        agent.on_odom(odom(x))
-        agent.step(t + 1.0, DT)
-        assert agent.phase == "approach_object"
-        agent._enter("take", t + 1.0)
-        agent.on_object(m.PerceptionObject(stamp=t + 1.0, tick=0, frame_seq=0, latency_s=0.0,
-                                           blob=end_face_blob(np.array([0.48, 0.0, 0.451]))))
-        assert agent.step(t + 1.0, DT).arm_goal.name == "take"
-        t += 2.0
+        agent.senses.on_odom(odom(x))
+        t, _ = step_until(agent, t, lambda out: agent.phase == "approach_object", blob, 0.2)
     assert agent.phase == "failed" and "take failed 3 times" in agent.failure
+    assert agent.failure.startswith("take: arm goal take failed 3 times: missed")
+
+
+@pytest.mark.xfail(strict=True, reason="bug: the missed take's recovery (open, back off) runs "
+                   "outside any Phase, so it has no timeout: an arm that never answers the "
+                   "'search' goal (or a back-off that never gets anywhere) leaves youBot_2 in "
+                   "'take' for ever")
+def test_a_missed_take_whose_back_off_never_ends_times_out():
+    agent = in_take_stage()
+    arm_answer(agent, 0.5, "failed", "missed: no grip")
+    for t in np.arange(0.5, 300.0, 0.5):  # the arm never answers the search goal
+        agent.step(float(t), DT)
+    assert 300.0 > C.take_timeout_s + C.approach_object_timeout_s
+    assert agent.phase == "failed" and "timeout" in agent.failure
 
 
 def test_wait_left_holds_still_and_times_out_holding():
     agent = agent_in("youbot2", "wait_left")
     for i in range(100):
-        assert agent.step(i * DT, DT).twist == (0.0, 0.0, 0.0)
-    agent.step(C.wait_left_timeout_s + 1.0, DT)
-    assert agent.phase == "failed" and "still holding" in agent.failure
+        out = agent.step(i * DT, DT)
+        assert out.twist == (0.0, 0.0, 0.0) and out.arm_goal is None
+    assert agent.phase == "wait_left"
+    out = agent.step(C.wait_left_timeout_s + 1.0, DT)
+    assert agent.phase == "failed"
+    assert agent.failure == f"wait_left: timeout after {C.wait_left_timeout_s:g} s " \
+                            "(waiting for 'left')"
+    assert out.arm_goal is None and out.twist == (0.0, 0.0, 0.0)  # holding it, not moving
 
 
 def test_left_lets_youbot2_back_away_then_carry():
     agent = agent_in("youbot2", "wait_left")
-    agent.on_odom(odom(0.0))
-    agent.on_word("left")
+    agent.senses.on_odom(odom(0.0))
     agent.step(0.0, DT)
+    assert agent.phase == "wait_left"
+    agent.senses.on_word("left")
+    agent.step(0.05, DT)
     assert agent.phase == "back_away"
     assert agent.step(0.1, DT).twist[0] < 0
-    agent.on_odom(odom(-C.back_off2_m - 0.01))
+    agent.senses.on_odom(odom(-C.back_off2_m - 0.01))
     out = agent.step(0.2, DT)
     assert agent.phase == "carry" and out.arm_goal.name == "carry"
+
+
+def test_losing_the_object_while_backing_away_fails_it():
+    agent = agent_in("youbot2", "wait_left")
+    agent.senses.on_odom(odom(0.0))
+    agent.senses.on_word("left")
+    agent.step(0.0, DT)
+    assert agent.phase == "back_away"
+    agent.ctx.mem.last_goal_id = 7  # the take's goal, which the arm fails when the grip goes
+    agent.senses.on_arm_status(m.ArmStatus(stamp=0.1, goal_id=7, name="take", state="failed",
+                                           reason="object lost: grip gone"))
+    agent.step(0.1, DT)
+    assert agent.phase == "failed" and agent.failure.startswith("back_away: arm: object lost")
 
 
 def place_marker(t: float, depth_m: float, d_left: float | None = None,
@@ -211,40 +255,41 @@ def place_marker(t: float, depth_m: float, d_left: float | None = None,
 def test_search_place_spins_until_the_code_then_aligns():
     agent = agent_in("youbot2", "search_place")
     assert agent.step(0.0, DT).twist[2] > 0
-    agent.on_markers(place_marker(0.1, 1.6))
+    agent.senses.on_markers(place_marker(0.1, 1.6))
     agent.step(0.1, DT)
+    assert agent.phase == "search_place"  # one frame is not enough
     agent.step(0.2, DT)
     assert agent.phase == "align_place"
 
 
 def test_align_place_turns_to_square_up_then_approaches_to_the_arms_reach():
     agent = agent_in("youbot2", "align_place")
-    agent.on_markers(place_marker(0.0, 1.60, d_left=1.55))  # left side nearer: turn right
+    # The right corner farther (e_d = right - left > 0): turn left (CCW), as the paper's v_a.
+    agent.senses.on_markers(place_marker(0.0, 1.60, d_left=1.55))
     out = agent.step(0.0, DT)
-    assert out.error["e_d_m"] == pytest.approx(0.05) and out.twist[2] > 0 or out.twist[2] < 0
+    assert out.error["e_d_m"] == pytest.approx(0.05) and out.twist[2] > 0
     t = 0.0
     while agent.phase == "align_place" and t < 3.0:
         t += DT
-        agent.on_markers(place_marker(t, 1.60))
+        agent.senses.on_markers(place_marker(t, 1.60))
         agent.step(t, DT)
     assert agent.phase == "approach_place"
     cam_x = float(T_CAM[0, 3])
     # The spot lies place_spot_from_board_m in front of the code: at the reach it is done.
     stop_depth = C.place_reach_x_m + C.place_spot_from_board_m - cam_x
-    agent.on_markers(place_marker(t, stop_depth + 0.3))
+    agent.senses.on_markers(place_marker(t, stop_depth + 0.3))
     out = agent.step(t + DT, DT)
     assert out.twist[0] > 0 and abs(out.twist[1]) < 1e-3  # longitudinal (Figure 15)
     assert out.error["e_z_m"] == pytest.approx(0.3, abs=1e-6)
     t += DT
+    goal = None
     while agent.phase == "approach_place" and t < 10.0:
         t += DT
-        agent.on_markers(place_marker(t, stop_depth))
-        agent.step(t, DT)
+        agent.senses.on_markers(place_marker(t, stop_depth))
+        goal = agent.step(t, DT).arm_goal
     assert agent.phase == "place"
-    out = agent.step(t + DT, DT)
-    assert out.arm_goal.name == "place"
-    np.testing.assert_allclose(out.arm_goal.target_base_m, (C.place_reach_x_m, 0.0, 0.0),
-                               atol=0.01)
+    assert goal is not None and goal.name == "place"  # at once
+    np.testing.assert_allclose(goal.target_base_m, (C.place_reach_x_m, 0.0, 0.0), atol=0.01)
 
 
 def test_approach_place_corrects_a_lateral_offset_of_the_spot():
@@ -254,94 +299,115 @@ def test_approach_place_corrects_a_lateral_offset_of_the_spot():
     t = 0.0
     for _ in range(60):  # the code (and the spot) 58 px right of the centre at the reach
         t += DT
-        agent.on_markers(place_marker(t, stop_depth, cx=217.5))
+        agent.senses.on_markers(place_marker(t, stop_depth, cx=217.5))
         out = agent.step(t, DT)
     assert agent.phase == "approach_place"  # not at the spot yet: it is off to the right
     assert out.twist[1] < 0.0 and out.error["e_z_m"] == pytest.approx(0.0, abs=0.01)
     while agent.phase == "approach_place" and t < 5.0:
         t += DT
-        agent.on_markers(place_marker(t, stop_depth))
+        agent.senses.on_markers(place_marker(t, stop_depth))
         agent.step(t, DT)
     assert agent.phase == "place"
 
 
 def test_after_the_place_youbot2_leaves_and_stows():
     agent = agent_in("youbot2", "place")
-    agent.on_odom(odom(0.0))
-    agent.on_markers(place_marker(0.0, 1.2))
+    agent.senses.on_odom(odom(0.0))
+    agent.senses.on_markers(place_marker(0.0, 1.2))
     assert agent.step(0.0, DT).arm_goal.name == "place"
-    done(agent, 5.0)
+    arm_answer(agent, 5.0)
     agent.step(5.0, DT)
     assert agent.phase == "leave" and agent.step(5.1, DT).twist[0] < 0
-    agent.on_odom(odom(-C.retreat_m - 0.01))
+    agent.senses.on_odom(odom(-C.retreat_m - 0.01))
     assert agent.step(5.2, DT).arm_goal.name == "stow"
-    done(agent, 6.0)
+    arm_answer(agent, 6.0)
     agent.step(6.0, DT)
     assert agent.phase == "done"
+    assert agent.step(6.1, DT).twist == (0.0, 0.0, 0.0) and agent.phase == "done"
+
+
+def stalled_inputs(agent: Agent, phase: str) -> None:
+    """What keeps youBot_2's ``phase`` running without ending it: the arm never answers, the
+    base never moves, a target in view that the servo never reaches."""
+    if phase in ("approach_object", "take"):
+        agent.senses.on_object(seen(end_face_blob(np.array([1.2, -0.1, 0.45])), 0.0))
+    if phase in ("align_place", "approach_place", "place"):
+        agent.senses.on_markers(place_marker(0.0, 1.6, d_left=1.55))
+
+
+def test_every_timeout_of_youbot2_is_defined():
+    names = Agent("youbot2", C).phase_names
+    assert names == ["init", "wait_view", "approach_object", "take", "wait_left", "back_away",
+                     "carry", "search_place", "align_place", "approach_place", "place",
+                     "leave", "stow"]
+    for node in phases(Agent("youbot2", C).root):
+        phase, timeout_s = node.name, node.timeout_s
+        if phase == "wait_view":  # youBot_2 waits for youBot_1 as long as it takes
+            assert timeout_s is None
+            continue
+        assert timeout_s is not None and not node.timeout_ok, phase
+        agent = agent_in("youbot2", phase)
+        stalled_inputs(agent, phase)
+        agent.step(0.0, DT)
+        agent.step(timeout_s - 0.1, DT)
+        assert agent.phase == phase, (phase, agent.failure)  # running until its timeout
+        out = agent.step(timeout_s + 0.1, DT)
+        assert agent.phase == "failed", phase
+        assert agent.failure.startswith(f"{phase}: timeout after {timeout_s:g} s"), agent.failure
+        assert out.arm_goal is None
 
 
 # -- youBot_1 after "view" --------------------------------------------------------------------
 def test_youbot1_opens_only_after_grasped_then_says_left_backs_off_and_stows():
     agent = agent_in("youbot1", "wait_grasped")
-    agent.on_odom(odom(0.0))
+    agent.senses.on_odom(odom(0.0))
     for word in ("view", "left"):  # not its cue (a stray or repeated word)
-        agent.on_word(word)
+        agent.senses.on_word(word)
     for i in range(60):
         out = agent.step(i * DT, DT)
-        assert out.arm_goal is None and agent.phase == "wait_grasped"
-    agent.on_word("grasped")
+        assert out.arm_goal is None and agent.phase == "wait_grasped" and not out.words
+    agent.senses.on_word("grasped")
     out = agent.step(2.0, DT)
     assert agent.phase == "release" and out.arm_goal.name == "release"
     assert agent.step(2.1, DT).words == []  # "left" only once the gripper is open
-    done(agent, 2.5)
+    arm_answer(agent, 2.5)
     out = agent.step(2.5, DT)
     assert out.words == ["left"] and agent.phase == "retreat"
     assert agent.step(2.6, DT).twist[0] < 0
-    agent.on_odom(odom(-C.retreat_m - 0.01))
+    agent.senses.on_odom(odom(-C.retreat_m - 0.01))
     out = agent.step(2.7, DT)
     assert agent.phase == "stow" and out.arm_goal.name == "stow"
-    done(agent, 3.0)
-    agent.step(3.0, DT)
-    assert agent.phase == "clear_place"
-    agent.step(3.1, DT)  # without a laser scan it does not move blind
-    assert agent.phase == "done"
+    arm_answer(agent, 3.0)
+    out = agent.step(3.0, DT)  # clear_place: without a laser scan it does not move blind
+    clear = next(p for p in phases(agent.root) if p.name == "clear_place")
+    assert clear.status == Status.SUCCESS and clear.since == 3.0
+    assert agent.phase == "done" and out.twist[1] == 0.0
 
 
-def laser(ahead_m: float) -> m.LaserScan:
-    n = 683
-    return m.LaserScan(stamp=0.0, seq=0, tick=0, frame="youbot1/laser", angle_min_rad=-2.0944,
-                       angle_max_rad=2.0944, angle_increment_rad=4.1888 / (n - 1),
-                       range_min_m=0.02, range_max_m=5.6, ranges_m=[ahead_m] * n)
+def present_joints() -> m.JointState:
+    from services.arm.geometry import tcp_target_arm0
+
+    q = ik_closest(tcp_target_arm0((0.45, 0.0, 0.45)), 0.0, np.zeros(5))  # present: level
+    return joints(q, stalled=True)
 
 
 def test_youbot1_gets_out_of_the_way_of_the_place_spot_it_saw():
-    from services.arm.geometry import tcp_target_arm0
-
-    agent = agent_in("youbot1", "search_partner")
-    q = ik_closest(tcp_target_arm0((0.45, 0.0, 0.45)), 0.0, np.zeros(5))  # present: level
-    agent.on_joints(m.JointState(stamp=0.0, tick=0, arm_q_rad=tuple(float(v) for v in q),
-                                 arm_dq_radps=(0.0,) * 5, finger_position_m=(0.005, 0.005),
-                                 finger_stalled=(True, True)))
-    agent.on_odom(odom(0.5, 0.0, math.pi / 2))  # facing +y; the code 1.6 m ahead of the camera
-    mk = place_marker(0.0, 1.6).markers[0]
-    agent.on_markers(m.PerceptionMarkers(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0,
-                                         markers=[mk]))
-    cam_x = float(T_base_camera("youbot1", q)[0, 3])
+    seer = agent_in("youbot1", "search_partner")
+    seer.senses.on_joints(present_joints())
+    seer.senses.on_odom(odom(0.5, 0.0, math.pi / 2))  # facing +y; the code 1.6 m ahead
+    seer.step(0.0, DT)
+    assert seer.ctx.mem.place_spot_odom is None  # not seen yet
+    seer.senses.on_markers(place_marker(0.0, 1.6))
+    seer.step(DT, DT)
+    cam_x = float(T_base_camera("youbot1", seer.senses.joints.arm_q_rad)[0, 3])
     # The code's centre 1.6 m ahead of the camera, the spot 0.58 m back towards the robot.
-    np.testing.assert_allclose(agent.place_spot_odom,
-                               (0.5, cam_x + 1.6 - C.place_spot_from_board_m), atol=0.02)
-    spot = agent.place_spot_odom.copy()
-    agent._enter("clear_place", 1.0)
-    agent.on_laser(laser(3.0))
-    x, y, yaw = 0.5, 0.0, math.pi / 2
-    t = 1.0
-    while agent.phase == "clear_place" and t < 40.0:
-        agent.on_odom(odom(x, y, yaw))
-        v_l, v_t, w = agent.step(t, DT).twist
-        x += (math.cos(yaw) * v_l - math.sin(yaw) * v_t) * DT
-        y += (math.sin(yaw) * v_l + math.cos(yaw) * v_t) * DT
-        yaw += w * DT
-        t += DT
+    spot = seer.ctx.mem.place_spot_odom
+    np.testing.assert_allclose(spot, (0.5, cam_x + 1.6 - C.place_spot_from_board_m), atol=0.02)
+    agent = agent_in("youbot1", "clear_place", now=1.0)  # the same memory, later in the task
+    agent.ctx.mem.place_spot_odom = spot.copy()
+    (x, y, yaw), _, _ = kinematic_base(agent, (0.5, 0.0, math.pi / 2), 1.0, DT,
+                                       lambda t, out: agent.phase != "clear_place" or t > 40.0,
+                                       laser=lambda pose: laser_scan(3.0))
     assert agent.phase == "done"
     # 1 m sideways at least; with the spot 1.3 m ahead that leaves it over 1.5 m from it.
     assert 0.5 - x == pytest.approx(C.clear_side_m, abs=0.01)
@@ -349,39 +415,25 @@ def test_youbot1_gets_out_of_the_way_of_the_place_spot_it_saw():
     assert yaw == math.pi / 2 and y == pytest.approx(0.0, abs=1e-9)  # sideways, no turn
     assert x < 0.5  # to its left (-x here): the spot is straight ahead, a tie goes left
     # Blocked by the laser: it does not drive.
-    agent._enter("clear_place", 50.0)
-    agent.on_odom(odom(*(spot + np.array([0.3, 0.0]))))
-    agent.on_laser(laser(0.3))
+    agent = agent_in("youbot1", "clear_place", now=50.0)
+    agent.ctx.mem.place_spot_odom = spot.copy()
+    agent.senses.on_odom(odom(*(spot + np.array([0.3, 0.0]))))
+    agent.senses.on_laser(laser_scan(0.3))
     for i in range(300):
         out = agent.step(50.0 + i * DT, DT)
         if agent.phase == "done":
             break
-        assert out.twist[0] == 0.0
+        assert out.twist[0] == 0.0 and out.twist[1] == 0.0
     assert agent.phase == "done"
-
-
-def drive(agent: Agent, pose, t: float, until_s: float):
-    """Step ``agent`` on a kinematic base from ``pose`` (x, y, yaw) until its phase changes
-    or ``until_s``; returns the final pose, time and the last twist."""
-    x, y, yaw = pose
-    phase, twist = agent.phase, (0.0, 0.0, 0.0)
-    while agent.phase == phase and t < until_s:
-        agent.on_odom(odom(x, y, yaw))
-        twist = agent.step(t, DT).twist
-        v_l, v_t, w = twist
-        x += (math.cos(yaw) * v_l - math.sin(yaw) * v_t) * DT
-        y += (math.sin(yaw) * v_l + math.cos(yaw) * v_t) * DT
-        yaw += w * DT
-        t += DT
-    return (x, y, yaw), t, twist
 
 
 def test_youbot1_that_never_saw_the_place_clears_to_its_freer_side():
     agent = agent_in("youbot1", "clear_place")
-    ranges = np.array(laser(3.0).ranges_m)
+    ranges = np.full(683, 3.0)
     ranges[np.linspace(-2.0944, 2.0944, len(ranges)) > 0.5] = 1.0  # its left: 1 m to a wall
-    agent.on_laser(laser(3.0).model_copy(update={"ranges_m": ranges.tolist()}))
-    (x, y, yaw), _, _ = drive(agent, (0.0, 0.0, 0.0), 0.0, 30.0)
+    (x, y, yaw), _, _ = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
+                                       lambda t, out: agent.phase != "clear_place" or t > 30.0,
+                                       laser=lambda pose: laser_scan(ranges))
     assert agent.phase == "done"
     assert x == pytest.approx(0.0, abs=1e-9) and yaw == 0.0  # sideways, no turn
     assert y == pytest.approx(-C.clear_side_m, abs=0.02)  # to the right, the freer side
@@ -389,87 +441,155 @@ def test_youbot1_that_never_saw_the_place_clears_to_its_freer_side():
 
 def scan_with_wall(left_m: float) -> m.LaserScan:
     """youBot_1's scan with a wall along its left, ``left_m`` from the base centre."""
-    scan = laser(5.0)
+    scan = laser_scan(5.0)
     ang = scan.angle_min_rad + np.arange(len(scan.ranges_m)) * scan.angle_increment_rad
     with np.errstate(divide="ignore"):
         r = np.where(np.sin(ang) > 0.05, left_m / np.sin(ang), 5.0)
-    return scan.model_copy(update={"ranges_m": np.minimum(r, 5.0).tolist()})
+    return laser_scan(np.minimum(r, 5.0))
 
 
 def test_youbot1_steps_away_from_a_wall_before_it_turns_with_the_object():
     agent = agent_in("youbot1", "search_partner")
-    agent.on_laser(scan_with_wall(0.45))  # the held object would hit it turning
+    agent.senses.on_laser(scan_with_wall(0.45))  # the held object would hit it turning
     for i in range(30):
-        agent.on_odom(odom(0.0))
+        agent.senses.on_odom(odom(0.0))
         v_l, v_t, w = agent.step(i * DT, DT).twist
     # Away from the wall's nearest point the laser sees (just ahead of the base centre).
     assert w == 0.0 and v_t < 0.0 and abs(v_l) < 0.2 * abs(v_t)
-    agent.on_laser(scan_with_wall(C.sweep_radius_m + 0.01))  # inside the hysteresis: on
+    agent.senses.on_laser(scan_with_wall(C.sweep_radius_m + 0.01))  # inside the hysteresis: on
     assert agent.step(1.0, DT).twist[1] < 0.0
-    agent.on_laser(scan_with_wall(C.sweep_radius_m + C.sweep_margin_m + 0.01))
+    agent.senses.on_laser(scan_with_wall(C.sweep_radius_m + C.sweep_margin_m + 0.01))
     for i in range(30):
         v_l, v_t, w = agent.step(1.0 + (i + 1) * DT, DT).twist
     assert w > 0.0 and v_t == pytest.approx(0.0, abs=1e-9)  # then turns
     assert agent.phase == "search_partner"
 
 
+def test_youbot1_aligning_with_youbot2_steps_away_from_a_wall_first():
+    """align_partner is wrapped in the sweep guard too: the alignment turns the base."""
+    agent = agent_in("youbot1", "align_partner")
+    mk = m.Marker(text="youbot2/front", corners_px=((140, 100), (180, 100), (180, 140), (140, 140)),
+                  centroid_px=(160.0, 120.0), area_px=1600.0, orientation_rad=0.0,
+                  corner_depth_m=(1.40, 1.50, 1.50, 1.40))
+    agent.senses.on_markers(m.PerceptionMarkers(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0,
+                                                markers=[mk]))
+    agent.senses.on_laser(scan_with_wall(0.45))
+    for i in range(30):
+        v_l, v_t, w = agent.step(i * DT, DT).twist
+    assert w == 0.0 and v_t < 0.0 and agent.ctx.cmd.error == {}  # not aligning meanwhile
+    agent.senses.on_laser(scan_with_wall(C.sweep_radius_m + C.sweep_margin_m + 0.01))
+    out = agent.step(1.0, DT)
+    assert out.error["e_d_m"] == pytest.approx(0.10) and agent.phase == "align_partner"
+
+
 def test_youbot1_waiting_for_grasped_times_out_still_holding():
     agent = agent_in("youbot1", "wait_grasped")
+    agent.step(0.0, DT)
     out = agent.step(C.wait_grasped_timeout_s + 1.0, DT)
-    assert agent.phase == "failed" and "still holding" in agent.failure
+    assert agent.phase == "failed"
+    assert agent.failure == "wait_grasped: timeout after 150 s (waiting for 'grasped')"
     assert out.arm_goal is None  # no release on the way out
+    assert agent.step(C.wait_grasped_timeout_s + 2.0, DT).arm_goal is None
 
 
-@pytest.mark.parametrize("state,phase", sorted(Agent.RESUME_PHASES.items()))
+@pytest.mark.parametrize("state,phase", sorted(RESUME_PHASES.items()))
 def test_a_restarted_servo_resumes_from_the_link_state(state, phase):
     robot = "youbot1" if state in ("view_said", "grasped_heard", "left_said") else "youbot2"
     agent = Agent(robot, C)
     agent.resume(state, 80.0)
     assert agent.phase == phase and agent.phase_since == 80.0
+    out = agent.step(80.0, DT)  # it goes on there: nothing before it again, no word again
+    assert agent.phase == phase and agent.phase_since == 80.0 and out.words == []
+    assert (out.arm_goal and out.arm_goal.name) == ("release" if phase == "release" else None)
+
+
+def test_an_unknown_phase_cannot_be_skipped_to():
+    with pytest.raises(ValueError, match="no phase 'approach_object'"):
+        Agent("youbot1", C).skip_to("approach_object", 0.0)
+
+
+class Wants(Leaf):
+    """A child that drives ``twist`` for ever."""
+
+    def __init__(self, ctx, twist) -> None:
+        super().__init__("wants", ctx)
+        self.twist = twist
+
+    def update(self) -> Status:
+        self.ctx.drive(*self.twist)
+        return Status.RUNNING
+
+
+def kept_clear(agent: Agent, twist) -> tuple[float, float, float]:
+    """What youBot_2's keep-clear guard lets through of a child that drives ``twist``."""
+    ctx = agent.ctx
+    guard = KeepClear("keep clear of youbot1", Wants(ctx, twist), ctx)
+    ctx.begin_tick(ctx.now, DT)
+    guard.tick_once()
+    return ctx.cmd.twist
 
 
 def test_after_the_handover_youbot2_never_drives_into_youbot1():
     agent = agent_in("youbot2", "take")  # the take at x = 0.48 m: youBot_1 stands
-    agent.obj_height_m = HELD_HEIGHT_M  # 0.99 m ahead, and then backs off 0.30 m
-    agent.on_odom(odom(0.0))
-    agent.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
-                                       blob=end_face_blob(np.array([0.48, 0.0, 0.451]))))
+    agent.ctx.mem.end_face_height_m = HELD_HEIGHT_M  # 0.99 m ahead, then backs off 0.30 m
+    agent.senses.on_odom(odom(0.0))
+    agent.senses.on_object(seen(end_face_blob(np.array([0.48, 0.0, 0.451])), 0.0))
     assert agent.step(0.0, DT).arm_goal.name == "take"
     expected = 0.48 + C.partner_base_behind_end_m + C.retreat_m
-    np.testing.assert_allclose(agent.partner_xy_m, (expected, 0.0), atol=0.01)
-    agent._enter("search_place", 1.0)
-    agent.on_odom(odom(expected - 1.0, 0.0, 0.0))  # 1 m from it, facing it
-    assert agent._keep_clear((0.2, 0.0, 0.3)) == pytest.approx((0.0, 0.0, 0.3), abs=1e-3)
-    v_l, v_t, _ = agent._keep_clear((0.2, 0.1, 0.0))  # sideways stays
+    np.testing.assert_allclose(agent.ctx.mem.partner_xy_odom, (expected, 0.0), atol=0.01)
+    agent.senses.on_odom(odom(expected - 1.0, 0.0, 0.0))  # 1 m from it, facing it
+    assert kept_clear(agent, (0.2, 0.0, 0.3)) == pytest.approx((0.0, 0.0, 0.3), abs=1e-3)
+    v_l, v_t, _ = kept_clear(agent, (0.2, 0.1, 0.0))  # sideways stays
     assert v_l == pytest.approx(0.0, abs=1e-3) and v_t == pytest.approx(0.1, abs=1e-3)
-    assert agent._keep_clear((-0.2, 0.0, 0.0)) == pytest.approx((-0.2, 0.0, 0.0))  # away
-    agent.on_odom(odom(expected - 2.0))  # far enough: anything goes
-    assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
-    agent.on_odom(odom(expected + 1.0))  # youBot_1 1 m behind it: its rear is clear of it
-    assert agent._keep_clear((-0.2, 0.0, 0.0)) == (-0.2, 0.0, 0.0)
-    agent.on_odom(odom(expected + C.keep_clear_rear_m - 0.05))  # nearer: no backing into it
-    assert agent._keep_clear((-0.2, 0.0, 0.0)) == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)
-    agent.on_odom(odom(expected - 1.0))
-    agent._enter("approach_object", 2.0)  # a retried take must get close again
-    assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+    assert kept_clear(agent, (-0.2, 0.0, 0.0)) == pytest.approx((-0.2, 0.0, 0.0))  # away
+    agent.senses.on_odom(odom(expected - 2.0))  # far enough: anything goes
+    assert kept_clear(agent, (0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+    agent.senses.on_odom(odom(expected + 1.0))  # youBot_1 1 m behind it: its rear is clear of it
+    assert kept_clear(agent, (-0.2, 0.0, 0.0)) == (-0.2, 0.0, 0.0)
+    agent.senses.on_odom(odom(expected + C.keep_clear_rear_m - 0.05))  # nearer: no backing in
+    assert kept_clear(agent, (-0.2, 0.0, 0.0)) == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)
+    # A retried take must get close again: the approach is not kept clear.
+    retry = agent_in("youbot2", "approach_object")
+    retry.ctx.mem.partner_xy_odom = np.array([1.0, 0.0])
+    retry.senses.on_odom(odom(0.0))
+    retry.senses.on_object(seen(end_face_blob(np.array([1.2, 0.0, 0.45])), 0.0))
+    assert retry.step(0.0, DT).twist[0] > 0.0
+
+
+def test_after_left_the_tree_keeps_youbot2_clear_of_youbot1():
+    agent = agent_in("youbot2", "approach_place")  # the spot far ahead: it would drive on
+    agent.senses.on_odom(odom(0.0))
+    t = 0.0
+    for _ in range(30):
+        agent.senses.on_markers(place_marker(t, 2.0))
+        out = agent.step(t, DT)
+        t += DT
+    assert out.twist[0] > 0.05
+    agent.ctx.mem.partner_xy_odom = np.array([1.0, 0.0])  # youBot_1 1 m ahead
+    for _ in range(30):
+        agent.senses.on_markers(place_marker(t, 2.0))
+        out = agent.step(t, DT)
+        t += DT
+    assert out.twist[0] == pytest.approx(0.0, abs=1e-3) and agent.phase == "approach_place"
 
 
 def test_a_timeout_with_the_target_out_of_view_says_it_was_lost():
     agent = agent_in("youbot2", "approach_object")
-    agent.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
-                                       blob=end_face_blob(np.array([1.2, 0.0, 0.45]))))
+    agent.senses.on_object(seen(end_face_blob(np.array([1.2, 0.0, 0.45])), 0.0))
     agent.step(0.0, DT)
-    agent.on_object(m.PerceptionObject(stamp=1.0, tick=1, frame_seq=1, latency_s=0.0, blob=None))
+    agent.senses.on_object(m.PerceptionObject(stamp=1.0, tick=1, frame_seq=1, latency_s=0.0,
+                                              blob=None))
     agent.step(1.0, DT)
+    assert agent.phase == "approach_object"
     agent.step(C.approach_object_timeout_s + 0.1, DT)
     assert agent.phase == "failed"
     assert agent.failure.startswith("approach_object: lost the target: not seen for")
 
 
 def test_youbot2_held_back_turns_to_look_at_youbot1s_place():
-    agent = agent_in("youbot2", "back_away")
-    agent.partner_xy_m = np.array([-0.8, -0.25])  # behind it, a little right, 0.84 m away
-    agent.on_odom(odom(0.0))
+    agent = agent_in("youbot2", "back_away", ServoConfig(back_off_timeout_s=60.0))
+    agent.ctx.mem.partner_xy_odom = np.array([-0.8, -0.25])  # behind, a little right, 0.84 m
+    agent.senses.on_odom(odom(0.0))
     t, omegas = 0.0, []
     while t < C.glance_after_s + 1.0:
         out = agent.step(t, DT)
@@ -485,9 +605,22 @@ def test_youbot2_held_back_turns_to_look_at_youbot1s_place():
         out = agent.step(t, DT)
         t += DT
     assert out.twist[2] == pytest.approx(0.0, abs=1e-6) and out.twist[0] > -0.02
-    agent.partner_xy_m = None  # seen empty: nothing holds it back any more
-    agent._enter("back_away", t)  # (its 10 s timeout has run out meanwhile)
+    assert agent.phase == "back_away"
+    agent.ctx.mem.partner_xy_odom = None  # seen empty: nothing holds it back any more
     for _ in range(30):
         out = agent.step(t, DT)
         t += DT
     assert out.twist[0] < 0.0 and agent.phase == "back_away"
+
+
+def test_youbot2_held_back_until_its_timeout_says_youbot1_is_in_the_way():
+    agent = agent_in("youbot2", "back_away")
+    agent.ctx.mem.partner_xy_odom = np.array([-0.8, -0.25])
+    agent.senses.on_odom(odom(0.0))
+    t = 0.0
+    while agent.phase == "back_away" and t < C.back_off_timeout_s + 1.0:
+        agent.step(t, DT)
+        t += DT
+    assert agent.phase == "failed"
+    assert agent.failure.startswith(f"back_away: timeout after {C.back_off_timeout_s:g} s")
+    assert agent.failure.endswith("youbot1 is in the way (kept clear of where it stands)")

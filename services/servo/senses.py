@@ -218,10 +218,12 @@ class Senses:
         r = np.asarray(scan.ranges_m)
         ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
         valid = (r > LASER_SELF_M) & (r < max_range_m)
+        far = np.where(r > 0.0, r, np.inf)  # 0: no return within the range maximum
         best = None
         for i in np.flatnonzero(valid):
             lo, hi = max(0, i - 6), min(len(r) - 1, i + 6)
-            if r[lo] - r[i] > 0.15 and r[hi] - r[i] > 0.15 and (best is None or r[i] < r[best]):
+            if far[lo] - r[i] > 0.15 and far[hi] - r[i] > 0.15 and (
+                    best is None or r[i] < r[best]):
                 best = i
         return None if best is None else (float(ang[best]), float(r[best]))
 

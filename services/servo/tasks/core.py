@@ -280,6 +280,7 @@ def guarded(name: str, condition: Condition,
 
 
 _KINDS: tuple[tuple[type, str], ...] = (
+    (Recover, "selector"),  # it picks the child to run: the main one or the recovery
     (py_trees.composites.Sequence, "sequence"), (py_trees.composites.Selector, "selector"),
     (py_trees.composites.Parallel, "parallel"), (py_trees.decorators.Decorator, "decorator"),
     (Condition, "condition"))

@@ -17,7 +17,7 @@ from py_trees.common import Status
 from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
 
 from ..laws import Feature, ServoTask
-from ..senses import FRONT_X_M
+from ..senses import FRONT_X_M, LASER_XY_M
 from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
 from .guards import SweepClear, bump_guard
@@ -245,7 +245,6 @@ def _thin_return_odom(ctx: Context) -> np.ndarray | None:
     n = ctx.s.narrow_return(ctx.c.laser_search_max_m)
     if n is None:
         return None
-    from ..senses import LASER_XY_M
     bearing, rng = n
     return ctx.s.to_odom(LASER_XY_M + rng * np.array([math.cos(bearing), math.sin(bearing)]))
 
@@ -255,6 +254,13 @@ def _partner_circle(ctx: Context) -> tuple[np.ndarray, float] | None:
     driving round it with the object held out."""
     centre = ctx.mem.partner_centre_odom
     return None if centre is None else (centre, ctx.c.partner_clear_m)
+
+
+def _nothing_nearer(ctx: Context, dist_m: float) -> bool:
+    """Nothing ahead nearer than a target ``dist_m`` from the base centre (the target itself
+    is the nearest return)."""
+    ahead = ctx.s.laser_ahead_m()
+    return ahead is not None and ahead >= dist_m - float(LASER_XY_M[0]) - 0.05
 
 
 def _way_free(ctx: Context, dist_m: float) -> bool:
@@ -289,7 +295,8 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             ArmGoal("arm to search pose", ctx, "search"),
             Sel("towards the thin return", memory=True, children=[
                 DriveToPoint("drive at the thin return", ctx, _thin_return_odom,
-                             c.object_drive_stop_m, _way_free, until=f.blob_seen),
+                             c.object_drive_stop_m + float(LASER_XY_M[0]), _nothing_nearer,
+                             until=f.blob_seen),
                 Search("turn on the spot", ctx, f.blob_seen, turns=math.inf)]),
             Search("look there", ctx, f.blob_seen, turns=math.inf)]),
     ])
