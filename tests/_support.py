@@ -139,3 +139,23 @@ def kinematic_base(agent, pose, t: float, dt: float, until, laser=None):
         if until(t, out):
             break
     return (x, y, yaw), t, outs
+
+
+def kept_clear(ctx, twist) -> tuple[float, float, float]:
+    """What youBot_2's keep-clear guard (:class:`services.servo.tasks.guards.KeepClear`) lets
+    through of a child that drives ``twist``, in one tick on the robot's context ``ctx`` (a
+    fresh guard: it sees at most the latest depth frame, too few to forget youBot_1)."""
+    from py_trees.common import Status
+
+    from services.servo.tasks.core import Leaf
+    from services.servo.tasks.guards import KeepClear
+
+    class Wants(Leaf):
+        def update(self) -> Status:
+            self.ctx.drive(*twist)
+            return Status.RUNNING
+
+    guard = KeepClear("keep clear of youbot1", Wants("wants", ctx), ctx)
+    ctx.begin_tick(ctx.now, 1.0 / 30.0)
+    guard.tick_once()
+    return ctx.cmd.twist

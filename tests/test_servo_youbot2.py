@@ -7,15 +7,23 @@ import math
 
 import numpy as np
 import pytest
-from _support import agent_at, arm_answer, camera_info, joints, kinematic_base, laser_scan, odom
+from _support import (
+    agent_at,
+    arm_answer,
+    camera_info,
+    joints,
+    kept_clear,
+    kinematic_base,
+    laser_scan,
+    odom,
+)
 from py_trees.common import Status
 
 from protocol import messages as m
 from protocol.robot import T_base_camera, ik_closest
 from services.servo.agent import RESUME_PHASES, Agent
 from services.servo.config import ServoConfig
-from services.servo.tasks.core import Leaf, phases
-from services.servo.tasks.guards import KeepClear
+from services.servo.tasks.core import phases
 
 C = ServoConfig()
 DT = 1.0 / 30.0
@@ -508,27 +516,6 @@ def test_an_unknown_phase_cannot_be_skipped_to():
         Agent("youbot1", C).skip_to("approach_object", 0.0)
 
 
-class Wants(Leaf):
-    """A child that drives ``twist`` for ever."""
-
-    def __init__(self, ctx, twist) -> None:
-        super().__init__("wants", ctx)
-        self.twist = twist
-
-    def update(self) -> Status:
-        self.ctx.drive(*self.twist)
-        return Status.RUNNING
-
-
-def kept_clear(agent: Agent, twist) -> tuple[float, float, float]:
-    """What youBot_2's keep-clear guard lets through of a child that drives ``twist``."""
-    ctx = agent.ctx
-    guard = KeepClear("keep clear of youbot1", Wants(ctx, twist), ctx)
-    ctx.begin_tick(ctx.now, DT)
-    guard.tick_once()
-    return ctx.cmd.twist
-
-
 def test_after_the_handover_youbot2_never_drives_into_youbot1():
     agent = agent_in("youbot2", "take")  # the take at x = 0.48 m: youBot_1 stands
     agent.ctx.mem.end_face_height_m = HELD_HEIGHT_M  # 0.99 m ahead, then backs off 0.30 m
@@ -538,16 +525,16 @@ def test_after_the_handover_youbot2_never_drives_into_youbot1():
     expected = 0.48 + C.partner_base_behind_end_m + C.retreat_m
     np.testing.assert_allclose(agent.ctx.mem.partner_xy_odom, (expected, 0.0), atol=0.01)
     agent.senses.on_odom(odom(expected - 1.0, 0.0, 0.0))  # 1 m from it, facing it
-    assert kept_clear(agent, (0.2, 0.0, 0.3)) == pytest.approx((0.0, 0.0, 0.3), abs=1e-3)
-    v_l, v_t, _ = kept_clear(agent, (0.2, 0.1, 0.0))  # sideways stays
+    assert kept_clear(agent.ctx, (0.2, 0.0, 0.3)) == pytest.approx((0.0, 0.0, 0.3), abs=1e-3)
+    v_l, v_t, _ = kept_clear(agent.ctx, (0.2, 0.1, 0.0))  # sideways stays
     assert v_l == pytest.approx(0.0, abs=1e-3) and v_t == pytest.approx(0.1, abs=1e-3)
-    assert kept_clear(agent, (-0.2, 0.0, 0.0)) == pytest.approx((-0.2, 0.0, 0.0))  # away
+    assert kept_clear(agent.ctx, (-0.2, 0.0, 0.0)) == pytest.approx((-0.2, 0.0, 0.0))  # away
     agent.senses.on_odom(odom(expected - 2.0))  # far enough: anything goes
-    assert kept_clear(agent, (0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+    assert kept_clear(agent.ctx, (0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
     agent.senses.on_odom(odom(expected + 1.0))  # youBot_1 1 m behind it: its rear is clear of it
-    assert kept_clear(agent, (-0.2, 0.0, 0.0)) == (-0.2, 0.0, 0.0)
+    assert kept_clear(agent.ctx, (-0.2, 0.0, 0.0)) == (-0.2, 0.0, 0.0)
     agent.senses.on_odom(odom(expected + C.keep_clear_rear_m - 0.05))  # nearer: no backing in
-    assert kept_clear(agent, (-0.2, 0.0, 0.0)) == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)
+    assert kept_clear(agent.ctx, (-0.2, 0.0, 0.0)) == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)
     # A retried take must get close again: the approach is not kept clear.
     retry = agent_in("youbot2", "approach_object")
     retry.ctx.mem.partner_xy_odom = np.array([1.0, 0.0])
