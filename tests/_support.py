@@ -73,6 +73,13 @@ LASER_BEAMS = 683
 LASER_FOV_RAD = math.radians(240.0)
 
 
+def object_seen(blob, stamp: float = 0.0):
+    """The perception's object message with ``blob`` (None: nothing seen) at ``stamp``."""
+    from protocol import messages as m
+
+    return m.PerceptionObject(stamp=stamp, frame_seq=0, tick=0, latency_s=0.0, blob=blob)
+
+
 def laser_angles() -> np.ndarray:
     """The beam angles (rad, CCW from ahead) of :func:`laser_scan`."""
     return -LASER_FOV_RAD / 2 + np.arange(LASER_BEAMS) * LASER_FOV_RAD / (LASER_BEAMS - 1)

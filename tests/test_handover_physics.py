@@ -24,6 +24,7 @@ from services.perception.markers import detect_markers
 from services.servo.agent import Agent
 from services.servo.config import ServoConfig
 from services.servo.service import floor_ahead_m, wheel_command
+from services.servo.tasks.core import phases
 from sim_server import world
 from sim_server.config import SimConfig
 from sim_server.simulation import Simulation
@@ -60,22 +61,24 @@ class Rig:
 
     def _feed_agent(self) -> m.ArmGoal | None:
         s, a = self.sim, self.agent
-        a.on_joints(s.joint_state("youbot2"))
-        a.on_odom(s.odometry("youbot2"))
+        senses = a.senses  # what the servo service feeds, message by message
+        senses.on_joints(s.joint_state("youbot2"))
+        senses.on_odom(s.odometry("youbot2"))
         if s.camera_due():
             info = s.camera_info("youbot2")
-            a.on_camera_info(info)
+            senses.on_camera_info(info)
             rgb, depth = s.render_camera("youbot2")
             blob = detect_blob(rgb.pixels, depth.pixels, self.perception)
-            a.on_object(m.PerceptionObject(stamp=s.time_s, tick=s.tick, frame_seq=info.seq,
-                                           latency_s=0.0, blob=blob_detection(blob)))
+            senses.on_object(m.PerceptionObject(stamp=s.time_s, tick=s.tick, frame_seq=info.seq,
+                                                latency_s=0.0, blob=blob_detection(blob)))
             found = detect_markers(rgb.pixels, depth.pixels, self.perception)
-            a.on_markers(m.PerceptionMarkers(stamp=s.time_s, tick=s.tick, frame_seq=info.seq,
-                                             latency_s=0.0, markers=[marker(k) for k in found]))
-            a.on_floor_ahead(floor_ahead_m(depth.pixels))
-            a.on_depth(depth.pixels)
+            senses.on_markers(m.PerceptionMarkers(stamp=s.time_s, tick=s.tick,
+                                                  frame_seq=info.seq, latency_s=0.0,
+                                                  markers=[marker(k) for k in found]))
+            senses.on_floor_ahead(floor_ahead_m(depth.pixels))
+            senses.on_depth(depth.pixels, s.time_s)
         for st in self.statuses.get("youbot2", []):
-            a.on_arm_status(st)
+            senses.on_arm_status(st)
         out = a.step(s.time_s, s.config.dt_tick_s)
         s.apply_command("youbot2", wheel_command(out.twist, s.time_s))
         if out.arm_goal is not None:
@@ -120,7 +123,7 @@ def rig():
 
 def test_youbot2_takes_the_cylinder_in_the_air_and_sets_it_down_upright(rig):
     s, a = rig.sim, rig.agent
-    a.on_word("view")
+    a.senses.on_word("view")
     release_at = None
     said_grasped_s = None
     for _ in range(int(150.0 / s.config.dt_tick_s)):
@@ -133,12 +136,14 @@ def test_youbot2_takes_the_cylinder_in_the_air_and_sets_it_down_upright(rig):
             release_at = rig.goal_id
         if release_at is not None and any(st.goal_id == release_at and st.state == "done"
                                           for st in rig.statuses.get("youbot1", [])):
-            a.on_word("left")
+            a.senses.on_word("left")
             release_at = None
         if a.phase in ("done", "failed"):
             break
-    assert a.phase == "done", a.failure
+    assert a.phase == "done", (a.failure, a.phase)
     assert said_grasped_s is not None
+    # Every phase of youBot_2's tree ran (from "view": nothing skipped, nothing resumed).
+    assert [p.name for p in phases(a.root) if p.status.name == "SUCCESS"] == a.phase_names
     # From the moment youBot_2 closed until it set the cylinder down: always held by a gripper,
     # touching nothing else; handed from two fingers to four to two.
     placed_s = next(t for t, c in rig.contacts if "floor" in c)

@@ -15,6 +15,7 @@ from _support import (
     kinematic_base,
     laser_angles,
     laser_scan,
+    object_seen,
     odom,
     scan_with_post,
 )
@@ -126,10 +127,6 @@ def planar(x, y, yaw) -> np.ndarray:
     return T
 
 
-def seen(blob: m.BlobDetection | None, t: float) -> m.PerceptionObject:
-    return m.PerceptionObject(stamp=t, frame_seq=0, tick=0, latency_s=0.0, blob=blob)
-
-
 def run_approach(obj_xy, start=(0.0, 0.0, 0.0), seconds: float = 40.0):
     """youBot_1 in approach_near with a look-down camera, against a kinematic base."""
     q = look_down_q()
@@ -200,13 +197,13 @@ def test_lost_target_goes_back_to_search():
                            depth_m=None)
     t = 0.0
     for _ in range(2):
-        agent.senses.on_object(seen(blob, t))
+        agent.senses.on_object(object_seen(blob, t))
         out = agent.step(t, DT)
         t += DT
     assert agent.phase == "approach_near"
     seen_s = t - DT
     while out.arm_goal is None and t < 5.0:
-        agent.senses.on_object(seen(None, t))
+        agent.senses.on_object(object_seen(None, t))
         out = agent.step(t, DT)
         assert agent.ctx.cmd.twist == (0.0, 0.0, 0.0)  # nothing seen: stand still ...
         t += DT
@@ -230,9 +227,9 @@ def test_a_lost_target_whose_search_pose_never_comes_times_out():
     blob = m.BlobDetection(centroid_px=(100.0, 150.0), area_px=200.0, bbox_px=(95, 140, 10, 20),
                            depth_m=None)
     for i in range(2):
-        agent.senses.on_object(seen(blob, i * DT))
+        agent.senses.on_object(object_seen(blob, i * DT))
         agent.step(i * DT, DT)
-    agent.senses.on_object(seen(None, 1.0))
+    agent.senses.on_object(object_seen(None, 1.0))
     for t in np.arange(1.0, 400.0, 0.5):  # the arm never answers the search goal
         agent.step(float(t), DT)
     longest = max(p.timeout_s or 0.0 for p in phases(agent.root))
@@ -283,7 +280,7 @@ def stalled_inputs(agent: Agent, phase: str) -> None:
     agent.senses.on_joints(joints(q))
     if phase in ("approach_far", "approach_near", "grasp"):
         blob = synthetic_blob(T_base_camera("youbot1", q), np.array([0.42, 0.12, 0.0]))
-        agent.senses.on_object(seen(blob, 0.0))
+        agent.senses.on_object(object_seen(blob, 0.0))
     if phase == "align_partner":
         agent.senses.on_markers(front_code(0.0, 1.40, 1.50))
     if phase == "clear_place":
@@ -331,10 +328,10 @@ def test_search_turns_then_switches_to_the_near_view_and_finds_the_blob():
     arm_answer(agent, t)
     blob = m.BlobDetection(centroid_px=(100.0, 150.0), area_px=200.0, bbox_px=(95, 140, 10, 20),
                            depth_m=None)
-    agent.senses.on_object(seen(blob, t))
+    agent.senses.on_object(object_seen(blob, t))
     agent.step(t, DT)
     assert agent.phase == "search_object"  # one frame is not enough
-    agent.senses.on_object(seen(blob, t + DT))
+    agent.senses.on_object(object_seen(blob, t + DT))
     agent.step(t + DT, DT)
     assert agent.phase == "approach_near"  # looking down already: no approach_far
 
@@ -401,7 +398,7 @@ def test_search_drives_at_the_lasers_thin_return_after_two_turns():
     assert math.dist(start[:2], pose[:2]) > 0.5
     assert abs(bearing(pose, post)) < 0.05
     # ... and near it, stops and turns on the spot to look.
-    assert laser_range(pose, post) < C.object_drive_stop_m
+    assert laser_range(pose, post) < C.object_drive_stop_m + 0.05
     pose, t, outs = kinematic_base(agent, pose, t, DT,
                                    lambda t, out: abs(out.twist[2]) > 0.2 or t > 60.0,
                                    laser=scan)
@@ -409,12 +406,9 @@ def test_search_drives_at_the_lasers_thin_return_after_two_turns():
     assert agent.phase == "search_object"
 
 
-@pytest.mark.xfail(strict=True, reason="bug: DriveToPoint's goal tolerance object_drive_stop_m "
-                   "is measured from the base centre, not the laser, and _way_free then "
-                   "blocks at explore_free_m (0.8 m) from the laser: the drive at the thin "
-                   "return can never reach its goal, stands 'blocked' for 3 s 0.8 m from it "
-                   "(nearer than the search pose sees the floor) before it turns")
 def test_the_drive_at_the_thin_return_stops_where_the_search_pose_sees_it():
+    """object_drive_stop_m is from the laser, and the return it drives at does not block its
+    own way."""
     post = LASER_XY_M + 2.5 * np.array([math.cos(0.6), math.sin(0.6)])
     agent = agent_in("search_object")
     scan = post_scan(post)
@@ -437,11 +431,11 @@ def test_grasp_sequence_and_arm_failure():
     q = look_down_q()
     agent = agent_in("grasp", q)
     blob = synthetic_blob(T_base_camera("youbot1", q), np.array([0.42, 0.0, 0.0]))
-    agent.senses.on_object(seen(blob, 0.0))
+    agent.senses.on_object(object_seen(blob, 0.0))
     out = agent.step(0.0, DT)
     assert out.arm_goal.name == "pre_grasp"
     assert out.arm_goal.target_base_m == pytest.approx((0.42, 0.0, 0.045), abs=0.005)
-    agent.senses.on_object(seen(None, 0.05))  # the target stays fixed from the start
+    agent.senses.on_object(object_seen(None, 0.05))  # the target stays fixed from the start
     for name in ("grasp", "lift"):
         arm_answer(agent, 0.1)
         out = agent.step(0.1, DT)
@@ -469,6 +463,28 @@ def test_align_partner_sends_view_once_aligned():
     assert words == ["view"] and agent.phase == "wait_grasped"
     assert t >= C.hold_s  # aligned for hold_s first
     assert agent.step(t + 0.1, DT).words == []  # said once
+
+
+def test_losing_youbot2s_code_while_aligning_searches_again():
+    agent = agent_in("search_partner")
+    t = 0.0
+    while agent.phase == "search_partner" and t < 1.0:  # the code in view at once
+        agent.senses.on_markers(front_code(t, 1.40, 1.50))
+        agent.step(t, DT)
+        t += DT
+    assert agent.phase == "align_partner"
+    seen_s = t - DT
+    empty = m.PerceptionMarkers(stamp=t, frame_seq=0, tick=0, latency_s=0.0, markers=[])
+    agent.senses.on_markers(empty)
+    while agent.phase == "align_partner" and t < 5.0:
+        out = agent.step(t, DT)
+        assert out.words == []
+        if agent.phase == "align_partner":
+            assert agent.ctx.cmd.twist == (0.0, 0.0, 0.0)  # out of view: standing
+        t += DT
+    assert agent.phase == "search_partner"  # lost it: the search again, no "view"
+    assert t - seen_s == pytest.approx(C.lost_s, abs=0.1)
+    assert agent.failure is None
 
 
 def room_scan(x_min: float, x_max: float, y_min: float, y_max: float):

@@ -56,6 +56,7 @@ def test_a_restarted_youbot2_servo_learns_the_handover_from_youbot1s_queryable(
             svc = ServoService(node, ServoConfig(), lockstep=False)
             svc.declare_link(s2)
             assert svc.link.state == "view_heard" and svc.joined
+            assert svc.agent.senses.words == ["view"]  # what the link learnt, heard
             # Its first clock resumes the agent (not back to wait_view) and does not reset
             # what the link learnt, though no episode was known before it.
             svc.on_clock(clock(2200))
@@ -127,9 +128,12 @@ def test_youbot1s_servo_never_sends_a_release_before_grasped(client_settings, se
         node = Node(s1, keys, "youbot1", "servo")
         svc = ServoService(node, ServoConfig(), lockstep=False)
         svc.on_clock(clock(1))
-        svc.agent._enter("release", 1.0)  # an agent that would open now (it cannot, but)
+        # An agent that would open now (its tree cannot before "grasped", but): started at
+        # the release, as if "grasped" had been heard, which the link has not.
+        svc.agent.skip_to("release", 1.0)
         svc.on_clock(clock(2))
         time.sleep(0.3)
+        assert svc.agent.phase == "release" and svc.agent.ctx.mem.arm_pose == "release"
         assert svc.blocked_goals == 1 and not [g for g in goals if g.name == "release"]
 
 
@@ -161,4 +165,5 @@ def test_a_word_the_partner_cannot_say_is_counted_invalid_and_changes_nothing(cl
         assert spin_until(node, lambda: node.invalid.get(key, 0) == 1, 3.0)
         for tick in range(2, 10):
             svc.on_clock(clock(tick))
-        assert svc.link.state == "idle" and svc.agent.words_in == []
+        assert svc.link.state == "idle" and svc.agent.senses.words == []
+        assert svc.agent.phase == "init"

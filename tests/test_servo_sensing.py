@@ -1,5 +1,5 @@
 """youBot_2's check that youBot_1 has left the place where it stood, on depth images the sim
-renders (one process, no Zenoh)."""
+renders (one process, no Zenoh), and youBot_1's laser geometry on a real scan."""
 
 from __future__ import annotations
 
@@ -7,16 +7,19 @@ import math
 
 import numpy as np
 import pytest
+from _support import agent_at, kept_clear, odom
 
-from protocol import messages as m
 from services.arm.config import ArmConfig
 from services.servo.agent import Agent
 from services.servo.config import ServoConfig
+from services.servo.tasks.core import walk
+from services.servo.tasks.guards import SweepClear
 from sim_server import world
 from sim_server.config import SimConfig
 from sim_server.simulation import Simulation
 
 C = ServoConfig()
+DT = 1.0 / 30.0
 REMEMBERED_XY_M = (0.4, 0.0)
 """Where youBot_2 remembers youBot_1 (its odometry given in the room frame here)."""
 
@@ -33,25 +36,34 @@ def youbot2_after_left(sim: Simulation, youbot1_xy_m, youbot2_yaw_rad: float = 0
                        youbot2_x_m: float = -1.0, youbot1_yaw_rad: float = math.pi) -> Agent:
     """youBot_2 carrying at (``youbot2_x_m``, 0) and youBot_1 stowed at ``youbot1_xy_m``
     (room frame); youBot_2's agent in search_place, remembering youBot_1 at
-    ``REMEMBERED_XY_M``."""
+    ``REMEMBERED_XY_M``, with one depth image of that scene."""
     sim.robots["youbot2"].reset((youbot2_x_m, 0.0, youbot2_yaw_rad),
                                 q_arm_rad=ArmConfig().carry_q_youbot2_rad)
     sim.robots["youbot1"].reset((*youbot1_xy_m, youbot1_yaw_rad))
     sim.step_tick()
-    agent = Agent("youbot2", C)
-    agent._pending_goal = None
-    agent._enter("search_place", 0.0)
-    odom = sim.odometry("youbot2")
-    room = m.Pose2D(x_m=youbot2_x_m, y_m=0.0, yaw_rad=youbot2_yaw_rad)
-    agent.on_odom(odom.model_copy(update={"pose": room}))
-    agent.on_joints(sim.joint_state("youbot2"))
-    agent.on_camera_info(sim.camera_info("youbot2"))
-    agent.partner_xy_m = np.array(REMEMBERED_XY_M)
+    agent = agent_at("youbot2", "search_place")
+    s = agent.senses
+    s.on_odom(odom(youbot2_x_m, 0.0, youbot2_yaw_rad))
+    s.on_joints(sim.joint_state("youbot2"))
+    s.on_camera_info(sim.camera_info("youbot2"))
+    s.on_depth(sim.render_camera("youbot2")[1].pixels, 0.0)
+    agent.ctx.mem.partner_xy_odom = np.array(REMEMBERED_XY_M)
     return agent
 
 
-def depth_mm(sim: Simulation) -> np.ndarray:
-    return sim.render_camera("youbot2")[1].pixels
+def box_empty(agent: Agent) -> bool | None:
+    """Senses.partner_box_empty on youBot_1's remembered place, with the servo's settings."""
+    return agent.senses.partner_box_empty(
+        agent.ctx.mem.partner_xy_odom, C.partner_box_half_m, C.partner_box_heights_m,
+        C.partner_occupied_margin_m, C.partner_in_frame_frac, C.partner_min_samples)
+
+
+def frames(agent: Agent, n: int) -> None:
+    """The tree ticked on ``n`` new depth frames (the same image, one a sim second)."""
+    depth = agent.senses.depth_mm
+    for i in range(n):
+        agent.senses.on_depth(depth, float(i))
+        agent.step(float(i), DT)
 
 
 @pytest.mark.parametrize("distance_m,youbot1_yaw_rad",
@@ -60,59 +72,94 @@ def depth_mm(sim: Simulation) -> np.ndarray:
 def test_youbot1_still_there_is_seen(sim, distance_m, youbot1_yaw_rad):
     agent = youbot2_after_left(sim, REMEMBERED_XY_M, youbot2_x_m=REMEMBERED_XY_M[0] - distance_m,
                                youbot1_yaw_rad=youbot1_yaw_rad)
-    assert agent._partner_place_empty(depth_mm(sim)) is False
-    for _ in range(5):
-        agent.on_depth(depth_mm(sim))
-    assert agent.partner_xy_m is not None  # it keeps clear
+    assert box_empty(agent) is False
+    frames(agent, 5)
+    assert agent.ctx.mem.partner_xy_odom is not None  # it keeps clear
+    assert agent.ctx.mem.partner_gone_s is None and agent.phase == "search_place"
 
 
 @pytest.mark.parametrize("off_xy_m", [(0.0, 1.0), (0.0, -1.0), (0.15, 1.1)])
 def test_youbot1_gone_sideways_frees_its_place(sim, off_xy_m):
     agent = youbot2_after_left(sim, np.add(REMEMBERED_XY_M, off_xy_m))
-    assert agent._partner_place_empty(depth_mm(sim)) is True
+    assert box_empty(agent) is True
+    pose = agent.senses.odom
+    agent.senses.on_odom(odom(REMEMBERED_XY_M[0] - 1.0))  # (1 m from the place: held back)
+    assert kept_clear(agent.ctx, (0.2, 0.0, 0.0)) == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)
+    agent.senses.on_odom(pose)
+    depth = agent.senses.depth_mm
     for i in range(C.partner_gone_frames):
-        assert agent.partner_xy_m is not None
-        agent.now = float(i)
-        agent.on_depth(depth_mm(sim))
-    assert agent.partner_xy_m is None and agent.partner_gone_s == C.partner_gone_frames - 1
-    assert agent._keep_clear((0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+        assert agent.ctx.mem.partner_xy_odom is not None
+        agent.senses.on_depth(depth, float(i))
+        agent.step(float(i), DT)
+    assert agent.ctx.mem.partner_xy_odom is None
+    assert agent.ctx.mem.partner_gone_s == C.partner_gone_frames - 1
+    agent.senses.on_odom(odom(REMEMBERED_XY_M[0] - 1.0))  # nothing holds it back any more
+    assert kept_clear(agent.ctx, (0.2, 0.0, 0.0)) == (0.2, 0.0, 0.0)
+
+
+def test_the_same_depth_frame_counts_once(sim):
+    agent = youbot2_after_left(sim, np.add(REMEMBERED_XY_M, (0.0, 1.0)))
+    for i in range(2 * C.partner_gone_frames):  # ticks, but no new frame
+        agent.step(i * DT, DT)
+    assert agent.ctx.mem.partner_xy_odom is not None
 
 
 def test_a_place_out_of_view_tells_nothing(sim):
     agent = youbot2_after_left(sim, (0.4, 1.5), youbot2_yaw_rad=math.pi)  # looking away
-    assert agent._partner_place_empty(depth_mm(sim)) is None
+    assert box_empty(agent) is None
+    frames(agent, C.partner_gone_frames)
+    assert agent.ctx.mem.partner_xy_odom is not None  # no news: it keeps clear
     agent = youbot2_after_left(sim, (0.4, 1.5), youbot2_yaw_rad=1.2)  # 69 deg off: outside
-    assert agent._partner_place_empty(depth_mm(sim)) is None
+    assert box_empty(agent) is None
     # 40 deg off, at the image's edge: the part of the box in view is free, but youBot_1
     # could stand in the rest of it.
     agent = youbot2_after_left(sim, (0.4, 1.5), youbot2_yaw_rad=-0.70)
-    assert agent._partner_place_empty(depth_mm(sim)) is None
+    assert box_empty(agent) is None
 
 
 def test_a_place_half_hidden_by_youbot1_is_not_empty(sim):
     agent = youbot2_after_left(sim, np.add(REMEMBERED_XY_M, (0.0, 0.45)))
-    assert agent._partner_place_empty(depth_mm(sim)) is False
+    assert box_empty(agent) is False
 
 
 def youbot1_scan(sim: Simulation, pose) -> Agent:
-    """youBot_1's agent with one real scan from ``pose`` (room frame; youBot_2 parked in a
-    corner)."""
+    """youBot_1's agent (in search_partner, holding the object out) with one real scan from
+    ``pose`` (room frame; youBot_2 parked in a corner)."""
     sim.robots["youbot2"].reset((1.5, -1.5, 0.0))
     sim.robots["youbot1"].reset(pose)
     sim.step_tick()
-    agent = Agent("youbot1", C)
-    agent.on_laser(sim.laser_scan("youbot1"))
+    agent = agent_at("youbot1", "search_partner")
+    agent.senses.on_laser(sim.laser_scan("youbot1"))
     return agent
+
+
+def sweep_guard(agent: Agent) -> SweepClear:
+    """The sweep guard round youBot_1's partner search, from its tree."""
+    return next(n for n, _ in walk(agent.root)
+                if isinstance(n, SweepClear) and "search_partner" in _ancestors(agent, n))
+
+
+def _ancestors(agent: Agent, node) -> list[str]:
+    parents = {id(n): p for n, p in walk(agent.root)}
+    names, p = [], parents[id(node)]
+    while p is not None:
+        names.append(p.name)
+        p = parents[id(p)]
+    return names
 
 
 def test_youbot1s_laser_sees_past_its_own_chassis(sim):
     agent = youbot1_scan(sim, (0.0, 0.0, 0.0))  # mid-room: the walls are 2 m away each side
     for side in (math.pi / 2, -math.pi / 2):
-        assert agent._laser_ahead_m(side) == pytest.approx(2.0, abs=0.05)
-    assert agent._sweep_guard() is None
+        assert agent.senses.laser_ahead_m(side) == pytest.approx(2.0, abs=0.05)
+    assert sweep_guard(agent).away() is None
+    out = agent.step(0.0, DT)
+    assert out.twist[:2] == (0.0, 0.0) and out.twist[2] > 0.0  # free to turn
 
 
 def test_youbot1_near_a_wall_steps_away_from_it_before_turning(sim):
     agent = youbot1_scan(sim, (0.0, 1.45, 0.0))  # the wall at y = 2 m, 0.55 m to its left
-    v_l, v_t, w = agent._sweep_guard()
+    v_l, v_t, w = sweep_guard(agent).away()
     assert v_t < 0.0 and abs(v_l) < 0.5 * abs(v_t) and w == 0.0
+    out = agent.step(0.0, DT)  # the tree: the step away, the search paused
+    assert out.twist[1] < 0.0 and out.twist[2] == 0.0 and agent.phase == "search_partner"

@@ -15,6 +15,7 @@ from _support import (
     kept_clear,
     kinematic_base,
     laser_scan,
+    object_seen,
     odom,
 )
 from py_trees.common import Status
@@ -57,10 +58,6 @@ def end_face_blob(end_base: np.ndarray) -> m.BlobDetection:
     return m.BlobDetection(centroid_px=(float(INFO.fx_px * c[0] / c[2] + INFO.cx_px),
                                         float(INFO.fy_px * c[1] / c[2] + INFO.cy_px)),
                            area_px=float(w * h), bbox_px=(x0, y0, w, h), depth_m=depth)
-
-
-def seen(blob: m.BlobDetection | None, t: float) -> m.PerceptionObject:
-    return m.PerceptionObject(stamp=t, tick=0, frame_seq=0, latency_s=0.0, blob=blob)
 
 
 # -- youBot_2 ---------------------------------------------------------------------------------
@@ -114,7 +111,7 @@ def test_approach_object_stops_at_the_take_point_and_targets_the_measured_end_fa
 
 def test_approach_object_errors_point_the_way():
     agent = agent_in("youbot2", "approach_object")
-    agent.senses.on_object(seen(end_face_blob(np.array([1.2, -0.1, 0.45])), 0.0))
+    agent.senses.on_object(object_seen(end_face_blob(np.array([1.2, -0.1, 0.45])), 0.0))
     out = agent.step(0.0, DT)
     assert out.error["e_y_px"] > 0 and out.twist[0] > 0  # far: forward
     assert out.error["e_x_px"] < 0 and out.twist[1] < 0  # to the right (-y): sideways right
@@ -123,7 +120,7 @@ def test_approach_object_errors_point_the_way():
 def in_take_stage() -> Agent:
     agent = agent_in("youbot2", "take")
     agent.ctx.mem.end_face_height_m = HELD_HEIGHT_M
-    agent.senses.on_object(seen(end_face_blob(np.array([0.48, 0.0, 0.451])), 0.0))
+    agent.senses.on_object(object_seen(end_face_blob(np.array([0.48, 0.0, 0.451])), 0.0))
     out = agent.step(0.0, DT)
     assert out.arm_goal.name == "take"
     return agent
@@ -160,7 +157,7 @@ def step_until(agent: Agent, t: float, until, blob=None, limit_s: float = 5.0):
     end = t + limit_s
     while t < end:
         if blob is not None:
-            agent.senses.on_object(seen(blob, t))
+            agent.senses.on_object(object_seen(blob, t))
         out = agent.step(t, DT)
         t += DT
         if until(out):
@@ -300,6 +297,27 @@ def test_align_place_turns_to_square_up_then_approaches_to_the_arms_reach():
     np.testing.assert_allclose(goal.target_base_m, (C.place_reach_x_m, 0.0, 0.0), atol=0.01)
 
 
+def test_losing_the_place_code_while_aligning_searches_again():
+    agent = agent_in("youbot2", "search_place")
+    t = 0.0
+    while agent.phase == "search_place" and t < 1.0:
+        agent.senses.on_markers(place_marker(t, 1.6, d_left=1.55))
+        agent.step(t, DT)
+        t += DT
+    assert agent.phase == "align_place"
+    seen_s = t - DT
+    agent.senses.on_markers(m.PerceptionMarkers(stamp=t, frame_seq=0, tick=0, latency_s=0.0,
+                                                markers=[]))
+    while agent.phase == "align_place" and t < 5.0:
+        agent.step(t, DT)
+        if agent.phase == "align_place":
+            assert agent.ctx.cmd.twist == (0.0, 0.0, 0.0)  # out of view: standing
+        t += DT
+    assert agent.phase == "search_place" and agent.failure is None  # the search again
+    assert t - seen_s == pytest.approx(C.lost_s, abs=0.1)
+    assert agent.step(t, DT).twist[2] > 0.0
+
+
 def test_approach_place_corrects_a_lateral_offset_of_the_spot():
     agent = agent_in("youbot2", "approach_place")
     cam_x = float(T_CAM[0, 3])
@@ -338,7 +356,7 @@ def stalled_inputs(agent: Agent, phase: str) -> None:
     """What keeps youBot_2's ``phase`` running without ending it: the arm never answers, the
     base never moves, a target in view that the servo never reaches."""
     if phase in ("approach_object", "take"):
-        agent.senses.on_object(seen(end_face_blob(np.array([1.2, -0.1, 0.45])), 0.0))
+        agent.senses.on_object(object_seen(end_face_blob(np.array([1.2, -0.1, 0.45])), 0.0))
     if phase in ("align_place", "approach_place", "place"):
         agent.senses.on_markers(place_marker(0.0, 1.6, d_left=1.55))
 
@@ -520,7 +538,7 @@ def test_after_the_handover_youbot2_never_drives_into_youbot1():
     agent = agent_in("youbot2", "take")  # the take at x = 0.48 m: youBot_1 stands
     agent.ctx.mem.end_face_height_m = HELD_HEIGHT_M  # 0.99 m ahead, then backs off 0.30 m
     agent.senses.on_odom(odom(0.0))
-    agent.senses.on_object(seen(end_face_blob(np.array([0.48, 0.0, 0.451])), 0.0))
+    agent.senses.on_object(object_seen(end_face_blob(np.array([0.48, 0.0, 0.451])), 0.0))
     assert agent.step(0.0, DT).arm_goal.name == "take"
     expected = 0.48 + C.partner_base_behind_end_m + C.retreat_m
     np.testing.assert_allclose(agent.ctx.mem.partner_xy_odom, (expected, 0.0), atol=0.01)
@@ -539,7 +557,7 @@ def test_after_the_handover_youbot2_never_drives_into_youbot1():
     retry = agent_in("youbot2", "approach_object")
     retry.ctx.mem.partner_xy_odom = np.array([1.0, 0.0])
     retry.senses.on_odom(odom(0.0))
-    retry.senses.on_object(seen(end_face_blob(np.array([1.2, 0.0, 0.45])), 0.0))
+    retry.senses.on_object(object_seen(end_face_blob(np.array([1.2, 0.0, 0.45])), 0.0))
     assert retry.step(0.0, DT).twist[0] > 0.0
 
 
@@ -562,7 +580,7 @@ def test_after_left_the_tree_keeps_youbot2_clear_of_youbot1():
 
 def test_a_timeout_with_the_target_out_of_view_says_it_was_lost():
     agent = agent_in("youbot2", "approach_object")
-    agent.senses.on_object(seen(end_face_blob(np.array([1.2, 0.0, 0.45])), 0.0))
+    agent.senses.on_object(object_seen(end_face_blob(np.array([1.2, 0.0, 0.45])), 0.0))
     agent.step(0.0, DT)
     agent.senses.on_object(m.PerceptionObject(stamp=1.0, tick=1, frame_seq=1, latency_s=0.0,
                                               blob=None))

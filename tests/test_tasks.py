@@ -574,22 +574,34 @@ def test_drive_to_point_heads_for_the_detour_round_a_circle_on_the_way():
     assert "2.19 m to go" in around.feedback_message  # to the detour point
 
 
+def _touches(via, centre, r):
+    """The ray from the origin through ``via`` touches the circle (tangent) at ``via``."""
+    assert np.linalg.norm(via - centre) == pytest.approx(r)
+    assert float(via @ (via - centre)) == pytest.approx(0.0, abs=1e-9)
+
+
 def test_detour_geometry():
     start, goal = np.zeros(2), np.array([4.0, 0.0])
-    # The circle's centre left of the way: go round it on the right, 1.2 r out.
-    via = detour(start, goal, np.array([2.0, 0.3]), 1.0)
-    assert via == pytest.approx([2.0, -0.9])
-    via = detour(start, goal, np.array([2.0, -0.3]), 1.0)
-    assert via == pytest.approx([2.0, 0.9])
+    # The circle's centre left of the way: go round it on the right, along the tangent.
+    centre = np.array([2.0, 0.3])
+    via = detour(start, goal, centre, 1.0)
+    _touches(via, centre, 1.0)
+    assert via[1] < 0.0
+    centre = np.array([2.0, -0.3])
+    via = detour(start, goal, centre, 1.0)
+    _touches(via, centre, 1.0)
+    assert via[1] > 0.0
     # Through the centre: to the left of the way.
-    assert detour(start, goal, np.array([2.0, 0.0]), 1.0) == pytest.approx([2.0, 1.2])
-    assert detour(start, np.array([0.0, 4.0]), np.array([0.0, 2.0]), 1.0) == \
-        pytest.approx([-1.2, 2.0])
-    # A diagonal way: the point lies on the circle of 1.2 r, on the nearest point's side.
+    assert detour(start, goal, np.array([2.0, 0.0]), 1.0)[1] > 0.0
+    assert detour(start, np.array([0.0, 4.0]), np.array([0.0, 2.0]), 1.0)[0] < 0.0
+    # A diagonal way: the tangent point on the nearest point's side.
     centre = np.array([2.0, 1.5])
     via = detour(start, np.array([4.0, 4.0]), centre, 1.0)
-    assert np.linalg.norm(via - centre) == pytest.approx(1.2)
+    _touches(via, centre, 1.0)
     assert via[1] > via[0]  # the centre is below the line y = x: round it above the line
+    # From inside the circle: straight out, 1.2 r from the centre.
+    via = detour(start, goal, np.array([0.3, 0.0]), 1.0)
+    assert via == pytest.approx([-0.9, 0.0])
     # Clear: None.
     assert detour(start, goal, np.array([2.0, 1.5]), 1.0) is None
     assert detour(start, goal, np.array([5.5, 0.0]), 1.2) is None  # beyond the goal

@@ -64,7 +64,7 @@ class Agent:
     @property
     def phase_names(self) -> list[str]:
         """The tree's phases in the task's order."""
-        return [p.name for p in self._phase_nodes]
+        return list(dict.fromkeys(p.name for p in self._phase_nodes))
 
     def resume(self, link_state: str, now: float) -> None:
         """Go on at sim time ``now`` from the handover state a restarted servo's link learnt

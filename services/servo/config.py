@@ -110,7 +110,7 @@ class ServoConfig(BaseModel):
     explore_steps: int = 8
     """A search that did not see its target in a full turn moves to a new vantage point (and
     turns again) at most this often."""
-    lost_retries: int = 5
+    lost_retries: int = 20
     """A target lost while servoing on it (unseen for ``lost_s``): the search again, at most
     this often."""
     partner_clear_m: float = 1.1

@@ -273,7 +273,7 @@ class DriveToPoint(Leaf):
         circle = self.avoid(ctx) if self.avoid is not None else None
         if circle is not None:
             centre = ctx.s.to_base(circle[0])
-            via = detour(np.zeros(2), rel, centre, circle[1])
+            via = detour(np.zeros(2), rel, centre, DETOUR_MARGIN * circle[1])
             if via is not None:
                 rel = via
                 dist = float(np.hypot(*rel))
@@ -295,12 +295,19 @@ class DriveToPoint(Leaf):
         return Status.RUNNING
 
 
+DETOUR_MARGIN = 1.1
+"""DriveToPoint aims at tangent points of the circle to go round, this much wider: the base
+re-aims every tick and drifts a little inside the circle it steers along."""
+
+
 def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: float
            ) -> np.ndarray | None:
     """A point to head for first when the segment start-goal passes within ``radius_m`` of
-    ``centre`` (all 2-D, one frame): on the circle of 1.2 x the radius, on the side of the
-    segment's nearest point (to the left of the way when it runs through the centre); None
-    when the segment is clear or the goal itself lies inside the circle."""
+    ``centre`` (all 2-D, one frame): the tangent point of the circle seen from ``start``, on
+    the side of the segment's nearest point (the left of the way when it runs through the
+    centre), so that heading for it, re-chosen as the start moves, keeps outside the circle;
+    from inside the circle, the point 1.2 x the radius straight out. None when the segment is
+    clear or the goal itself lies inside the circle."""
     d = goal - start
     if float(np.linalg.norm(goal - centre)) < radius_m:
         return None
@@ -310,9 +317,19 @@ def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: fl
     off = nearest - centre
     if float(np.linalg.norm(off)) >= radius_m:
         return None
-    if float(np.linalg.norm(off)) < 1e-3:
-        off = np.array([-d[1], d[0]])
-    return centre + 1.2 * radius_m * off / float(np.linalg.norm(off))
+    v = centre - start
+    dist = float(np.linalg.norm(v))
+    if dist <= radius_m:
+        out = -v if dist > 1e-6 else np.array([-d[1], d[0]])
+        return centre + 1.2 * radius_m * out / float(np.linalg.norm(out))
+    u = v / dist
+    side = float(u[0] * off[1] - u[1] * off[0])
+    if abs(float(np.linalg.norm(off))) < 1e-3 or abs(side) < 1e-9:
+        side = 1.0  # through the centre: pass on the left of the way
+    alpha = math.asin(radius_m / dist) * (1.0 if side > 0 else -1.0)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    direction = np.array([ca * u[0] - sa * u[1], sa * u[0] + ca * u[1]])
+    return start + math.sqrt(dist * dist - radius_m * radius_m) * direction
 
 
 def turn_rate(ctx: Context, bearing_rad: float) -> float:

@@ -139,7 +139,8 @@ class ClearPlace(Leaf):
 
 class StepToFreeSpace(Leaf):
     """youBot_1's move to a new vantage point after a fruitless turn: towards the laser's
-    freest direction (the largest nearest-return range within +-15 deg, favouring the way it
+    freest direction within its field of view (the largest nearest-return range within +-15
+    deg, favouring the way it
     stepped last so that it does not shuttle), turning first, then ``explore_step_m`` ahead
     while the laser shows ``explore_free_m`` free (SUCCESS as far as it got)."""
 
@@ -155,7 +156,11 @@ class StepToFreeSpace(Leaf):
         if pose is None or self.ctx.s.laser is None:
             return
         best, best_score = None, -math.inf
-        for bearing in np.radians(np.arange(-180.0, 180.0, 15.0)):
+        scan = self.ctx.s.laser
+        lo = scan.angle_min_rad + math.radians(15.0)
+        hi = scan.angle_min_rad + (len(scan.ranges_m) - 1) * scan.angle_increment_rad \
+            - math.radians(15.0)
+        for bearing in np.arange(lo, hi + 1e-9, math.radians(15.0)):  # what the laser sees
             free = self.ctx.s.laser_ahead_m(float(bearing)) or 0.0
             heading = pose[2] + float(bearing)
             score = min(free, 3.0)
@@ -366,7 +371,11 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
               timeout_ok=True),
         Recover("reach the object", reach, ctx, on={"lost"}, attempts=c.lost_retries,
                 reason="lost the object: search again",
-                recovery=ArmGoal("arm to search pose", ctx, "search")),
+                recovery=Phase("search_object", Sel("back to the search pose", memory=True,
+                                                    children=[
+                    ArmGoal("arm to search pose", ctx, "search"),
+                    Known("or search from where the arm is", ctx,
+                          lambda x: x.mem.arm_pose)]), ctx, c.arm_timeout_s)),
         Phase("grasp", grasp, ctx, c.grasp_timeout_s),
         Phase("back_off", DriveByOdometry("back off", ctx, c.back_off_m,
                                           (-c.back_off_speed_mps, 0.0)), ctx,

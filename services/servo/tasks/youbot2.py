@@ -111,7 +111,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     take = Recover("take it", Seq("approach and take", memory=True, children=[
         Phase("approach_object", Servo(
             "servo to the take point", ctx, take_approach, f.end_face,
-            {"e_x_px": c.take_tol_px, "e_y_px": c.take_tol_px}, c.stop_hold_s, c.lost_s),
+            {"e_x_px": c.take_tol_px, "e_y_px": c.take_tol_px}, c.stop_hold_s, math.inf),
             ctx, c.approach_object_timeout_s),
         Phase("take", Seq("take", memory=True, children=[
             Do("fix the end face", ctx, fix_take_target),
@@ -121,9 +121,10 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             ctx, c.take_timeout_s)]),
         ctx, on={"missed"}, attempts=c.take_retries,
         reason="a missed take: open, back off, approach again",
-        recovery=Seq("open and back off", memory=True, children=[
+        recovery=Phase("take", Seq("open and back off", memory=True, children=[
             ArmGoal("open out of the way", ctx, "search"),
             DriveByOdometry("back off", ctx, c.take_back_off_m, (-c.back_off_speed_mps, 0.0))]),
+            ctx, c.take_timeout_s),
         too_many=lambda n, why: f"arm goal take failed {n} times: {why}")
 
     place_code = lambda x: x.s.marker(c.place_marker) is not None  # noqa: E731
