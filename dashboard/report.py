@@ -6,7 +6,7 @@ PNG, plus ``index.html``: the figures with their captions, the episode's facts (
 time, the words on the link and when they were said, each robot's phases), and which figures
 were not drawn and why. Nothing is drawn from data that is not in the file.
 
-Figures (Mirelez-Delgado et al., section 4; phases: the trees' phase nodes, ``services/servo/tasks``):
+Figures (Mirelez-Delgado et al., section 4; phases: the trees' phase nodes, services/servo/tasks):
 
 ====  =========  ==============================  =========================================
 Fig.  robot      what                            from

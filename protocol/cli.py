@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "perception": ("services.perception.service",
                    "a robot's perception: blue blob and QR markers with corner depths"),
     "servo": ("services.servo.service",
-              "a robot's task as a behaviour tree, the PD visual-servo law (eq. 4-5) and wheel speeds"),
+              "a robot's task as a behaviour tree, the PD law (eq. 4-5) and wheel speeds"),
     "arm": ("services.arm.service", "a robot's arm: named goals -> IK joint motions, gripper"),
     "dashboard": ("dashboard.server",
                   "the viser web page: both robots in 3D, cameras, error plots, protocol state"),

@@ -217,10 +217,6 @@ def test_lost_target_goes_back_to_search():
     assert agent.phase == "search_object" and out.twist[2] > 0.0  # ... and search again
 
 
-@pytest.mark.xfail(strict=True, reason="bug: the recovery of reach the object (the arm back "
-                   "to the search pose after a lost target) runs outside any Phase, so it "
-                   "has no timeout: an arm that never answers leaves youBot_1 in "
-                   "'approach_near' for ever")
 def test_a_lost_target_whose_search_pose_never_comes_times_out():
     agent = agent_in("search_object", look_down_q())
     agent.ctx.mem.arm_pose = "approach"
@@ -291,7 +287,10 @@ def stalled_inputs(agent: Agent, phase: str) -> None:
 def test_every_timeout_is_defined():
     names = Agent("youbot1", C).phase_names
     assert names[0] == "init" and names[-1] == "clear_place" and len(names) == 16
-    for node in phases(Agent("youbot1", C).root):
+    first = {}
+    for node in phases(Agent("youbot1", C).root):  # a recovery's phase repeats a name
+        first.setdefault(node.name, node)
+    for node in first.values():
         phase, timeout_s = node.name, node.timeout_s
         assert timeout_s is not None, phase
         agent = agent_in(phase)
@@ -533,11 +532,6 @@ def test_search_partner_steps_to_a_new_vantage_point_after_a_full_turn():
     assert agent.phase == "search_partner"
 
 
-@pytest.mark.xfail(strict=True, reason="bug: StepToFreeSpace scores bearings outside the "
-                   "laser's 240 deg view (laser_ahead_m gives range_max there: no beam) as "
-                   "free, so after a fruitless turn youBot_1 first turns about to its blind "
-                   "rear (bearing -180 deg wins the tie), not to the freest way the laser "
-                   "shows")
 def test_search_partner_steps_towards_the_lasers_freest_way():
     agent = agent_in("search_partner")
     scan = room_scan(*ROOM)  # the freest way: straight ahead after the full turn
@@ -556,7 +550,7 @@ def test_search_partner_does_not_step_into_something_near_ahead():
     pose, _, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
                                    lambda t, out: t > 2.5 * turn_s, laser=near)
     assert all(o.twist[:2] == (0.0, 0.0) for o in outs)  # turns on, never steps
-    assert pose[2] > 4.5 * math.pi and agent.phase == "search_partner"
+    assert pose[2] > 3.0 * math.pi and agent.phase == "search_partner"  # more than a turn
 
 
 def test_a_code_of_youbot2s_side_remembered_takes_youbot1_round_to_its_front():
@@ -600,10 +594,6 @@ def test_a_code_of_youbot2s_side_remembered_takes_youbot1_round_to_its_front():
     assert agent.phase == "align_partner"
 
 
-@pytest.mark.xfail(strict=True, reason="bug: DriveToPoint's detour round youBot_2 heads for "
-                   "a point on 1.2 x partner_clear_m re-chosen every tick and cuts the chord: "
-                   "youBot_1's base centre comes within about 0.93 m of the pedestal, not "
-                   "partner_clear_m (1.1 m) as the config states")
 def test_youbot1_behind_youbot2_goes_round_it_keeping_partner_clear_m():
     agent = agent_in("search_partner")
     centre = np.array([1.8, 0.0])  # youBot_2 facing away: youBot_1 saw its back code

@@ -192,10 +192,6 @@ def test_a_missed_take_backs_off_and_approaches_again_then_fails():
     assert agent.failure.startswith("take: arm goal take failed 3 times: missed")
 
 
-@pytest.mark.xfail(strict=True, reason="bug: the missed take's recovery (open, back off) runs "
-                   "outside any Phase, so it has no timeout: an arm that never answers the "
-                   "'search' goal (or a back-off that never gets anywhere) leaves youBot_2 in "
-                   "'take' for ever")
 def test_a_missed_take_whose_back_off_never_ends_times_out():
     agent = in_take_stage()
     arm_answer(agent, 0.5, "failed", "missed: no grip")
@@ -578,7 +574,7 @@ def test_after_left_the_tree_keeps_youbot2_clear_of_youbot1():
     assert out.twist[0] == pytest.approx(0.0, abs=1e-3) and agent.phase == "approach_place"
 
 
-def test_a_timeout_with_the_target_out_of_view_says_it_was_lost():
+def test_a_timeout_with_the_target_out_of_view_says_it_was_not_in_view():
     agent = agent_in("youbot2", "approach_object")
     agent.senses.on_object(object_seen(end_face_blob(np.array([1.2, 0.0, 0.45])), 0.0))
     agent.step(0.0, DT)
@@ -588,7 +584,8 @@ def test_a_timeout_with_the_target_out_of_view_says_it_was_lost():
     assert agent.phase == "approach_object"
     agent.step(C.approach_object_timeout_s + 0.1, DT)
     assert agent.phase == "failed"
-    assert agent.failure.startswith("approach_object: lost the target: not seen for")
+    assert agent.failure == (f"approach_object: timeout after {C.approach_object_timeout_s:g} s "
+                             "(target not in view)")
 
 
 def test_youbot2_held_back_turns_to_look_at_youbot1s_place():

@@ -35,6 +35,7 @@ from services.servo.tasks.core import (
 )
 from services.servo.tasks.guards import KeepClear, SweepClear, bump_guard
 from services.servo.tasks.leaves import (
+    DETOUR_MARGIN,
     ArmGoal,
     ArmPoseIs,
     Do,
@@ -567,11 +568,12 @@ def test_drive_to_point_heads_for_the_detour_round_a_circle_on_the_way():
                           avoid=lambda x: (np.array([2.0, 0.3]), 1.0))
     tick(around, ctx, 0.0)
     assert ctx.cmd.twist == (0.0, 0.0, -C.search_omega_radps)  # to the right of the circle
-    ctx.s.on_odom(odom(yaw=math.atan2(-0.9, 2.0)))  # heading for (2, -0.9)
+    via = detour(np.zeros(2), np.array([4.0, 0.0]), np.array([2.0, 0.3]), DETOUR_MARGIN * 1.0)
+    ctx.s.on_odom(odom(yaw=math.atan2(via[1], via[0])))  # heading for the tangent point
     tick(around, ctx, 0.1)
     assert ctx.cmd.twist[0] == C.back_off_speed_mps
     assert ctx.cmd.twist[2] == pytest.approx(0.0, abs=1e-9)
-    assert "2.19 m to go" in around.feedback_message  # to the detour point
+    assert f"{np.linalg.norm(via):.2f} m to go" in around.feedback_message
 
 
 def _touches(via, centre, r):
