@@ -282,6 +282,14 @@ def _any_partner_code(ctx: Context) -> bool:
     return s.markers is not None and any(mk.text in _SIDE_BY_TEXT for mk in s.markers.markers)
 
 
+def _pose_or_on(ctx: Context, pose: str) -> py_trees.behaviour.Behaviour:
+    """The arm to a camera pose for a search; a search goes on from where the arm is when the
+    arm fails the goal (as the state machine before the trees did)."""
+    return Sel(f"arm to {pose} pose, or on", memory=True, children=[
+        ArmGoal(f"arm to {pose} pose", ctx, pose),
+        Known("search from where the arm is", ctx, lambda x: x.mem.arm_pose)])
+
+
 def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     """youBot_1's tree."""
     c = ctx.c
@@ -294,10 +302,10 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     look_around = Sel("look around", memory=True, children=[
         Search("turn in the search pose", ctx, f.blob_seen, direction=_laser_direction),
         Seq("turn in the approach pose", memory=True, children=[
-            ArmGoal("arm to approach pose", ctx, "approach"),
+            _pose_or_on(ctx, "approach"),
             Search("turn looking down", ctx, f.blob_seen)]),
         Seq("go to the laser's thin return", memory=True, children=[
-            ArmGoal("arm to search pose", ctx, "search"),
+            _pose_or_on(ctx, "search"),
             Sel("towards the thin return", memory=True, children=[
                 DriveToPoint("drive at the thin return", ctx, _thin_return_odom,
                              c.object_drive_stop_m + float(LASER_XY_M[0]), _nothing_nearer,
