@@ -6,6 +6,7 @@ RUN apt-get update \
 WORKDIR /app
 COPY pyproject.toml README.md constraints.txt ./
 COPY protocol ./protocol
+COPY handover ./handover
 COPY services ./services
 COPY sim_server ./sim_server
 COPY dashboard ./dashboard

@@ -22,10 +22,10 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
+from handover.access import credentials  # noqa: E402
+from handover.router import free_loopback_endpoint  # noqa: E402
 from protocol import codec  # noqa: E402
 from protocol import messages as m  # noqa: E402
-from protocol.access import credentials  # noqa: E402
-from protocol.router import free_loopback_endpoint  # noqa: E402
 from protocol.session import ZenohSettings, open_session  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -51,11 +51,11 @@ def processes() -> dict[int, str]:
             cmd = open(f"/proc/{d}/cmdline", "rb").read().replace(b"\0", b" ").decode()
         except OSError:
             continue
-        if "-m protocol sim" in cmd:
+        if "-m handover sim" in cmd:
             out[int(d)] = "sim"
-        elif any(f"-m protocol {s}" in cmd for s in ("perception", "servo", "arm")):
+        elif any(f"-m handover {s}" in cmd for s in ("perception", "servo", "arm")):
             out[int(d)] = "services"
-        elif "-m protocol dashboard" in cmd:
+        elif "-m handover dashboard" in cmd:
             out[int(d)] = "dashboard"
         elif "chromium" in cmd or "chrome" in cmd:
             out[int(d)] = "browser"
@@ -65,7 +65,7 @@ def processes() -> dict[int, str]:
 def run(seconds: float, seed: int, dashboard: bool, browse: bool) -> dict:
     endpoint = free_loopback_endpoint()
     port = 18000 + os.getpid() % 1000
-    argv = [sys.executable, "-m", "protocol", "up", "--listen", endpoint, "--seed", str(seed),
+    argv = [sys.executable, "-m", "handover", "up", "--listen", endpoint, "--seed", str(seed),
             "--dashboard-port", str(port)]
     if not dashboard:
         argv.append("--headless")

@@ -21,10 +21,10 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
+from handover.access import credentials  # noqa: E402
+from handover.router import free_loopback_endpoint  # noqa: E402
 from protocol import codec  # noqa: E402
 from protocol import messages as m  # noqa: E402
-from protocol.access import credentials  # noqa: E402
-from protocol.router import free_loopback_endpoint  # noqa: E402
 from protocol.session import ZenohSettings, open_session  # noqa: E402
 
 
@@ -39,7 +39,7 @@ def main() -> None:
     args = ap.parse_args()
     endpoint = free_loopback_endpoint()
     root = pathlib.Path(__file__).resolve().parents[1]
-    up = subprocess.Popen([sys.executable, "-m", "protocol", "up", "--headless", "--listen",
+    up = subprocess.Popen([sys.executable, "-m", "handover", "up", "--headless", "--listen",
                            endpoint, "--seed", str(args.seed)], cwd=root,
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     events: queue.Queue[tuple[float, str, float]] = queue.Queue()

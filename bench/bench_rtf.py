@@ -31,7 +31,7 @@ def run_eval(tree: pathlib.Path, seed: int, sim_s: float, size: str) -> tuple[fl
         out = os.path.join(tmp, "r.json")
         env = dict(os.environ, PYTHONPATH=str(tree))
         t0 = time.monotonic()
-        subprocess.run([sys.executable, "-m", "protocol", "eval", "--seeds", str(seed),
+        subprocess.run([sys.executable, "-m", "handover", "eval", "--seeds", str(seed),
                         "--max-sim-time", str(sim_s), "--camera-size", size, "--json", out,
                         "--log", os.path.join(tmp, "log")], cwd=tree, env=env, check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

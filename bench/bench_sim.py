@@ -18,7 +18,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from protocol.router import free_loopback_endpoint, open_router  # noqa: E402
+from handover.router import free_loopback_endpoint, open_router  # noqa: E402
 from protocol.session import ZenohSettings, open_session  # noqa: E402
 from sim_server.config import SimConfig  # noqa: E402
 from sim_server.server import serve  # noqa: E402

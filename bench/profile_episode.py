@@ -1,7 +1,7 @@
 """Where one headless lockstep episode spends its wall time, per process and per stage.
 
 Runs ``handover eval`` on one seed with every child under cProfile (``HANDOVER_PROFILE_DIR``,
-:mod:`protocol.profiling`), then prints, per process, its CPU seconds (cProfile's overhead
+:mod:`handover.profiling`), then prints, per process, its CPU seconds (cProfile's overhead
 included: read the shares, not the absolute figures) and the stages that took them: physics
 steps, camera renders, laser ray casts, encoding, Zenoh puts, waiting (the lockstep wait for
 acks or for the next message), perception, servo, arm. The eval process itself holds the
@@ -25,7 +25,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from protocol.profiling import ENV_VAR  # noqa: E402
+from handover.profiling import ENV_VAR  # noqa: E402
 from sim_server.evaluate import evaluate  # noqa: E402
 
 STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (

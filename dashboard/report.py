@@ -1,6 +1,6 @@
 """``handover report FILE.mcap --out DIR``: the paper's Figures 7-16 from a recording.
 
-Reads a ``handover record`` file (:func:`protocol.record.read_recording`), picks one episode
+Reads a ``handover record`` file (:func:`handover.record.read_recording`), picks one episode
 and draws, with matplotlib (Agg, no display), each figure whose data the recording holds as a
 PNG, plus ``index.html``: the figures with their captions, the episode's facts (seed, sim
 time, the words on the link and when they were said, each robot's phases), and which figures
@@ -58,15 +58,15 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from protocol import messages as m
-from protocol.keys import ROBOTS, Keys
-from protocol.record import (
+from handover.record import (
     Recorded,
     RecordingError,
     TruncatedRecording,
     read_recording,
     recording_root,
 )
+from protocol import messages as m
+from protocol.keys import ROBOTS, Keys
 
 STALE_S = 1.0
 """Sim seconds a message may lie outside its episode's clock before it counts as a straggler
@@ -627,7 +627,7 @@ class NoServoErrors(RecordingError):
 def build_report(config: ReportConfig) -> Report:
     """Read the recording, pick the episode and write the figures and index.html.
 
-    Raises :class:`~protocol.record.RecordingError` for an unreadable file and
+    Raises :class:`~handover.record.RecordingError` for an unreadable file and
     :class:`NoServoErrors` when there is nothing to draw."""
     routes = _Routes(Keys(recording_root(config.recording)))
     records: list[Recorded] = []

@@ -36,10 +36,10 @@ import viser
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from handover.processes import PROCESS_TABLE
 from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS, Keys
-from protocol.processes import PROCESS_TABLE
 from protocol.session import (
     RouterUnreachable,
     ZenohSettings,

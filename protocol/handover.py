@@ -65,6 +65,7 @@ tick's decisions.
 
 from __future__ import annotations
 
+import argparse
 import math
 import random
 from dataclasses import dataclass, field
@@ -75,7 +76,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from .keys import ROBOTS, check_robot
 from .messages import LinkLog, LinkWord, SaidWord, Word
 
-__all__ = ["LinkConfig", "LinkEnd", "LinkState", "ProtocolError", "StepResult"]
+__all__ = ["LinkConfig", "LinkEnd", "LinkState", "ProtocolError", "StepResult", "add_link_arguments",
+           "link_fault_args"]
 
 WORDS: tuple[Word, ...] = ("view", "grasped", "left")
 """Every handover word, in the order of the handover."""
@@ -394,3 +396,39 @@ def _check_log_words(words: list[SaidWord], sayer: str, what: str) -> None:
             raise ValueError(f"log's {what} list is not numbered 1, 2, ...: seq {w.seq} at {i}")
         if w.word not in _OWN_WORDS[sayer]:
             raise ValueError(f"log's {what} list holds {w.word!r}, which {sayer} never says")
+
+
+# -- the link's impairment flags, as the launcher passes them and the servo takes them ---------
+def link_fault_args(loss: float, delay_s: float, seed: int = 0) -> tuple[str, ...]:
+    """``("--link-loss", P, "--link-delay", S, "--link-seed", N)`` for a servo, ``()`` when
+    loss and delay are both zero.
+
+    Raises ``ValueError`` unless ``0 <= loss < 1``, ``delay_s >= 0`` (finite) and ``seed`` is
+    a whole number in [0, 2^31 - 1]."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= 2**31 - 1:
+        raise ValueError(f"--link-seed must be a whole number in [0, 2^31 - 1], got {seed!r}")
+    if not 0.0 <= loss < 1.0:
+        raise ValueError(f"--link-loss must be a probability in [0, 1), got {loss!r}")
+    if not (math.isfinite(delay_s) and delay_s >= 0.0):
+        raise ValueError(f"--link-delay must be a finite number of seconds >= 0, got {delay_s!r}")
+    if loss == 0.0 and delay_s == 0.0:
+        return ()
+    return ("--link-loss", repr(float(loss)), "--link-delay", repr(float(delay_s)),
+            "--link-seed", str(seed))
+
+
+def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True,
+                       seed_flag: bool = True) -> None:
+    """``--link-loss P`` and ``--link-delay S`` on parser or group ``p``: passed on to the
+    servos (``up``, ``eval``), or, ``to_servos=False``, the servo's own."""
+    on = "; passed to the servos" if to_servos else ""
+    p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
+                   help="probability that a message on the link between the robots is lost, "
+                        f"0 <= P < 1{on} (default %(default)s)")
+    p.add_argument("--link-delay", type=float, default=0.0, metavar="S",
+                   help="delay of every message on the link between the robots, s >= 0 of sim "
+                        f"time, plus up to S/2 of jitter{on} (default %(default)s)")
+    if seed_flag:  # (eval seeds each episode's link with the episode's seed)
+        p.add_argument("--link-seed", type=int, default=0, metavar="N",
+                       help="seeds which messages the impaired link loses and how long each "
+                            f"is delayed{on} (default %(default)s)")

@@ -90,14 +90,15 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
+from handover.access import credentials, identity_env, write_users_file
+from handover.launcher import Children, child_env
+from handover.processes import HEADLESS_TABLE, ProcessSpec
+from handover.router import RouterError, free_loopback_endpoint, open_router
 from protocol import codec
 from protocol import messages as m
-from protocol.access import credentials, identity_env, write_users_file
+from protocol.handover import add_link_arguments, link_fault_args
 from protocol.keys import ROBOTS, Keys
-from protocol.launcher import Children, add_link_arguments, child_env, link_fault_args
-from protocol.processes import HEADLESS_TABLE, ProcessSpec
 from protocol.robot import OPEN_GAP_M, finger_positions_to_opening_m
-from protocol.router import RouterError, free_loopback_endpoint, open_router
 from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
 
 from .results import FORMAT
@@ -606,7 +607,7 @@ LOCKED_PACKAGES = ("eclipse-zenoh", "pybullet", "numpy", "opencv-python-headless
 def effective_configs(config: EvalConfig) -> dict[str, dict]:
     """Every child's effective configuration, parsed from the very arguments eval gives it by
     the child's own parser and config builder (so it is what the child runs with)."""
-    from protocol.cli import build_parser
+    from handover.cli import build_parser
 
     responders = [p.lockstep_responder for p in HEADLESS_TABLE if p.lockstep_responder]
     out: dict[str, dict] = {}

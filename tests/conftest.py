@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from _support import free_port
 
-from protocol.router import open_router
+from handover.router import open_router
 from protocol.session import ZenohSettings, open_session
 
 

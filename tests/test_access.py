@@ -8,10 +8,10 @@ import pytest
 import zenoh
 from _support import ROOT
 
-from protocol.access import DEMO_CREDENTIALS, IDENTITIES, users_text
-from protocol.compose import deploy_files
+from handover.access import DEMO_CREDENTIALS, IDENTITIES, users_text
+from handover.compose import deploy_files
+from handover.router import free_loopback_endpoint, open_router
 from protocol.keys import Keys
-from protocol.router import free_loopback_endpoint, open_router
 from protocol.session import RouterUnreachable, ZenohSettings, open_session
 
 K = Keys()
@@ -108,7 +108,7 @@ def test_handover_router_applies_access_control_with_users(tmp_path):
     import sys
 
     endpoint = free_loopback_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "protocol", "router", "--listen", endpoint,
+    proc = subprocess.Popen([sys.executable, "-m", "handover", "router", "--listen", endpoint,
                              "--users", str(ROOT / "deploy" / "zenoh-users.txt")], cwd=ROOT,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -124,9 +124,9 @@ def test_handover_router_applies_access_control_with_users(tmp_path):
 
 
 def test_up_gives_each_child_its_identity_never_the_callers(monkeypatch):
-    from protocol.access import PASSWORD_ENV, USER_ENV, identity_env
-    from protocol.launcher import child_env
-    from protocol.processes import PROCESS_TABLE
+    from handover.access import PASSWORD_ENV, USER_ENV, identity_env
+    from handover.launcher import child_env
+    from handover.processes import PROCESS_TABLE
 
     monkeypatch.setenv(USER_ENV, "observer")  # the README's export for tools
     monkeypatch.setenv(PASSWORD_ENV, "observer-demo")

@@ -8,9 +8,9 @@ import jsonschema
 import yaml
 from _support import ROOT
 
-from protocol.compose import compose_yaml
-from protocol.launcher import UpConfig, child_command, selected
-from protocol.processes import PROCESS_TABLE
+from handover.compose import compose_yaml
+from handover.launcher import UpConfig, child_command, selected
+from handover.processes import PROCESS_TABLE
 
 SPEC = ROOT.parent / "shared" / "compose-spec.json"
 
@@ -80,7 +80,7 @@ def test_dockerfile_installs_what_pyproject_lists():
 
 
 def test_compose_router_uses_the_repository_config_and_every_process_its_identity():
-    from protocol.access import DEMO_CREDENTIALS
+    from handover.access import DEMO_CREDENTIALS
 
     services = load_compose()["services"]
     router = services["router"]

@@ -16,10 +16,10 @@ from dashboard.overlay import GREEN, MAGENTA, YELLOW, draw_overlay
 from dashboard.server import Bus, Dashboard, DashboardConfig, expected_processes
 from dashboard.state import DashboardState
 from dashboard.tree import NOTE_CHARS, running_path, shorten, tree_html
+from handover.launcher import Console, UpConfig, child_extra_args, progress_line
+from handover.processes import PROCESS_TABLE
 from protocol import codec
 from protocol import messages as m
-from protocol.launcher import Console, UpConfig, child_extra_args, progress_line
-from protocol.processes import PROCESS_TABLE
 from protocol.session import ZenohSettings
 
 
@@ -353,7 +353,7 @@ def test_health_expects_every_process_of_the_table():
 
 
 def test_dashboard_command_line_refuses_bad_values():
-    from protocol.cli import main
+    from handover.cli import main
 
     for argv, msg in [(["--port", "0"], "--port"), (["--image-hz", "0"], "--image-hz"),
                       (["--plot-hz", "-1"], "--plot-hz")]:
@@ -393,7 +393,7 @@ def test_up_progress_line_in_place_on_a_terminal_and_as_lines_elsewhere():
 
 
 def test_up_refuses_a_record_file_it_could_not_write_before_starting(tmp_path):
-    from protocol.cli import main
+    from handover.cli import main
 
     existing = tmp_path / "old.mcap"
     existing.write_bytes(b"")

@@ -19,10 +19,10 @@ from _support import ROOT, free_port
 from test_dashboard import HOSTILE, sample_tree
 
 from dashboard.server import Bus, Dashboard, DashboardConfig
+from handover.router import free_loopback_endpoint, open_router
 from protocol import codec
 from protocol import messages as m
 from protocol.keys import ROBOTS
-from protocol.router import free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
 CHROMIUM = "/usr/bin/chromium"
@@ -197,7 +197,7 @@ def test_the_page_shows_both_trees_fed_over_zenoh_with_their_running_paths():
 
 def start(argv: list[str]) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "protocol", *argv], cwd=ROOT, env=env,
+    return subprocess.Popen([sys.executable, "-m", "handover", *argv], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -11,8 +11,8 @@ from dataclasses import asdict
 
 import pytest
 
+from handover.processes import HEADLESS_TABLE, PROCESS_TABLE
 from protocol import messages as m
-from protocol.processes import HEADLESS_TABLE, PROCESS_TABLE
 from protocol.robot import CLOSED_GAP_M, FINGER_TRAVEL_M, OPEN_GAP_M, urdf_xml
 from sim_server.evaluate import (
     FINGER_LINKS,
@@ -628,7 +628,7 @@ SHORT_SIM_S = "8"
 
 
 def _eval_json(tmp_path, name: str, *extra: str) -> str:
-    from protocol.cli import main
+    from handover.cli import main
 
     path = str(tmp_path / name)
     assert main(["eval", "--seeds", SHORT_SEEDS, "--max-sim-time", SHORT_SIM_S, "--json", path,
@@ -641,7 +641,7 @@ def _eval_json(tmp_path, name: str, *extra: str) -> str:
 def test_jobs_give_the_same_episodes_and_compare_says_so(tmp_path, capsys):
     """Lockstep episodes in processes of their own: two at once give what one at a time gives,
     bit for bit (wall time aside), in seed order."""
-    from protocol.cli import main
+    from handover.cli import main
     from sim_server.results import load_results
 
     a = _eval_json(tmp_path, "a.json", "--jobs", "2")

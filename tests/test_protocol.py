@@ -115,7 +115,7 @@ def test_missing_router_is_a_clear_error():
 
 
 def run_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "protocol", *args], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "handover", *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=timeout)
 
 

@@ -22,13 +22,9 @@ from _support import ROOT
 from mcap.reader import make_reader
 
 from dashboard import report
-from protocol import codec
-from protocol import messages as m
-from protocol.access import credentials, identity_env
-from protocol.catalog import catalog, model_for_key
-from protocol.cli import main as cli_main
-from protocol.keys import Keys
-from protocol.record import (
+from handover.access import credentials, identity_env
+from handover.cli import main as cli_main
+from handover.record import (
     RAW_IMAGE_SCHEMA,
     RAW_IMAGE_SCHEMA_NAME,
     McapRecorder,
@@ -37,8 +33,12 @@ from protocol.record import (
     TruncatedRecording,
     read_recording,
 )
+from handover.router import free_loopback_endpoint, open_router
+from protocol import codec
+from protocol import messages as m
+from protocol.catalog import catalog, model_for_key
+from protocol.keys import Keys
 from protocol.robot import Q_TUCKED
-from protocol.router import free_loopback_endpoint, open_router
 from protocol.session import ZenohSettings, open_session, wait_matching
 
 K = Keys()
@@ -228,7 +228,7 @@ def test_the_recorder_writes_every_key_for_foxglove_and_reads_it_back(tmp_path):
 # -- the command on a router --------------------------------------------------------------------
 def start_handover(argv: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
     full = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1", **(env or {}))
-    return subprocess.Popen([sys.executable, "-m", "protocol", *argv], cwd=ROOT, env=full,
+    return subprocess.Popen([sys.executable, "-m", "handover", *argv], cwd=ROOT, env=full,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -15,6 +15,30 @@ from services.runtime import Node
 SERVICES = ROOT / "services"
 
 
+TOOLING = ("handover.cli", "handover.launcher", "handover.record", "handover.compose",
+           "handover.processes", "handover.profiling")
+"""The tooling's modules the contract and the services never import (the router and its access
+control a service may start in a test, but not the launcher that starts services)."""
+
+
+def test_the_contract_and_the_services_import_no_tooling():
+    for root in (ROOT / "protocol", SERVICES):
+        for path in root.rglob("*.py"):
+            tree = ast.parse(path.read_text(), str(path))
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom):
+                    names = [node.module or ""]
+                else:
+                    continue
+                for name in names:
+                    assert not name.startswith(TOOLING), f"{path}: imports {name}"
+                    if root.name == "protocol":
+                        assert not name.startswith(("handover", "services", "sim_server",
+                                                    "dashboard")), f"{path}: imports {name}"
+
+
 def test_nothing_in_services_imports_the_simulator_or_reads_truth():
     for path in SERVICES.rglob("*.py"):
         tree = ast.parse(path.read_text(), str(path))
@@ -32,7 +56,7 @@ def test_nothing_in_services_imports_the_simulator_or_reads_truth():
 
 
 def _args(service: str, robot: str) -> argparse.Namespace:
-    from protocol.cli import build_parser
+    from handover.cli import build_parser
 
     parser = build_parser([service])
     return parser.parse_args([service, "--robot", robot])

@@ -220,7 +220,7 @@ def test_every_numeric_perception_field_is_bounded():
 
 
 def test_the_services_parsers_and_evals_provenance_use_the_loader(tmp_path):
-    from protocol.cli import build_parser
+    from handover.cli import build_parser
     from sim_server.evaluate import EvalConfig, effective_configs
 
     path = write(tmp_path, {"present_tcp_height_m": 0.5})

@@ -17,12 +17,12 @@ import pytest
 import zenoh
 from _support import ROOT, free_port
 
+from handover.access import PASSWORD_ENV, USER_ENV, identity_env
+from handover.launcher import UpConfig, child_command, child_extra_args
+from handover.processes import HEADLESS_TABLE, PROCESS_TABLE
 from protocol import codec
 from protocol import messages as m
-from protocol.access import PASSWORD_ENV, USER_ENV, identity_env
 from protocol.keys import ROBOTS
-from protocol.launcher import UpConfig, child_command, child_extra_args
-from protocol.processes import HEADLESS_TABLE, PROCESS_TABLE
 from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
 from sim_server.config import SimConfig
 from sim_server.server import serve
@@ -277,7 +277,7 @@ def test_up_passes_the_link_faults_to_the_servos_only():
     servos = [p for p in PROCESS_TABLE if p.service == "servo"]
     assert [p.robot for p in servos] == ["youbot1", "youbot2"]
     for spec in PROCESS_TABLE:
-        cmd = child_command(spec, cfg)[3:]  # after `python -m protocol`
+        cmd = child_command(spec, cfg)[3:]  # after `python -m handover`
         if spec in servos:
             assert cmd == [*spec.argv, "--link-loss", "0.25", "--link-delay", "0.1",
                            "--link-seed", "8"]
@@ -314,7 +314,7 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
     endpoint = f"tcp/127.0.0.1:{port}"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "protocol", "up", "--headless", "--listen", endpoint,
+        [sys.executable, "-m", "handover", "up", "--headless", "--listen", endpoint,
          "--duration", "60", "--record", str(tmp_path / "run.mcap")], cwd=ROOT, env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
@@ -361,7 +361,7 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
     assert proc.returncode == 0, out
     assert "sim " in out and "router listening" in out and "stopping" in out
     # --record: one more child, recording as an observer; the file is finished on Ctrl-C.
-    from protocol.record import read_recording
+    from handover.record import read_recording
 
     recorded = {key for key, _, _ in read_recording(tmp_path / "run.mcap")}
     assert {"coop/sim/clock", "coop/youbot1/joints/state", "coop/youbot2/base/odom"} <= recorded
@@ -380,7 +380,7 @@ def test_handover_up_beside_busy_processes_gets_both_robots_past_their_first_arm
                for _ in range(2)]
     try:
         out = subprocess.run(
-            [sys.executable, "-m", "protocol", "up", "--headless", "--listen", endpoint,
+            [sys.executable, "-m", "handover", "up", "--headless", "--listen", endpoint,
              "--seed", "3", "--duration", "45"], cwd=ROOT, env=env, capture_output=True,
             text=True, timeout=200).stdout
     finally:

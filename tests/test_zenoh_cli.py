@@ -18,7 +18,7 @@ import time
 import pytest
 from _support import ROOT, free_port
 
-from protocol.access import DEMO_CREDENTIALS
+from handover.access import DEMO_CREDENTIALS
 from protocol.catalog import model_for_key
 from protocol.keys import ROBOTS, Keys
 
@@ -76,7 +76,7 @@ def test_zenoh_cli_subscribe_prints_every_non_image_key_as_json(tmp_path):
         threading.Thread(target=lambda: [lines.put(x) for x in cli.stdout], daemon=True).start()
         try:
             up = subprocess.Popen(
-                [sys.executable, "-m", "protocol", "up", "--headless", "--listen", endpoint,
+                [sys.executable, "-m", "handover", "up", "--headless", "--listen", endpoint,
                  "--duration", "150"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
             deadline = time.monotonic() + 120
             while not want <= seen.keys() and time.monotonic() < deadline:

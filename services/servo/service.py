@@ -20,8 +20,13 @@ import zenoh
 
 from protocol import codec
 from protocol import messages as m
-from protocol.handover import LinkConfig, LinkEnd, ProtocolError
-from protocol.launcher import add_link_arguments, link_fault_args
+from protocol.handover import (
+    LinkConfig,
+    LinkEnd,
+    ProtocolError,
+    add_link_arguments,
+    link_fault_args,
+)
 from protocol.robot import WHEEL_MAX_SPEED_RADPS, wheels_from_twist
 from services.runtime import IMAGE, Node, add_service_arguments, run_node
 from services.settings import add_config_arguments, config_from_args

@@ -15,10 +15,10 @@ import os
 import sys
 from collections.abc import Sequence
 
-from .session import DEFAULT_ENDPOINT, ENV, RouterUnreachable
+from protocol.session import DEFAULT_ENDPOINT, ENV, RouterUnreachable
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("protocol.cli", "a Zenoh router (compose runs the eclipse/zenoh image instead)"),
+    "router": ("handover.cli", "a Zenoh router (compose runs the eclipse/zenoh image instead)"),
     "sim": ("sim_server.server", "the simulation server: physics, world, clock, sensors, truth"),
     "perception": ("services.perception.service",
                    "a robot's perception: blue blob and QR markers with corner depths"),
@@ -31,13 +31,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
              "headless lockstep episodes per seed, milestones judged from ground truth"),
     "compare": ("sim_server.compare",
                 "per seed, what changed between two `handover eval --json` result files"),
-    "record": ("protocol.record",
+    "record": ("handover.record",
                "write every message on <root>/** to an MCAP file (Foxglove opens it)"),
     "report": ("dashboard.report",
                "the paper's Figures 7-16 from an MCAP recording, as PNG files and an index page"),
-    "up": ("protocol.cli", "embedded router + every process of the table, until Ctrl-C"),
-    "schema": ("protocol.cli", "print the JSON Schema of every message with its key"),
-    "compose": ("protocol.cli", "print docker-compose.yml generated from the process table "
+    "up": ("handover.cli", "embedded router + every process of the table, until Ctrl-C"),
+    "schema": ("handover.cli", "print the JSON Schema of every message with its key"),
+    "compose": ("handover.cli", "print docker-compose.yml generated from the process table "
                                 "(--write DIR: also the router's config)"),
 }
 
@@ -54,14 +54,15 @@ def _router_only_args(p: argparse.ArgumentParser) -> None:
     _router_args(p)
     p.add_argument("--users", default=None, metavar="FILE",
                    help="authenticate sessions against FILE (user:password lines, e.g. "
-                        "deploy/zenoh-users.txt) and apply protocol/access.py's access control "
+                        "deploy/zenoh-users.txt) and apply handover/access.py's access control "
                         "(default: none)")
 
 
 def _router_run(args: argparse.Namespace) -> int:
-    from .keys import Keys
+    from protocol.keys import Keys
+    from protocol.session import stop_on_signals
+
     from .router import open_router
-    from .session import stop_on_signals
 
     stop = stop_on_signals()
     listen = tuple(args.listen or (DEFAULT_ENDPOINT,))
@@ -91,8 +92,8 @@ def _up_args(p: argparse.ArgumentParser) -> None:
                    help="also record every message to FILE (MCAP, `handover record`)")
     p.add_argument("--no-access-control", dest="access_control", action="store_false",
                    help="let any session in and do anything (default: the router authenticates "
-                        "every process and applies protocol/access.py's rules)")
-    from .launcher import add_link_arguments
+                        "every process and applies handover/access.py's rules)")
+    from protocol.handover import add_link_arguments
 
     add_link_arguments(p)
 
@@ -134,8 +135,8 @@ def _schema_args(p: argparse.ArgumentParser) -> None:
 
 
 def _schema_run(args: argparse.Namespace) -> int:
-    from .catalog import catalog
-    from .keys import Keys
+    from protocol.catalog import catalog
+    from protocol.keys import Keys
 
     out = [
         {"key": e.key, "message": e.model.__name__, "encoding": e.encoding,

@@ -8,9 +8,10 @@ import socket
 
 import zenoh
 
+from protocol.keys import Keys
+from protocol.session import DEFAULT_ENDPOINT
+
 from .access import router_settings
-from .keys import Keys
-from .session import DEFAULT_ENDPOINT
 
 log = logging.getLogger(__name__)
 
@@ -23,7 +24,7 @@ def router_config(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
                   config_file: str | None = None, users_file: str | None = None,
                   keys: Keys | None = None) -> zenoh.Config:
     """Router config: the file first, then the listen endpoints, multicast scouting off, and,
-    with ``users_file``, access control (:mod:`protocol.access`) for the root of ``keys``."""
+    with ``users_file``, access control (:mod:`handover.access`) for the root of ``keys``."""
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .keys import ROBOTS
+from protocol.keys import ROBOTS
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,7 @@ class ProcessSpec:
 
     @property
     def identity(self) -> str:
-        """Who it is to the router's access control (:mod:`protocol.access`): the sim, a
+        """Who it is to the router's access control (:mod:`handover.access`): the sim, a
         robot's services, the dashboard; anything else is an observer."""
         return self.robot if self.robot in ("sim", *ROBOTS, "dashboard") else "observer"
 

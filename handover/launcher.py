@@ -11,7 +11,6 @@ processes only, as ``--link-loss P --link-delay S``, and only when one of them i
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import signal
@@ -23,13 +22,15 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from . import codec
-from . import messages as m
+from protocol import codec
+from protocol import messages as m
+from protocol.handover import link_fault_args
+from protocol.keys import ROBOTS, Keys
+from protocol.session import ENV
+
 from .access import identity_env, write_users_file
-from .keys import ROBOTS, Keys
 from .processes import PROCESS_TABLE, ProcessSpec
 from .router import open_router
-from .session import ENV
 
 GRACE_S = 5.0
 
@@ -58,7 +59,7 @@ class UpConfig:
     acks every tick, and every robot service runs with ``--lockstep``)."""
     access_control: bool = True
     """The embedded router authenticates every session and applies the access-control list
-    of :mod:`protocol.access`; each child gets its identity's credentials."""
+    of :mod:`handover.access`; each child gets its identity's credentials."""
     record_path: str | None = None
     """Also run ``handover record <record_path>`` (every message to MCAP)."""
 
@@ -80,41 +81,6 @@ LINK_SERVICE = "servo"
 """The service that owns the link between the robots and takes the link-fault flags."""
 
 
-def link_fault_args(loss: float, delay_s: float, seed: int = 0) -> tuple[str, ...]:
-    """``("--link-loss", P, "--link-delay", S, "--link-seed", N)`` for a servo, ``()`` when
-    loss and delay are both zero.
-
-    Raises ``ValueError`` unless ``0 <= loss < 1``, ``delay_s >= 0`` (finite) and ``seed`` is
-    a whole number in [0, 2^31 - 1]."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= 2**31 - 1:
-        raise ValueError(f"--link-seed must be a whole number in [0, 2^31 - 1], got {seed!r}")
-    if not 0.0 <= loss < 1.0:
-        raise ValueError(f"--link-loss must be a probability in [0, 1), got {loss!r}")
-    if not (math.isfinite(delay_s) and delay_s >= 0.0):
-        raise ValueError(f"--link-delay must be a finite number of seconds >= 0, got {delay_s!r}")
-    if loss == 0.0 and delay_s == 0.0:
-        return ()
-    return ("--link-loss", repr(float(loss)), "--link-delay", repr(float(delay_s)),
-            "--link-seed", str(seed))
-
-
-def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True,
-                       seed_flag: bool = True) -> None:
-    """``--link-loss P`` and ``--link-delay S`` on parser or group ``p``: passed on to the
-    servos (``up``, ``eval``), or, ``to_servos=False``, the servo's own."""
-    on = "; passed to the servos" if to_servos else ""
-    p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
-                   help="probability that a message on the link between the robots is lost, "
-                        f"0 <= P < 1{on} (default %(default)s)")
-    p.add_argument("--link-delay", type=float, default=0.0, metavar="S",
-                   help="delay of every message on the link between the robots, s >= 0 of sim "
-                        f"time, plus up to S/2 of jitter{on} (default %(default)s)")
-    if seed_flag:  # (eval seeds each episode's link with the episode's seed)
-        p.add_argument("--link-seed", type=int, default=0, metavar="N",
-                       help="seeds which messages the impaired link loses and how long each "
-                            f"is delayed{on} (default %(default)s)")
-
-
 def selected(config: UpConfig, table: Sequence[ProcessSpec] = PROCESS_TABLE) -> list[ProcessSpec]:
     """The processes `up` starts under ``config``."""
     return [p for p in table if not (config.headless and p.gui)]
@@ -122,7 +88,7 @@ def selected(config: UpConfig, table: Sequence[ProcessSpec] = PROCESS_TABLE) -> 
 
 def handover_command(argv: Sequence[str]) -> list[str]:
     """``handover ARGV...`` as this interpreter runs it (no need for the script on PATH)."""
-    return [sys.executable, "-m", "protocol", *argv]
+    return [sys.executable, "-m", "handover", *argv]
 
 
 def child_extra_args(spec: ProcessSpec, config: UpConfig) -> tuple[str, ...]:

@@ -1,6 +1,6 @@
 """Profile a whole process with cProfile when ``HANDOVER_PROFILE_DIR`` is set.
 
-``python -m protocol ...`` (every child of ``handover up`` and ``handover eval``) checks the
+``python -m handover ...`` (every child of ``handover up`` and ``handover eval``) checks the
 variable; when it names a directory, the command runs under :mod:`cProfile` and, when it
 returns (SIGTERM sets the stop event, so a stopped child returns too), the statistics go to
 ``<dir>/<command>-<robot>-<pid>.prof`` with the process's CPU and wall seconds beside them in a

@@ -59,11 +59,11 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
-from . import codec
-from . import messages as m
-from .catalog import Entry, model_for_key
-from .keys import DEFAULT_ROOT, Keys
-from .session import (
+from protocol import codec
+from protocol import messages as m
+from protocol.catalog import Entry, model_for_key
+from protocol.keys import DEFAULT_ROOT, Keys
+from protocol.session import (
     ZenohSettings,
     add_zenoh_args,
     declare_alive,
