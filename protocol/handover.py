@@ -76,8 +76,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from .keys import ROBOTS, check_robot
 from .messages import LinkLog, LinkWord, SaidWord, Word
 
-__all__ = ["LinkConfig", "LinkEnd", "LinkState", "ProtocolError", "StepResult", "add_link_arguments",
-           "link_fault_args"]
+__all__ = ["LinkConfig", "LinkEnd", "LinkState", "ProtocolError", "StepResult",
+           "add_link_arguments", "link_fault_args"]
 
 WORDS: tuple[Word, ...] = ("view", "grasped", "left")
 """Every handover word, in the order of the handover."""

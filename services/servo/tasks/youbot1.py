@@ -277,9 +277,10 @@ def _code_seen(text: str):
     return lambda ctx: ctx.s.marker(text) is not None
 
 
-def _any_partner_code(ctx: Context) -> bool:
-    s = ctx.s
-    return s.markers is not None and any(mk.text in _SIDE_BY_TEXT for mk in s.markers.markers)
+def _partner_pose_seen(ctx: Context) -> bool:
+    """One of youBot_2's codes is in this frame with the depth that gives its pose (a code
+    beyond the depth range tells no pose: turning on, the search looks for a nearer view)."""
+    return partner_front_from_code(ctx) is not None
 
 
 def _pose_or_on(ctx: Context, pose: str) -> py_trees.behaviour.Behaviour:
@@ -357,7 +358,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
                    c.heading_tol_rad),
             Search("look for its front code", ctx, front_seen)]),
         Seq("turn for any of its codes", memory=True, children=[
-            Search("turn", ctx, _any_partner_code),
+            Search("turn for a code with its pose", ctx, _partner_pose_seen),
             Fail("a code seen: go round", ctx, "again", "a code seen")])]),
         ctx, on={"unseen", "blocked", "again"}, attempts=c.explore_steps,
         reason="youbot2's front not in view from here",
