@@ -113,6 +113,11 @@ class ServoConfig(BaseModel):
     lost_retries: int = 20
     """A target lost while servoing on it (unseen for ``lost_s``): the search again, at most
     this often."""
+    partner_look_m: float = 2.2
+    """A partner search that saw nothing in a full turn goes to look at the nearest
+    partner-sized thing the laser shows from this far: youBot_2's codes read from about 1.7
+    m (nearer, the camera, level at 0.45 m in the present pose, sees under them) to the
+    depth's 3.5 m."""
     partner_clear_m: float = 1.1
     """youBot_1 driving round youBot_2 with the object held out keeps its base centre this
     far from youBot_2's pedestal (youBot_2's half diagonal 0.35 m, the held object's sweep

@@ -191,6 +191,73 @@ class StepToFreeSpace(Leaf):
         return Status.RUNNING
 
 
+def laser_objects(ctx: Context) -> list[np.ndarray]:
+    """Things the laser sees that could be youBot_2 (base_link, m), nearest first: runs of
+    returns without a jump over 0.15 m, 0.25-0.9 m end to end (a chassis seen from any
+    side; walls and the room's corners are longer), standing out (both neighbouring runs
+    farther), their centre pushed back by a quarter of their span (the far side of a box)."""
+    r, ang, pts = ctx.s.laser_returns()
+    if len(r) < 3:
+        return []
+    order = np.argsort(ang)
+    r, ang, pts = r[order], ang[order], pts[order]
+    inc = ctx.s.laser.angle_increment_rad
+    breaks = [0]
+    for i in range(1, len(r)):
+        if np.linalg.norm(pts[i] - pts[i - 1]) > 0.15 or ang[i] - ang[i - 1] > 3.0 * inc:
+            breaks.append(i)
+    breaks.append(len(r))
+    runs = [(breaks[k], breaks[k + 1]) for k in range(len(breaks) - 1)]
+    out: list[tuple[float, np.ndarray]] = []
+    for k, (a, b) in enumerate(runs):
+        span = float(np.linalg.norm(pts[b - 1] - pts[a]))
+        if not 0.25 <= span <= 0.9 or b - a < 3:
+            continue
+        near = float(r[a:b].min())
+        neighbours = [runs[j] for j in (k - 1, k + 1) if 0 <= j < len(runs)]
+        if any(float(r[x:y].min()) < near + 0.3 for x, y in neighbours):
+            continue  # part of something wider (a wall behind, a box beside)
+        centre = pts[a:b].mean(axis=0)
+        centre = centre + 0.25 * span * centre / max(float(np.linalg.norm(centre)), 1e-6)
+        out.append((float(np.linalg.norm(centre)), centre))
+    return [c for _, c in sorted(out, key=lambda t: t[0])]
+
+
+def _pick_candidate(ctx: Context) -> bool:
+    """The nearest partner-sized laser object not looked at yet (odometry frame), as
+    ``mem.candidate_odom``; False without one."""
+    mem = ctx.mem
+    for centre in laser_objects(ctx):
+        xy = ctx.s.to_odom(centre)
+        if xy is None:
+            return False
+        if all(float(np.linalg.norm(xy - seen)) > 0.6 for seen in mem.looked_at_odom):
+            mem.candidate_odom = xy
+            mem.looked_at_odom.append(xy)
+            return True
+    mem.candidate_odom = None
+    return False
+
+
+def _standoff(ctx: Context) -> np.ndarray | None:
+    """Where to look at the candidate from: ``partner_look_m`` from it, on the robot's side."""
+    cand, pose = ctx.mem.candidate_odom, ctx.s.pose_xy_yaw()
+    if cand is None or pose is None:
+        return None
+    away = np.array(pose[:2]) - cand
+    n = float(np.linalg.norm(away))
+    away = away / n if n > 1e-6 else np.array([math.cos(pose[2] + math.pi),
+                                               math.sin(pose[2] + math.pi)])
+    return cand + ctx.c.partner_look_m * away
+
+
+def _facing_candidate(ctx: Context) -> float | None:
+    cand, pose = ctx.mem.candidate_odom, ctx.s.pose_xy_yaw()
+    if cand is None or pose is None:
+        return None
+    return math.atan2(cand[1] - pose[1], cand[0] - pose[0])
+
+
 def _rot(v: np.ndarray, angle_rad: float) -> np.ndarray:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
@@ -362,7 +429,14 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             Fail("a code seen: go round", ctx, "again", "a code seen")])]),
         ctx, on={"unseen", "blocked", "again"}, attempts=c.explore_steps,
         reason="youbot2's front not in view from here",
-        recovery=StepToFreeSpace("step towards free space", ctx),
+        recovery=Sel("a new vantage point", memory=True, children=[
+            Seq("look at a partner-sized thing from afar", memory=True, children=[
+                Known("a laser object not looked at", ctx,
+                      lambda x: True if _pick_candidate(x) else None),
+                DriveToPoint("to the distance codes read from", ctx, _standoff, c.point_tol_m,
+                             _way_free),
+                TurnTo("face it", ctx, _facing_candidate, c.heading_tol_rad)]),
+            StepToFreeSpace("step towards free space", ctx)]),
         recover_on={"unseen", "blocked"})
     partner = Recover("find youbot2 again", Seq("find and align", memory=True, children=[
         Phase("search_partner", SweepClear("keep the sweep clear", find_partner, ctx), ctx,
@@ -406,5 +480,5 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     ])
 
 
-__all__ = ["AlignWall", "ClearPlace", "StepToFreeSpace", "build", "observe",
+__all__ = ["AlignWall", "ClearPlace", "StepToFreeSpace", "build", "laser_objects", "observe",
            "partner_front_from_code"]
