@@ -1626,3 +1626,54 @@ def test_code_alignment_errors_and_the_push_without_a_depth():
     meas = feats.code_alignment(ctx, "youbot2/front", 1.4, True)
     assert meas.feedforward == (-C.back_off_speed_mps, 0.0, 0.0)  # too close: away
     assert feats.code_alignment(ctx, "place", 1.4, True) is None
+
+
+# -- youBot_1's look for partner-sized things -------------------------------------------------
+def _chassis_scan(distance_m: float, bearing_rad: float, width_m: float, wall_m: float = 3.0):
+    """A wall ``wall_m`` away all round and a flat face ``width_m`` wide ``distance_m`` away
+    at ``bearing_rad`` (ranges along each beam that hits it)."""
+    half = math.atan2(width_m / 2.0, distance_m)
+    return scan(fill=wall_m, sectors=[(bearing_rad - half, bearing_rad + half, distance_m)])
+
+
+def test_laser_objects_finds_a_chassis_sized_thing_and_not_the_walls():
+    from services.servo.tasks.youbot1 import laser_objects
+
+    ctx = make_ctx()
+    ctx.s.on_laser(_chassis_scan(1.2, 0.4, 0.5))
+    objs = laser_objects(ctx)
+    assert len(objs) == 1
+    from services.servo.senses import LASER_XY_M
+
+    seen_from_laser = objs[0] - LASER_XY_M
+    bearing = math.atan2(seen_from_laser[1], seen_from_laser[0])
+    assert bearing == pytest.approx(0.4, abs=0.03)
+    assert 1.2 < np.linalg.norm(seen_from_laser) < 1.4  # its face, pushed back into the box
+    ctx.s.on_laser(_chassis_scan(1.2, 0.4, 2.0))  # a wall-sized run: not a robot
+    assert laser_objects(ctx) == []
+    ctx.s.on_laser(scan(fill=3.0))  # walls only
+    assert laser_objects(ctx) == []
+
+
+def test_pick_candidate_takes_the_nearest_not_yet_looked_at_then_the_next():
+    from services.servo.tasks.youbot1 import _pick_candidate, _standoff
+
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ang = ANGLE_MIN + np.arange(N_BEAMS) * ANGLE_INC
+    r = np.full(N_BEAMS, 3.5)
+    for b, d in ((0.5, 1.0), (-0.8, 2.0)):
+        half = math.atan2(0.25, d)
+        r[(ang >= b - half) & (ang <= b + half)] = d
+    ctx.s.on_laser(m.LaserScan(stamp=0.0, seq=0, tick=0, frame="youbot1/laser",
+                               angle_min_rad=ANGLE_MIN, angle_max_rad=-ANGLE_MIN,
+                               angle_increment_rad=ANGLE_INC, range_min_m=0.02,
+                               range_max_m=5.6, ranges_m=r.tolist()))
+    assert _pick_candidate(ctx)
+    first = ctx.mem.candidate_odom.copy()
+    assert math.atan2(first[1], first[0]) > 0.0  # the nearer one, at +0.5 rad
+    stand = _standoff(ctx)
+    assert np.linalg.norm(stand - first) == pytest.approx(C.partner_look_m)
+    assert _pick_candidate(ctx)
+    assert math.atan2(ctx.mem.candidate_odom[1], ctx.mem.candidate_odom[0]) < 0.0
+    assert not _pick_candidate(ctx) and ctx.mem.candidate_odom is None  # both looked at
