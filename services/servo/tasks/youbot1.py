@@ -417,16 +417,17 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     find_partner = Recover("look from elsewhere", Sel("look for youbot2's front", memory=True,
                                                       children=[
         Known("front code in view", ctx, lambda x: x.s.marker(c.partner_marker)),
+        Seq("turn for any of its codes", memory=True, children=[
+            Known("youbot2's front not known yet", ctx,
+                  lambda x: True if x.mem.partner_front_odom is None else None),
+            Search("turn for a code with its pose", ctx, _partner_pose_seen),
+            Fail("a code seen: go round", ctx, "again", "a code seen")]),
         Seq("go round to its front", memory=True, children=[
-            Known("youbot2's front known", ctx, lambda x: x.mem.partner_front_odom),
             DriveToPoint("drive in front of youbot2", ctx, lambda x: x.mem.partner_front_odom,
                          c.point_tol_m, _way_free, avoid=_partner_circle),
             TurnTo("face youbot2's front", ctx, lambda x: x.mem.partner_front_heading_rad,
                    c.heading_tol_rad),
-            Search("look for its front code", ctx, front_seen)]),
-        Seq("turn for any of its codes", memory=True, children=[
-            Search("turn for a code with its pose", ctx, _partner_pose_seen),
-            Fail("a code seen: go round", ctx, "again", "a code seen")])]),
+            Search("look for its front code", ctx, front_seen)])]),
         ctx, on={"unseen", "blocked", "again"}, attempts=c.explore_steps,
         reason="youbot2's front not in view from here",
         recovery=Sel("a new vantage point", memory=True, children=[
