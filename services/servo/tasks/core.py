@@ -71,6 +71,8 @@ class Memory:
     """... and the heading (odometry frame) that faces that code from there ..."""
     partner_centre_odom: np.ndarray | None = None
     """... and youBot_2's pedestal centre."""
+    laser_objects_odom: list[np.ndarray] = field(default_factory=list)
+    """youBot_1: partner-sized things the laser has shown (odometry frame), latest first."""
     looked_at_odom: list[np.ndarray] = field(default_factory=list)
     """youBot_1: the partner-sized laser objects it has looked at from a distance."""
     candidate_odom: np.ndarray | None = None

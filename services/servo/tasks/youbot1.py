@@ -202,11 +202,8 @@ def laser_objects(ctx: Context) -> list[np.ndarray]:
     order = np.argsort(ang)
     r, ang, pts = r[order], ang[order], pts[order]
     inc = ctx.s.laser.angle_increment_rad
-    breaks = [0]
-    for i in range(1, len(r)):
-        if np.linalg.norm(pts[i] - pts[i - 1]) > 0.15 or ang[i] - ang[i - 1] > 3.0 * inc:
-            breaks.append(i)
-    breaks.append(len(r))
+    jump = (np.linalg.norm(np.diff(pts, axis=0), axis=1) > 0.15) | (np.diff(ang) > 3.0 * inc)
+    breaks = [0, *(np.flatnonzero(jump) + 1).tolist(), len(r)]
     runs = [(breaks[k], breaks[k + 1]) for k in range(len(breaks) - 1)]
     out: list[tuple[float, np.ndarray]] = []
     for k, (a, b) in enumerate(runs):
@@ -223,14 +220,36 @@ def laser_objects(ctx: Context) -> list[np.ndarray]:
     return [c for _, c in sorted(out, key=lambda t: t[0])]
 
 
-def _pick_candidate(ctx: Context) -> bool:
-    """The nearest partner-sized laser object not looked at yet (odometry frame), as
-    ``mem.candidate_odom``; False without one."""
+REMEMBERED_OBJECTS = 30
+"""How many partner-sized laser objects youBot_1 keeps (the latest)."""
+SAME_OBJECT_M = 0.5
+"""Two sightings this close (odometry frame) are one object."""
+
+
+def remember_laser_objects(ctx: Context) -> None:
+    """Keep this scan's partner-sized things (odometry frame), a sighting near a kept one
+    replacing it, the latest first."""
+    if ctx.s.laser is None or ctx.s.odom is None:
+        return
     mem = ctx.mem
     for centre in laser_objects(ctx):
         xy = ctx.s.to_odom(centre)
-        if xy is None:
-            return False
+        mem.laser_objects_odom = [o for o in mem.laser_objects_odom
+                                  if float(np.linalg.norm(o - xy)) > SAME_OBJECT_M]
+        mem.laser_objects_odom.insert(0, xy)
+    del mem.laser_objects_odom[REMEMBERED_OBJECTS:]
+
+
+def _pick_candidate(ctx: Context) -> bool:
+    """The nearest partner-sized laser object remembered (from every scan so far, also the
+    ones behind it now) and not looked at yet, as ``mem.candidate_odom``; False without
+    one."""
+    mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
+    remember_laser_objects(ctx)
+    if pose is None:
+        return False
+    here = np.array(pose[:2])
+    for xy in sorted(mem.laser_objects_odom, key=lambda o: float(np.linalg.norm(o - here))):
         if all(float(np.linalg.norm(xy - seen)) > 0.6 for seen in mem.looked_at_odom):
             mem.candidate_odom = xy
             mem.looked_at_odom.append(xy)
@@ -295,8 +314,9 @@ def partner_front_from_code(ctx: Context) -> tuple[np.ndarray, float, np.ndarray
 
 
 def observe(ctx: Context) -> None:
-    """What youBot_1 remembers of this tick's frame: youBot_2's front (from any of its codes)
-    and the set-down spot (from the place code), in the odometry frame."""
+    """What youBot_1 remembers of this tick's frame and scan: youBot_2's front (from any of
+    its codes), the set-down spot (from the place code) and the partner-sized things the
+    laser shows, in the odometry frame."""
     front = partner_front_from_code(ctx)
     if front is not None:
         (ctx.mem.partner_front_odom, ctx.mem.partner_front_heading_rad,
@@ -304,6 +324,7 @@ def observe(ctx: Context) -> None:
     spot = f.place_spot(ctx)
     if spot is not None:
         ctx.mem.place_spot_odom = ctx.s.to_odom(spot)
+    remember_laser_objects(ctx)
 
 
 def _laser_direction(ctx: Context) -> float:
