@@ -1677,3 +1677,18 @@ def test_pick_candidate_takes_the_nearest_not_yet_looked_at_then_the_next():
     assert _pick_candidate(ctx)
     assert math.atan2(ctx.mem.candidate_odom[1], ctx.mem.candidate_odom[0]) < 0.0
     assert not _pick_candidate(ctx) and ctx.mem.candidate_odom is None  # both looked at
+
+
+def test_youbot1_remembers_laser_objects_and_looks_at_one_now_behind_it():
+    from services.servo.tasks.youbot1 import _pick_candidate, remember_laser_objects
+
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.s.on_laser(_chassis_scan(1.2, 0.4, 0.5))
+    remember_laser_objects(ctx)
+    remember_laser_objects(ctx)  # the same thing again: kept once
+    assert len(ctx.mem.laser_objects_odom) == 1
+    seen = ctx.mem.laser_objects_odom[0].copy()
+    ctx.s.on_odom(odom(yaw=math.pi))  # turned about: it is behind now, the scan shows walls
+    ctx.s.on_laser(scan(fill=3.0))
+    assert _pick_candidate(ctx) and ctx.mem.candidate_odom == pytest.approx(seen)
