@@ -1692,3 +1692,14 @@ def test_youbot1_remembers_laser_objects_and_looks_at_one_now_behind_it():
     ctx.s.on_odom(odom(yaw=math.pi))  # turned about: it is behind now, the scan shows walls
     ctx.s.on_laser(scan(fill=3.0))
     assert _pick_candidate(ctx) and ctx.mem.candidate_odom == pytest.approx(seen)
+
+
+def test_every_servo_setting_is_read_by_the_task_layer():
+    """No dead settings: every ServoConfig field is read somewhere in services/servo."""
+    import pathlib
+    import re
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "services" / "servo"
+    src = "".join(p.read_text() for p in root.rglob("*.py") if p.name != "config.py")
+    dead = [f for f in ServoConfig.model_fields if not re.search(rf"\.{f}\b", src)]
+    assert dead == []
