@@ -21,36 +21,31 @@ TOOLING = ("handover.cli", "handover.launcher", "handover.record", "handover.com
 control a service may start in a test, but not the launcher that starts services)."""
 
 
+def imported_modules(path) -> list[str]:
+    """Every module a Python file imports (``from . import x`` counts as "")."""
+    out: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            out.append(node.module or "")
+    return out
+
+
 def test_the_contract_and_the_services_import_no_tooling():
     for root in (ROOT / "protocol", SERVICES):
         for path in root.rglob("*.py"):
-            tree = ast.parse(path.read_text(), str(path))
-            for node in ast.walk(tree):
-                if isinstance(node, ast.Import):
-                    names = [a.name for a in node.names]
-                elif isinstance(node, ast.ImportFrom):
-                    names = [node.module or ""]
-                else:
-                    continue
-                for name in names:
-                    assert not name.startswith(TOOLING), f"{path}: imports {name}"
-                    if root.name == "protocol":
-                        assert not name.startswith(("handover", "services", "sim_server",
-                                                    "dashboard")), f"{path}: imports {name}"
+            for name in imported_modules(path):
+                assert not name.startswith(TOOLING), f"{path}: imports {name}"
+                if root.name == "protocol":
+                    assert not name.startswith(("handover", "services", "sim_server",
+                                                "dashboard")), f"{path}: imports {name}"
 
 
 def test_nothing_in_services_imports_the_simulator_or_reads_truth():
     for path in SERVICES.rglob("*.py"):
-        tree = ast.parse(path.read_text(), str(path))
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                names = [node.module or ""]
-            else:
-                continue
-            for name in names:
-                assert not name.startswith("sim_server"), f"{path}: imports {name}"
+        for name in imported_modules(path):
+            assert not name.startswith("sim_server"), f"{path}: imports {name}"
         text = path.read_text()
         assert "truth" not in text.replace("ground truth", ""), f"{path} mentions truth keys"
 

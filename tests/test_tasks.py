@@ -1656,7 +1656,7 @@ def test_laser_objects_finds_a_chassis_sized_thing_and_not_the_walls():
 
 
 def test_pick_candidate_takes_the_nearest_not_yet_looked_at_then_the_next():
-    from services.servo.tasks.youbot1 import _pick_candidate, _standoff
+    from services.servo.tasks.youbot1 import _pick_candidate, _standoff, remember_laser_objects
 
     ctx = make_ctx()
     ctx.s.on_odom(odom())
@@ -1669,6 +1669,7 @@ def test_pick_candidate_takes_the_nearest_not_yet_looked_at_then_the_next():
                                angle_min_rad=ANGLE_MIN, angle_max_rad=-ANGLE_MIN,
                                angle_increment_rad=ANGLE_INC, range_min_m=0.02,
                                range_max_m=5.6, ranges_m=r.tolist()))
+    remember_laser_objects(ctx)
     assert _pick_candidate(ctx)
     first = ctx.mem.candidate_odom.copy()
     assert math.atan2(first[1], first[0]) > 0.0  # the nearer one, at +0.5 rad

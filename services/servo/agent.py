@@ -118,6 +118,11 @@ class Agent:
         if running:
             self.phase, self.phase_since = running[-1].name, running[-1].since
 
+    def tree_signature(self) -> tuple:
+        """The phase and every node's status: what changes when the tree's message does (its
+        notes aside), without building the message."""
+        return (self.phase, tuple(node.status for node, _ in walk(self.root)))
+
     def tree(self, stamp: float) -> m.AgentTree:
         """The tree with every node's status, for ``coop/<robot>/agent/tree``."""
         return tree_message(self.root, self.robot, self.phase, stamp)

@@ -255,12 +255,11 @@ class ServoService:
 
     def publish_tree(self, stamp: float) -> None:
         """The tree on ``agent/tree`` when a node's status changed, and once a sim second."""
-        tree = self.agent.tree(stamp)
-        sig = (tree.phase, tuple(n.status for n in tree.nodes))
+        sig = self.agent.tree_signature()
         if sig == self._tree_sig and stamp - self._tree_sent_s < TREE_REPEAT_S:
             return
         self._tree_sig, self._tree_sent_s = sig, stamp
-        self.node.publish(self.k.agent_tree(self.robot), tree)
+        self.node.publish(self.k.agent_tree(self.robot), self.agent.tree(stamp))
 
     def ready_keys(self) -> list[str]:
         k, r = self.k, self.robot

@@ -395,8 +395,8 @@ class SayWord(Leaf):
 
 
 class HeldFor(Leaf):
-    """Stand still until ``condition(ctx)`` has held without a break for ``hold_s`` (SUCCESS);
-    ``describe`` words the condition for the tree."""
+    """Stand still until ``condition(ctx)`` has held without a break for ``hold_s``
+    (SUCCESS)."""
 
     def __init__(self, name: str, ctx: Context, condition: Callable[[Context], bool],
                  hold_s: float) -> None:

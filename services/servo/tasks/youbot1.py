@@ -243,9 +243,8 @@ def remember_laser_objects(ctx: Context) -> None:
 def _pick_candidate(ctx: Context) -> bool:
     """The nearest partner-sized laser object remembered (from every scan so far, also the
     ones behind it now) and not looked at yet, as ``mem.candidate_odom``; False without
-    one."""
+    one. (:func:`observe` keeps the objects, every tick before the tree.)"""
     mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
-    remember_laser_objects(ctx)
     if pose is None:
         return False
     here = np.array(pose[:2])
