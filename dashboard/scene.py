@@ -13,6 +13,7 @@ import math
 import tempfile
 from pathlib import Path
 
+import cv2
 import numpy as np
 import viser
 import viser.transforms as tf
@@ -21,7 +22,6 @@ from viser.extras import ViserUrdf
 
 from protocol import messages as m
 from protocol.robot import sensors, urdf
-from sim_server import qr, world
 
 ROBOT_COLORS = {"youbot1": (230, 120, 20), "youbot2": (30, 140, 220)}
 """Each robot's colour for its path, frustum and label (RGB 0-255)."""
@@ -38,8 +38,12 @@ def _wxyz(R: np.ndarray) -> np.ndarray:
     return tf.SO3.from_matrix(R).wxyz
 
 
-def _qr_image(text: str) -> np.ndarray:
-    return qr.texture_image(qr.encode(text), 256)
+def _qr_image(text: str, size_px: int = 256) -> np.ndarray:
+    """The QR code of ``text`` as an RGB texture (what the boards show; the dashboard encodes
+    the texts itself, it needs no sim to draw them)."""
+    code = cv2.QRCodeEncoder.create().encode(text)
+    gray = cv2.resize(code, (size_px, size_px), interpolation=cv2.INTER_NEAREST)
+    return np.repeat(gray[:, :, None], 3, axis=2)
 
 
 class RobotModel:
@@ -123,11 +127,7 @@ class SceneView:
         sc.configure_default_lights(cast_shadow=False)
         self._room: list = []
         self.world: m.WorldInfo | None = None
-        self.spot = sc.add_cylinder("/place_spot", radius=world.PLACE_MARK_RADIUS_M,
-                                    height=0.004, color=(242, 140, 25), position=(0, 0, 0.002))
-        self.cylinder = sc.add_cylinder(
-            "/workpiece", radius=world.CYLINDER_RADIUS_M, height=world.CYLINDER_HEIGHT_M,
-            color=(13, 38, 217), position=(0.0, 0.0, world.CYLINDER_HEIGHT_M / 2))
+        self.spot = self.cylinder = None  # drawn with the first world description
         directory = Path(self._tmp.name)
         self.robots = {r: RobotModel(server, r, directory) for r in ("youbot1", "youbot2")}
 
@@ -139,10 +139,19 @@ class SceneView:
             handle.remove()
         self.world = info
         sc, add = self.server.scene, self._room.append
+        self.spot = sc.add_cylinder("/place_spot", radius=info.place_mark_radius_m,
+                                    height=0.004, color=(242, 140, 25),
+                                    position=(*info.place_spot_m, 0.002))
+        self.cylinder = sc.add_cylinder(
+            "/workpiece", radius=info.cylinder_radius_m, height=info.cylinder_height_m,
+            color=(13, 38, 217),
+            position=(*info.cylinder_start_m, info.cylinder_height_m / 2))
+        add(self.spot)
+        add(self.cylinder)
         hx, hy = info.room_size_m[0] / 2, info.room_size_m[1] / 2
         add(sc.add_grid("/room/floor", width=2 * hx, height=2 * hy, plane="xy", cell_size=0.5,
                         section_size=1.0))
-        t, wh = world.WALL_THICKNESS_M, world.WALL_HEIGHT_M
+        t, wh = info.wall_thickness_m, info.wall_height_m
         for name, dims, pos in (
                 ("px", (t, 2 * hy + 2 * t, wh), (hx + t / 2, 0.0, wh / 2)),
                 ("mx", (t, 2 * hy + 2 * t, wh), (-hx - t / 2, 0.0, wh / 2)),
@@ -155,7 +164,7 @@ class SceneView:
                            dimensions=(o.size_x_m, o.size_y_m, o.height_m),
                            position=(o.x_m, o.y_m, o.height_m / 2),
                            wxyz=_wxyz(tf.SO3.from_z_radians(o.yaw_rad).as_matrix())))
-        side, thick = info.place_board_side_m, world.PLACE_BOARD_THICKNESS_M
+        side, thick = info.place_board_side_m, info.place_board_thickness_m
         R_yaw = tf.SO3.from_z_radians(info.place_board_yaw_rad).as_matrix()
         face = np.asarray(info.place_board_centre_m, float)
         normal = R_yaw[:, 0]  # out of the code's face, into the room
@@ -165,12 +174,13 @@ class SceneView:
         add(sc.add_image("/room/place_code", _qr_image("place"), side, side,
                          wxyz=_wxyz(R_yaw @ R_BOARD_FACING_PLUS_X),
                          position=face + normal * 0.002))
-        self.spot.position = (*info.place_spot_m, 0.002)
 
     def update(self, truth: m.TruthWorld, paths: dict[str, list[tuple[float, float]]]) -> None:
         for r, model in self.robots.items():
             if r in truth.robots:
                 model.update(truth.robots[r], paths.get(r, []))
+        if self.cylinder is None or self.spot is None:
+            return  # no world description yet: nothing to pose them in
         x, y, z, w = truth.workpiece.orientation_xyzw
         self.cylinder.position = truth.workpiece.position_m
         self.cylinder.wxyz = (w, x, y, z)

@@ -21,6 +21,7 @@ from .robot.gripper import CLOSED_GAP_M, GRIP_FORCE_MAX_N, OPEN_GAP_M
 # -- shared field types -----------------------------------------------------------------------
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegFinite = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+PosFinite = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="sim time, s")]
 Tick = Annotated[int, Field(ge=0, description="sim tick counter since the episode reset")]
 RobotField = Literal["youbot1", "youbot2"]
@@ -90,17 +91,23 @@ class WorldInfo(BaseModel):
 
     room_size_m: tuple[Finite, Finite] = Field(description="inner sides along x and y, m; "
                                                          "the room is centred on the origin")
+    wall_height_m: PosFinite
+    wall_thickness_m: PosFinite
     place_wall: Literal["+x", "-x", "+y", "-y"]
     place_board_centre_m: tuple[Finite, Finite, Finite] = Field(
         description="centre of the place code's face")
     place_board_yaw_rad: Finite = Field(description="the direction the place board faces")
     place_board_side_m: Finite
+    place_board_thickness_m: PosFinite
     place_spot_m: tuple[Finite, Finite]
+    place_mark_radius_m: PosFinite = Field(description="the orange disc drawn at the spot")
     obstacles: list[BoxInfo] = Field(default_factory=list)
     light_intensity: Finite = Field(description="the light relative to the nominal light")
     start: dict[str, Pose2D] = Field(default_factory=dict,
                                      description="each robot's base at the start")
     cylinder_start_m: tuple[Finite, Finite]
+    cylinder_radius_m: PosFinite
+    cylinder_height_m: PosFinite
 
 
 class SimStatus(Message):

@@ -211,16 +211,20 @@ class Simulation:
         lay, w = self.layout, self.world
         _, _, yaw = world.place_frame(lay)
         return m.WorldInfo(
-            room_size_m=lay.room_size_m, place_wall=lay.place_wall,
+            room_size_m=lay.room_size_m, wall_height_m=world.WALL_HEIGHT_M,
+            wall_thickness_m=world.WALL_THICKNESS_M, place_wall=lay.place_wall,
             place_board_centre_m=w.place_board_centre_w, place_board_yaw_rad=yaw,
-            place_board_side_m=w.place_board_side_m, place_spot_m=w.place_spot_xy_m,
+            place_board_side_m=w.place_board_side_m,
+            place_board_thickness_m=world.PLACE_BOARD_THICKNESS_M,
+            place_spot_m=w.place_spot_xy_m, place_mark_radius_m=world.PLACE_MARK_RADIUS_M,
             obstacles=[m.BoxInfo(x_m=o.x_m, y_m=o.y_m, size_x_m=o.size_x_m,
                                  size_y_m=o.size_y_m, height_m=o.height_m, yaw_rad=o.yaw_rad)
                        for o in lay.obstacles],
             light_intensity=lay.light_intensity,
             start={r: m.Pose2D(x_m=getattr(lay, r).x_m, y_m=getattr(lay, r).y_m,
                                yaw_rad=getattr(lay, r).yaw_rad) for r in ROBOTS},
-            cylinder_start_m=lay.cylinder_xy_m)
+            cylinder_start_m=lay.cylinder_xy_m, cylinder_radius_m=world.CYLINDER_RADIUS_M,
+            cylinder_height_m=world.CYLINDER_HEIGHT_M)
 
     def camera_due(self) -> bool:
         return self._camera_every is not None and self.tick % self._camera_every == 0

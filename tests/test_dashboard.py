@@ -272,6 +272,16 @@ def test_the_page_from_the_messages_it_was_fed(dash):
         return dash.feed(key, codec.encode(msg), str(codec.JSON))
 
     assert feed(k.clock, m.Clock(stamp=12.0, tick=360, dt_s=1 / 30, episode=0))
+    world = m.WorldInfo(
+        room_size_m=(5.0, 4.0), wall_height_m=0.5, wall_thickness_m=0.05, place_wall="+x",
+        place_board_centre_m=(2.5, 0.0, 0.2), place_board_yaw_rad=math.pi,
+        place_board_side_m=0.2, place_board_thickness_m=0.02, place_spot_m=(1.9, 0.0),
+        place_mark_radius_m=0.05, light_intensity=1.0, cylinder_start_m=(0.2, 0.1),
+        cylinder_radius_m=0.015, cylinder_height_m=0.09)
+    assert feed(k.status, m.SimStatus(
+        stamp=12.0, mode="lockstep", seed=3, episode=0, tick=360, paused=False,
+        renderer="tiny", real_time_factor=1.0, physics_hz=240.0, tick_hz=30.0, camera_hz=15.0,
+        camera_width_px=320, camera_height_px=240, laser_hz=10.0, world=world))
     assert feed(k.agent_state("youbot1"), m.AgentState(stamp=12.0, robot="youbot1",
                                                        phase="approach_far", phase_since=10.0))
     for i in range(5):
@@ -307,6 +317,10 @@ def test_the_page_from_the_messages_it_was_fed(dash):
     T = robot.urdf.get_transform("camera_optical", "base_link")
     assert np.allclose(robot.frustum.position, (0.5 - T[1, 3], -0.3 + T[0, 3], T[2, 3]))
     assert np.allclose(dash.scene.cylinder.position, (0.2, 0.1, 0.045))
+    # The room, the cylinder and the spot drawn from the world description (no sim import).
+    assert dash.scene.world == world and dash.scene.cylinder.radius == 0.015
+    wall = next(h for h in dash.scene._room if getattr(h, "name", "") == "/room/wall_px")
+    assert np.allclose(wall.position, (2.525, 0.0, 0.25))
     # A control without a router is refused on the page.
     dash._control(m.SimControl(command="pause"))
     assert "not sent" in dash.md_control.content

@@ -147,5 +147,5 @@ def test_the_tree_description_names_every_phase_and_changes_with_the_config():
         text = tree_markdown(robot)
         for phase in Agent(robot, ServoConfig()).phase_names:
             assert f"**`{phase}`**" in text
-    assert "timeout 70 s" in tree_markdown("youbot1")
+    assert "timeout 120 s" in tree_markdown("youbot1")
     assert "timeout 71 s" in tree_markdown("youbot1", ServoConfig(search_partner_timeout_s=71))

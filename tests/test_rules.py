@@ -50,6 +50,12 @@ def test_nothing_in_services_imports_the_simulator_or_reads_truth():
         assert "truth" not in text.replace("ground truth", ""), f"{path} mentions truth keys"
 
 
+def test_the_dashboard_draws_the_room_from_messages_not_from_the_simulator():
+    for path in (ROOT / "dashboard").rglob("*.py"):
+        for name in imported_modules(path):
+            assert not name.startswith("sim_server"), f"{path}: imports {name}"
+
+
 def _args(service: str, robot: str) -> argparse.Namespace:
     from handover.cli import build_parser
 

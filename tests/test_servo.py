@@ -19,6 +19,7 @@ from _support import (
     odom,
     scan_with_post,
 )
+from py_trees.common import Status
 
 from protocol import messages as m
 from protocol.robot import Q_TUCKED, T_base_camera, ik_closest, mounts, twist_from_wheels
@@ -28,7 +29,7 @@ from services.servo.geometry import ray_plane_z
 from services.servo.pd import PdChannel, PdGains, TwistLimiter, TwistLimits
 from services.servo.senses import FRONT_X_M, LASER_XY_M
 from services.servo.service import wheel_command
-from services.servo.tasks.core import phases
+from services.servo.tasks.core import phases, walk
 
 C = ServoConfig()
 DT = 1.0 / 30.0
@@ -544,7 +545,8 @@ def test_search_partner_steps_towards_the_lasers_freest_way():
 def test_search_partner_does_not_step_into_something_near_ahead():
     agent = agent_in("search_partner")
     ranges = np.full(683, 3.0)
-    ranges[np.abs(np.linspace(-120.0, 120.0, 683)) < 20.0] = C.explore_free_m - 0.1
+    # a wall near ahead (wider than youBot_2: no partner-sized thing to go and look at)
+    ranges[np.abs(np.linspace(-120.0, 120.0, 683)) < 50.0] = C.explore_free_m - 0.1
     near = lambda pose: laser_scan(ranges)  # noqa: E731
     turn_s = 2 * math.pi / C.search_omega_radps
     pose, _, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
@@ -611,6 +613,74 @@ def test_youbot1_behind_youbot2_goes_round_it_keeping_partner_clear_m():
     assert math.dist(pose[:2], front) < C.point_tol_m
     assert max(abs(p[1]) for p in path) > 0.9  # round it, not through it
     assert min(math.dist(p[:2], centre) for p in path) >= C.partner_clear_m - 0.02
+
+
+def box_room_scan(room: tuple[float, float, float, float], box: tuple[float, float, float]):
+    """youBot_1's scan in a rectangular room (x_min, x_max, y_min, y_max; odometry frame, m)
+    with a square box (centre x, y and side, m; axis-aligned) standing in it, by its pose."""
+    ang = laser_angles()
+    walls = room_scan(*room)
+    bx, by, side = box
+
+    def scan(pose) -> m.LaserScan:
+        x, y, yaw = pose
+        lx = x + LASER_XY_M[0] * math.cos(yaw)
+        ly = y + LASER_XY_M[0] * math.sin(yaw)
+        dx, dy = np.cos(yaw + ang), np.sin(yaw + ang)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1x, t2x = (bx - side / 2 - lx) / dx, (bx + side / 2 - lx) / dx
+            t1y, t2y = (by - side / 2 - ly) / dy, (by + side / 2 - ly) / dy
+        near = np.maximum(np.minimum(t1x, t2x), np.minimum(t1y, t2y))
+        far = np.minimum(np.maximum(t1x, t2x), np.maximum(t1y, t2y))
+        hit = (near <= far) & (near > 0.0)
+        ranges = np.asarray(walls(pose).ranges_m)
+        return laser_scan(np.where(hit, np.minimum(ranges, near), ranges))
+    return scan
+
+
+def test_search_partner_first_looks_at_a_partner_sized_thing_from_afar():
+    """youBot_1 ends the pickup 1 m from a partner-sized box, too near to read codes: before
+    any turn on the spot, it drives to ``partner_look_m`` from it and turns to face it."""
+    agent = agent_in("search_partner")
+    scan = box_room_scan((-3.5, 3.0, -3.0, 3.0), (1.2, 0.0, 0.5))
+    turn = next(n for n, _ in walk(agent.root) if n.name == "turn for a code with its pose")
+    path = []
+    pose, t, _ = kinematic_base(
+        agent, (0.0, 0.0, 0.0), 0.0, DT,
+        lambda t, out: path.append(agent.senses.pose_xy_yaw()) or t > 60.0 or
+        turn.status == Status.RUNNING, laser=scan)
+    turned = sum(abs(math.remainder(b[2] - a[2], 2 * math.pi))
+                 for a, b in zip(path, path[1:], strict=False))
+    assert turned < 2 * math.pi + 0.4  # about to drive there, and back to face it: no more
+    # (the box's near face at 0.95 m; the laser object's centre is pushed back into the box)
+    assert math.dist(pose[:2], (1.07 - C.partner_look_m, 0.0)) < C.point_tol_m + 0.05
+    assert abs(math.remainder(pose[2], 2 * math.pi)) < C.heading_tol_rad + 0.05  # facing it
+    assert agent.phase == "search_partner" and t < 60.0
+
+
+def test_youbot1_in_front_of_youbot2_backs_away_until_it_reads_the_front_code():
+    """Its front estimated a little near (from a code seen from afar): facing it there without
+    reading it, youBot_1 backs away, and aligns once it reads it."""
+    agent = agent_in("search_partner")
+    mem = agent.ctx.mem
+    mem.partner_centre_odom, mem.partner_front_odom = np.array([1.2, 0.0]), np.zeros(2)
+    mem.partner_front_heading_rad = 0.0
+    free = lambda pose: laser_scan(3.0)  # noqa: E731
+    pose, t, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
+                                   lambda t, out: out.twist[0] < -0.05 or t > 10.0, laser=free)
+    assert outs[-1].twist[1:] == pytest.approx((0.0, 0.0), abs=1e-9)  # straight back
+    pose, t, outs = kinematic_base(agent, pose, t, DT,
+                                   lambda t, out: pose_moved(agent) > 0.3, laser=free)
+    agent.senses.on_markers(front_code(t, 1.8, 1.85))
+    for i in range(3):
+        agent.senses.on_markers(front_code(t + i * DT, 1.8, 1.85))
+        agent.step(t + i * DT, DT)
+    assert agent.phase == "align_partner"
+
+
+def pose_moved(agent: Agent) -> float:
+    x, y, _ = agent.senses.pose_xy_yaw()
+    return math.hypot(x, y)
 
 
 def test_losing_the_object_after_present_fails_the_later_phases():

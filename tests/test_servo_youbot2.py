@@ -98,6 +98,35 @@ def run_approach(start_gap_m: float, lateral_m: float, seconds: float = 60.0):
     return agent, out, end_w - [x, y, 0.0]
 
 
+def test_the_end_face_height_comes_from_the_faces_depth_not_the_blobs_centroid_depth():
+    """Perception's blob depth is the median about the centroid, on a thin object partly the
+    object's side behind the face and returns from behind it: back-projecting the face's
+    lower edge at that depth puts the face too low. The nearest surface in the blob box's
+    lower half is the face."""
+    from services.servo.tasks.features import measure_end_face_height
+
+    end_base = np.array([1.2, 0.0, HELD_HEIGHT_M])
+    blob = end_face_blob(end_base)
+    face_z = float((np.linalg.inv(T_CAM) @ np.array([*end_base, 1.0]))[2])
+    behind = blob.model_copy(update={"depth_m": face_z + 0.3})
+    agent = agent_in("youbot2", "approach_object")
+    agent.senses.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
+                                              blob=behind))
+    measure_end_face_height(agent.ctx)
+    assert abs(agent.ctx.mem.end_face_height_m - HELD_HEIGHT_M) > 0.01  # without depth: low
+    depth = np.zeros((INFO.height, INFO.width), np.uint16)
+    x, y, w, h = blob.bbox_px
+    depth[y:y + h, x:x + w] = round((face_z + 0.04) * 1000)  # the side, deeper
+    depth[y + h // 2:y + h, x:x + w] = round(face_z * 1000)  # the face ...
+    depth[y + h // 2:y + h, x] = depth[y + h // 2:y + h, x + w - 1] = 3000  # ... edges: the wall
+    agent = agent_in("youbot2", "approach_object")
+    agent.senses.on_depth(depth, 0.0)
+    agent.senses.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
+                                              blob=behind))
+    measure_end_face_height(agent.ctx)
+    assert agent.ctx.mem.end_face_height_m == pytest.approx(HELD_HEIGHT_M, abs=0.003)
+
+
 def test_approach_object_stops_at_the_take_point_and_targets_the_measured_end_face():
     agent, out, end_base = run_approach(1.40, 0.06)
     assert agent.phase == "take"

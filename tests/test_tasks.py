@@ -503,10 +503,19 @@ def test_drive_to_point_turns_first_then_drives():
     ctx.s.on_odom(odom(yaw=math.atan2(1.0, 2.0) - 0.1))
     assert tick(leaf, ctx, 0.1) == Status.RUNNING
     v_l, v_t, w = ctx.cmd.twist
-    assert v_l == C.back_off_speed_mps and v_t == 0.0
+    assert v_l == C.travel_speed_mps and v_t == 0.0
     assert w == pytest.approx(C.heading_gain_per_s * 0.1)  # steering on
     ctx.s.on_odom(odom(1.9, 0.95))
     assert tick(leaf, ctx, 10.0) == Status.SUCCESS
+
+
+@pytest.mark.parametrize("left_m, want_mps", [(0.25, 0.2), (0.12, C.back_off_speed_mps)])
+def test_drive_to_point_slows_to_the_distance_left_per_second_near_the_goal(left_m, want_mps):
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    leaf = DriveToPoint("go", ctx, lambda x: np.array([left_m, 0.0]), 0.05, lambda x, d: True)
+    assert tick(leaf, ctx, 0.0) == Status.RUNNING
+    assert ctx.cmd.twist[0] == pytest.approx(want_mps)
 
 
 def test_drive_to_point_uses_its_speed_and_fails_unseen_without_a_goal():
@@ -563,7 +572,7 @@ def test_drive_to_point_heads_for_the_detour_round_a_circle_on_the_way():
     goal = lambda x: np.array([4.0, 0.0])  # noqa: E731
     straight = DriveToPoint("go", ctx, goal, 0.15, lambda x, d: True)
     tick(straight, ctx, 0.0)
-    assert ctx.cmd.twist == (C.back_off_speed_mps, 0.0, 0.0)
+    assert ctx.cmd.twist == (C.travel_speed_mps, 0.0, 0.0)
     around = DriveToPoint("go", ctx, goal, 0.15, lambda x, d: True,
                           avoid=lambda x: (np.array([2.0, 0.3]), 1.0))
     tick(around, ctx, 0.0)
@@ -571,7 +580,7 @@ def test_drive_to_point_heads_for_the_detour_round_a_circle_on_the_way():
     via = detour(np.zeros(2), np.array([4.0, 0.0]), np.array([2.0, 0.3]), DETOUR_MARGIN * 1.0)
     ctx.s.on_odom(odom(yaw=math.atan2(via[1], via[0])))  # heading for the tangent point
     tick(around, ctx, 0.1)
-    assert ctx.cmd.twist[0] == C.back_off_speed_mps
+    assert ctx.cmd.twist[0] == C.travel_speed_mps
     assert ctx.cmd.twist[2] == pytest.approx(0.0, abs=1e-9)
     assert f"{np.linalg.norm(via):.2f} m to go" in around.feedback_message
 
@@ -1397,7 +1406,7 @@ PED_YAW = 0.4
 def expected_front():
     fwd = rot2(PED_YAW) @ [1.0, 0.0]
     front = PED_ODOM + rot2(PED_YAW) @ T_PEDESTAL_QR_BOARDS["front"][:2, 3]
-    return front + C.partner_distance_m * fwd, math.remainder(PED_YAW + math.pi, 2 * math.pi)
+    return front + C.partner_front_look_m * fwd, math.remainder(PED_YAW + math.pi, 2 * math.pi)
 
 
 def code_seen_from_before(ctx: Context, side: str, off_rad: float = 0.25,
@@ -1476,7 +1485,7 @@ def test_partner_front_pose_algebra_with_a_known_code_pose(side, monkeypatch):
     to_odom = lambda p: np.array([x0, y0]) + rot2(yaw0) @ p  # noqa: E731
     fwd = rot2(psi) @ [1.0, 0.0]
     front = ped_base + rot2(psi) @ T_PEDESTAL_QR_BOARDS["front"][:2, 3]
-    assert stand == pytest.approx(to_odom(front + C.partner_distance_m * fwd))
+    assert stand == pytest.approx(to_odom(front + C.partner_front_look_m * fwd))
     assert heading == pytest.approx(math.remainder(yaw0 + psi + math.pi, 2 * math.pi))
     assert origin == pytest.approx(to_odom(ped_base))
 
@@ -1498,7 +1507,7 @@ def test_partner_front_from_code_prefers_the_front_code_and_needs_a_code(monkeyp
     ctx.s.on_markers(frame("place", "youbot2/left", "youbot2/front"))
     stand, heading, _ = youbot1.partner_front_from_code(ctx)
     front = np.array([1.5, 0.0])  # youBot_2 faces -x here: its front code straight ahead
-    assert stand == pytest.approx(front + C.partner_distance_m * np.array([-1.0, 0.0]))
+    assert stand == pytest.approx(front + C.partner_front_look_m * np.array([-1.0, 0.0]))
     assert heading == pytest.approx(0.0, abs=1e-12)
     ctx.s.on_markers(frame("place"))
     assert youbot1.partner_front_from_code(ctx) is None

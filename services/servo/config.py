@@ -81,6 +81,12 @@ class ServoConfig(BaseModel):
     partner_marker: str = "youbot2/front"
     partner_distance_m: float = 1.4
     """Distance kept from the partner's QR board while aligning (m, within the depth range)."""
+    partner_front_look_m: float = 1.8
+    """youBot_1 goes to look for youBot_2's front code from this far in front of it (the codes
+    read from about 1.7 m; the alignment then closes to ``partner_distance_m``) ..."""
+    partner_back_away_m: float = 0.6
+    """... and, facing it there without seeing it (youBot_2's pose, estimated from a code
+    seen from afar, is a little off), backs away at most this far until it reads it."""
     partner_ex_tol_px: float = 12.0
     partner_close_area_px: float = 12000.0
 
@@ -102,8 +108,11 @@ class ServoConfig(BaseModel):
     heading_gain_per_s: float = 1.5
     """Turning towards a bearing (home, the laser's thin return, youBot_1's place): yaw rate
     (rad/s) per rad of bearing, within ``search_omega_radps``."""
+    travel_speed_mps: float = 0.25
+    """Driving to a point (odometry): the speed ahead (at most the distance left per second, not
+    under ``back_off_speed_mps``) ..."""
     point_tol_m: float = 0.15
-    """Driving to a point (odometry): within this of it, it is there ..."""
+    """... within this of it, it is there ..."""
     heading_tol_rad: float = 0.2
     """... it turns towards it until it heads there within this, before driving; and turning
     to a heading ends within this."""
@@ -200,7 +209,7 @@ class ServoConfig(BaseModel):
     arm_timeout_s: float = 20.0
     align_wall_timeout_s: float = 25.0
     search_timeout_s: float = 60.0
-    search_partner_timeout_s: float = 70.0
+    search_partner_timeout_s: float = 120.0
     approach_timeout_s: float = 45.0
     grasp_timeout_s: float = 40.0
     back_off_timeout_s: float = 10.0

@@ -259,6 +259,23 @@ class Senses:
         b = self.to_base(xy_odom)
         return None if b is None else math.atan2(b[1], b[0])
 
+    def near_depth_m(self, box_px: tuple[int, int, int, int], percentile: float = 20.0
+                     ) -> float | None:
+        """A low ``percentile`` of the latest depth image's valid depths in the pixel box
+        ``(x, y, w, h)``: the nearest surface there (m along the optical axis), None without
+        a depth image of the camera's size or a valid depth in the box."""
+        i, depth = self.info, self.depth_mm
+        if i is None or depth is None or depth.shape != (i.height, i.width):
+            return None
+        x, y, w, h = (int(v) for v in box_px)
+        x0, y0 = max(0, x), max(0, y)
+        x1, y1 = min(i.width, x + max(1, w)), min(i.height, y + max(1, h))
+        if x1 <= x0 or y1 <= y0:
+            return None
+        patch = depth[y0:y1, x0:x1]
+        valid = patch[patch > 0]
+        return None if not valid.size else float(np.percentile(valid, percentile)) / 1000.0
+
     def partner_box_empty(self, centre_odom: np.ndarray, half_m: float,
                           heights_m: tuple[float, ...], occupied_margin_m: float,
                           in_frame_frac: float, min_samples: int) -> bool | None:

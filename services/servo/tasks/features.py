@@ -36,13 +36,18 @@ def object_centroid(ctx: Context, target_x_m: float) -> Measurement | None:
 
 def measure_end_face_height(ctx: Context) -> None:
     """youBot_2, while the held object's end face is beyond the depth minimum: its centre's
-    height from the blob's lower edge (the face's lowest point) at the blob's depth, plus the
-    radius; the median of the last 15 is remembered."""
+    height from the blob's lower edge (the face's lowest point) at the face's depth, plus the
+    radius; the median of the last 15 is remembered. The face's depth is the nearest surface
+    in the lower half of the blob's box (the camera looks down on the object: the blob's
+    upper part is its side, deeper, and the blob's centroid depth lies behind the face);
+    the blob's depth without a depth image."""
     blob = ctx.s.blob()
     if blob is None or blob.depth_m is None:
         return
     x, y, w, h = blob.bbox_px
-    p = ctx.s.camera_point(x + (w - 1) / 2.0, y + h - 0.5, blob.depth_m)
+    face = ctx.s.near_depth_m((x + w // 4, y + h // 2, max(1, w // 2), max(1, (h + 1) // 2)))
+    depth = face if face is not None and face >= ctx.s.info.depth_min_m else blob.depth_m
+    p = ctx.s.camera_point(x + (w - 1) / 2.0, y + h - 0.5, depth)
     if p is None:
         return
     mem = ctx.mem

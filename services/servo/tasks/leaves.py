@@ -231,7 +231,8 @@ class DriveByOdometry(Leaf):
 class DriveToPoint(Leaf):
     """Go to ``goal(ctx)`` (x, y in the odometry frame, m; re-read every tick, so a moving
     estimate is followed): turn on the spot towards it until heading within
-    ``heading_tol_rad``, then drive ahead, steering on, while ``way_free(ctx, distance)`` says
+    ``heading_tol_rad``, then drive ahead (at ``speed_mps``, else ``travel_speed_mps``, at most
+    the distance left per second), steering on, while ``way_free(ctx, distance)`` says
     the way is free; SUCCESS within ``tol_m`` of it. FAILURE ("unseen") without a goal,
     ("blocked") when the way stays blocked for ``blocked_s``; SUCCESS early once ``until``
     holds. The path is the straight line, or, when it passes within the circle ``avoid(ctx)``
@@ -270,6 +271,8 @@ class DriveToPoint(Leaf):
         if dist < self.tol_m:
             self.feedback_message = "there"
             return Status.SUCCESS
+        speed = self.speed_mps or max(c.back_off_speed_mps,
+                                        min(c.travel_speed_mps, dist - self.tol_m))
         circle = self.avoid(ctx) if self.avoid is not None else None
         if circle is not None:
             centre = ctx.s.to_base(circle[0])
@@ -291,7 +294,7 @@ class DriveToPoint(Leaf):
             ctx.drive(0.0, 0.0, 0.0)
             return Status.RUNNING
         self._blocked_since = None
-        ctx.drive(self.speed_mps or c.back_off_speed_mps, 0.0, omega)
+        ctx.drive(speed, 0.0, omega)
         return Status.RUNNING
 
 

@@ -288,7 +288,7 @@ _FACE_YAW_RAD = {side: math.atan2(T[1, 0], T[0, 0]) for side, T in T_PEDESTAL_QR
 
 def partner_front_from_code(ctx: Context) -> tuple[np.ndarray, float, np.ndarray] | None:
     """From any of youBot_2's codes in the latest frame (the front one first): the point
-    ``partner_distance_m`` in front of its front code, the heading facing it and the
+    ``partner_front_look_m`` in front of its front code, the heading facing it and the
     pedestal's centre, in the odometry frame. The code's pose (centre, normal) gives the
     pedestal's pose, and the robot description where the front code is on it."""
     s = ctx.s
@@ -306,7 +306,7 @@ def partner_front_from_code(ctx: Context) -> tuple[np.ndarray, float, np.ndarray
         yaw = math.atan2(forward[1], forward[0])
         origin = centre[:2] - _rot(T_PEDESTAL_QR_BOARDS[side][:2, 3], yaw)
         front = origin + _rot(T_PEDESTAL_QR_BOARDS["front"][:2, 3], yaw)
-        stand = front + ctx.c.partner_distance_m * forward
+        stand = front + ctx.c.partner_front_look_m * forward
         heading = s.pose_xy_yaw()[2] + math.atan2(-forward[1], -forward[0])
         return s.to_odom(stand), math.remainder(heading, 2 * math.pi), s.to_odom(origin)
     return None
@@ -434,12 +434,24 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         ArmGoal("lift", ctx, "lift")])
 
     front_seen = _code_seen(c.partner_marker)
+
+    def look_from_afar(name: str) -> py_trees.behaviour.Behaviour:
+        return Seq(name, memory=True, children=[
+            Known("a laser object not looked at", ctx,
+                  lambda x: True if _pick_candidate(x) else None),
+            DriveToPoint("to the distance codes read from", ctx, _standoff, c.point_tol_m,
+                         _way_free, until=_partner_pose_seen),
+            TurnTo("face it", ctx, _facing_candidate, c.heading_tol_rad)])
+
     find_partner = Recover("look from elsewhere", Sel("look for youbot2's front", memory=True,
                                                       children=[
         Known("front code in view", ctx, lambda x: x.s.marker(c.partner_marker)),
-        Seq("turn for any of its codes", memory=True, children=[
+        Seq("look for any of its codes", memory=True, children=[
             Known("youbot2's front not known yet", ctx,
                   lambda x: True if x.mem.partner_front_odom is None else None),
+            Sel("first at the nearest partner-sized thing", memory=True, children=[
+                look_from_afar("look at it from afar"),
+                Known("none: turn from here", ctx, lambda x: True)]),
             Search("turn for a code with its pose", ctx, _partner_pose_seen),
             Fail("a code seen: go round", ctx, "again", "a code seen")]),
         Seq("go round to its front", memory=True, children=[
@@ -447,16 +459,16 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
                          c.point_tol_m, _way_free, avoid=_partner_circle),
             TurnTo("face youbot2's front", ctx, lambda x: x.mem.partner_front_heading_rad,
                    c.heading_tol_rad),
-            Search("look for its front code", ctx, front_seen)])]),
+            Sel("read its front code", memory=True, children=[
+                Known("front code read", ctx, lambda x: x.s.marker(c.partner_marker)),
+                DriveByOdometry("back away until it reads", ctx, c.partner_back_away_m,
+                                (-c.back_off_speed_mps, 0.0), until=front_seen,
+                                fail_at_distance="backed away without reading it"),
+                Search("look for its front code", ctx, front_seen)])])]),
         ctx, on={"unseen", "blocked", "again"}, attempts=c.explore_steps,
         reason="youbot2's front not in view from here",
         recovery=Sel("a new vantage point", memory=True, children=[
-            Seq("look at a partner-sized thing from afar", memory=True, children=[
-                Known("a laser object not looked at", ctx,
-                      lambda x: True if _pick_candidate(x) else None),
-                DriveToPoint("to the distance codes read from", ctx, _standoff, c.point_tol_m,
-                             _way_free),
-                TurnTo("face it", ctx, _facing_candidate, c.heading_tol_rad)]),
+            look_from_afar("look at a partner-sized thing from afar"),
             StepToFreeSpace("step towards free space", ctx)]),
         recover_on={"unseen", "blocked"})
     partner = Recover("find youbot2 again", Seq("find and align", memory=True, children=[
