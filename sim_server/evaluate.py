@@ -100,14 +100,14 @@ from protocol.handover import add_link_arguments, link_fault_args
 from protocol.keys import ROBOTS, Keys
 from protocol.robot import OPEN_GAP_M, finger_positions_to_opening_m
 from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
+from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from .results import FORMAT
 from .results import phase_durations as results_phase_durations
 
-CYLINDER_RADIUS_M = 0.015
-CYLINDER_HEIGHT_M = 0.09
-"""The workpiece's size, as in :mod:`sim_server.world` (tests/test_eval.py checks them against
-it); copied so that the evaluator does not load pybullet."""
+CYLINDER_RADIUS_M = WORKPIECE_RADIUS_M
+CYLINDER_HEIGHT_M = WORKPIECE_LENGTH_M
+"""The workpiece's size (the task contract, :mod:`protocol.task`, from which the sim builds it)."""
 REST_HEIGHT_M = CYLINDER_HEIGHT_M / 2
 """The cylinder's centre height standing on the floor."""
 LIFT_MIN_M = 0.02

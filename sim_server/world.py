@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
+from protocol.task import PLACE_SPOT_FROM_BOARD_M, WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 from sim_server import qr
 
 log = logging.getLogger(__name__)
@@ -46,10 +47,10 @@ WALL_RGBA = (0.85, 0.85, 0.85, 1.0)
 """Light neutral grey, brighter than the floor so the wall-floor edge is visible."""
 
 # --- workpiece (contract) -----------------------------------------------------------------------
-CYLINDER_RADIUS_M = 0.015
-"""Workpiece diameter 0.03 m."""
-CYLINDER_HEIGHT_M = 0.09
-"""Workpiece height 0.09 m."""
+CYLINDER_RADIUS_M = WORKPIECE_RADIUS_M
+"""Workpiece diameter 0.03 m (the task contract, :mod:`protocol.task`)."""
+CYLINDER_HEIGHT_M = WORKPIECE_LENGTH_M
+"""Workpiece height 0.09 m (the task contract)."""
 CYLINDER_MASS_KG = 0.05
 """Workpiece mass."""
 CYLINDER_LATERAL_FRICTION = 1.0
@@ -81,7 +82,7 @@ PLACE_STAND_SIDE_M = 0.05
 """Square post from the floor to the board's lower edge, against the wall."""
 PLACE_STAND_RGBA = (0.3, 0.3, 0.3, 1.0)
 """Dark grey post."""
-PLACE_SPOT_FROM_WALL_M = 0.60
+PLACE_SPOT_FROM_WALL_M = PLACE_BOARD_THICKNESS_M + PLACE_SPOT_FROM_BOARD_M
 """Set-down spot distance in front of the board's wall: the robot stops with its camera beyond
 the 0.8 m depth minimum from the board and reaches forward with the arm."""
 PLACE_MARK_RADIUS_M = 0.05

@@ -50,6 +50,34 @@ def test_nothing_in_services_imports_the_simulator_or_reads_truth():
         assert "truth" not in text.replace("ground truth", ""), f"{path} mentions truth keys"
 
 
+def _float_literals(path) -> set[float]:
+    return {node.value for node in ast.walk(ast.parse(path.read_text(), str(path)))
+            if isinstance(node, ast.Constant) and isinstance(node.value, float)}
+
+
+def test_the_task_contract_is_defined_once_and_nothing_in_services_copies_it():
+    """The workpiece's size, the handover height and the place spot's offset come from
+    protocol/task.py: the sim builds its world from them, and no service holds the numbers as
+    literals of its own (a copy would drift); the sim's place spot is the contract's."""
+    from protocol import task
+    from sim_server import evaluate, world
+
+    assert world.CYLINDER_RADIUS_M == evaluate.CYLINDER_RADIUS_M == task.WORKPIECE_RADIUS_M
+    assert world.CYLINDER_HEIGHT_M == evaluate.CYLINDER_HEIGHT_M == task.WORKPIECE_LENGTH_M
+    assert world.PLACE_SPOT_FROM_WALL_M - world.PLACE_BOARD_THICKNESS_M == pytest.approx(
+        task.PLACE_SPOT_FROM_BOARD_M, abs=1e-12)
+    contract = {task.WORKPIECE_RADIUS_M, task.WORKPIECE_LENGTH_M, task.WORKPIECE_LENGTH_M / 2,
+                task.PLACE_SPOT_FROM_BOARD_M, task.HANDOVER_HEIGHT_M}
+    copies = {str(p.relative_to(ROOT)): sorted(_float_literals(p) & contract)
+              for p in SERVICES.rglob("*.py") if _float_literals(p) & contract}
+    # The few equal numbers that are not the contract, each named here:
+    allowed = {"services/servo/config.py": [0.45],  # a turn rate, a reach, a box's half side
+               "services/arm/config.py": [0.015, 0.45],  # a tcp offset; a reach
+               "services/arm/geometry.py": [0.015],  # the same tcp offset
+               "services/perception/config.py": [0.45]}  # a saturation
+    assert {k: v for k, v in copies.items() if allowed.get(k) != v} == {}, copies
+
+
 def test_the_dashboard_draws_the_room_from_messages_not_from_the_simulator():
     for path in (ROOT / "dashboard").rglob("*.py"):
         for name in imported_modules(path):

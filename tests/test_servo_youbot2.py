@@ -22,6 +22,7 @@ from py_trees.common import Status
 
 from protocol import messages as m
 from protocol.robot import T_base_camera, ik_closest
+from protocol.task import PLACE_SPOT_FROM_BOARD_M
 from services.servo.agent import RESUME_PHASES, Agent
 from services.servo.config import ServoConfig
 from services.servo.tasks.core import phases
@@ -305,8 +306,8 @@ def test_align_place_turns_to_square_up_then_approaches_to_the_arms_reach():
         agent.step(t, DT)
     assert agent.phase == "approach_place"
     cam_x = float(T_CAM[0, 3])
-    # The spot lies place_spot_from_board_m in front of the code: at the reach it is done.
-    stop_depth = C.place_reach_x_m + C.place_spot_from_board_m - cam_x
+    # The spot lies PLACE_SPOT_FROM_BOARD_M in front of the code: at the reach it is done.
+    stop_depth = C.place_reach_x_m + PLACE_SPOT_FROM_BOARD_M - cam_x
     agent.senses.on_markers(place_marker(t, stop_depth + 0.3))
     out = agent.step(t + DT, DT)
     assert out.twist[0] > 0 and abs(out.twist[1]) < 1e-3  # longitudinal (Figure 15)
@@ -346,7 +347,7 @@ def test_losing_the_place_code_while_aligning_searches_again():
 def test_approach_place_corrects_a_lateral_offset_of_the_spot():
     agent = agent_in("youbot2", "approach_place")
     cam_x = float(T_CAM[0, 3])
-    stop_depth = C.place_reach_x_m + C.place_spot_from_board_m - cam_x
+    stop_depth = C.place_reach_x_m + PLACE_SPOT_FROM_BOARD_M - cam_x
     t = 0.0
     for _ in range(60):  # the code (and the spot) 58 px right of the centre at the reach
         t += DT
@@ -453,7 +454,7 @@ def test_youbot1_gets_out_of_the_way_of_the_place_spot_it_saw():
     cam_x = float(T_base_camera("youbot1", seer.senses.joints.arm_q_rad)[0, 3])
     # The code's centre 1.6 m ahead of the camera, the spot 0.58 m back towards the robot.
     spot = seer.ctx.mem.place_spot_odom
-    np.testing.assert_allclose(spot, (0.5, cam_x + 1.6 - C.place_spot_from_board_m), atol=0.02)
+    np.testing.assert_allclose(spot, (0.5, cam_x + 1.6 - PLACE_SPOT_FROM_BOARD_M), atol=0.02)
     agent = agent_in("youbot1", "clear_place", now=1.0)  # the same memory, later in the task
     agent.ctx.mem.place_spot_odom = spot.copy()
     (x, y, yaw), _, _ = kinematic_base(agent, (0.5, 0.0, math.pi / 2), 1.0, DT,

@@ -14,6 +14,7 @@ from py_trees.common import Status
 from protocol import messages as m
 from protocol.robot import Q_TUCKED, ik_closest
 from protocol.robot.sensors import CHASSIS_TOP_M, PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
+from protocol.task import PLACE_SPOT_FROM_BOARD_M, WORKPIECE_LENGTH_M
 from services.servo.agent import RESUME_PHASES, Agent
 from services.servo.config import ServoConfig
 from services.servo.laws import Feature, ServoTask
@@ -413,7 +414,7 @@ def test_servo_on_the_object_centroid_closes_the_loop_to_the_target():
     obj = np.array([0.75, 0.08])  # farther and to the left
     t, first = 0.0, None
     while leaf.status != Status.SUCCESS and t < 60.0:
-        u, v = ctx.s.project(np.array([*obj, C.object_centre_height_m]))
+        u, v = ctx.s.project(np.array([*obj, WORKPIECE_LENGTH_M / 2]))
         blob = m.BlobDetection(centroid_px=(u, v), area_px=200.0,
                                bbox_px=(int(u) - 5, int(v) - 10, 10, 20), depth_m=None)
         ctx.s.on_object(m.PerceptionObject(stamp=t, frame_seq=0, tick=0, latency_s=0.0,
@@ -1534,7 +1535,7 @@ def test_observe_remembers_the_partners_front_and_the_place_spot():
     assert ctx.mem.partner_front_heading_rad == pytest.approx(expected_front()[1], abs=1e-6)
     assert ctx.mem.partner_centre_odom == pytest.approx(PED_ODOM, abs=1e-6)
     cam_x = float(ctx.s.T_base_camera()[0, 3])
-    spot_base = np.array([cam_x + 1.6 - C.place_spot_from_board_m, 0.0])
+    spot_base = np.array([cam_x + 1.6 - PLACE_SPOT_FROM_BOARD_M, 0.0])
     want = np.array([x, y]) + rot2(yaw) @ spot_base
     assert ctx.mem.place_spot_odom == pytest.approx(want, abs=1e-6)
 

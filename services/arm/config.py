@@ -20,6 +20,7 @@ from protocol.robot import (
     Q_TUCKED,
     limit_violations,
 )
+from protocol.task import HANDOVER_HEIGHT_M
 
 Q5 = tuple[float, float, float, float, float]
 
@@ -84,9 +85,10 @@ class ArmConfig(BaseModel):
     lift_height_m: float = Field(0.10, ge=0.0, le=0.4)
     """lift: tcp rise, straight up, keeping the pitch."""
     present_tcp_x_m: float = Field(0.45, ge=0.2, le=0.6)
-    present_tcp_height_m: float = Field(0.45, ge=0.2, le=0.7)
+    present_tcp_height_m: float = Field(HANDOVER_HEIGHT_M, ge=0.2, le=0.7)
     present_pitch_rad: float = Field(0.0, ge=-math.radians(30.0), le=math.radians(30.0))
-    """present: tcp ahead of the base centre and height, approach axis pitch (0 = horizontal):
+    """present: tcp ahead of the base centre and height (by default the task contract's
+    handover height, :mod:`protocol.task`), approach axis pitch (0 = horizontal):
     an object gripped from above then points forward, and youbot1's wrist camera, 5 cm above
     the approach axis, looks level ahead over it from 0.50 m (it reads youbot2's QR board,
     0.59-1.04 m up, from about 1.3 m on). youbot2's pedestal camera is 0.10 m above this

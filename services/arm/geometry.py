@@ -23,6 +23,7 @@ from protocol.robot import (
     tool_pose,
 )
 from protocol.robot import gripper as grip
+from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 _T_TCP_CAMERA1 = mounts("youbot1").T_parent_camera
 
@@ -95,9 +96,9 @@ def obstacles(robot: str) -> tuple[Box, ...]:
     return tuple(out)
 
 
-OBJECT_RADIUS_M = 0.015
-OBJECT_LENGTH_M = 0.09
-"""The workpiece: a 30 mm x 90 mm cylinder (the task's known object)."""
+OBJECT_RADIUS_M = WORKPIECE_RADIUS_M
+OBJECT_LENGTH_M = WORKPIECE_LENGTH_M
+"""The workpiece: a 30 mm x 90 mm cylinder (the task contract's known object)."""
 GRASP_TCP_ABOVE_CENTRE_M = 0.015
 """youbot1 grips it from above with the tcp this far above its centre (ArmConfig default)."""
 TAKE_INSERTION_M = 0.035

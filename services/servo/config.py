@@ -62,9 +62,6 @@ class ServoConfig(BaseModel):
     """... with |e_x| under 5 px, as in the paper."""
     stop_ey_px: float = 5.0
     stop_hold_s: float = 0.3
-    object_radius_m: float = 0.015
-    object_centre_height_m: float = 0.045
-    """The workpiece: 30 mm across, 90 mm tall, upright on the floor."""
     laser_search_max_m: float = 3.0
     bump_guard_m: float = 0.4
     """approach_far and look_down's creep stop driving on when the laser sees anything this
@@ -133,10 +130,6 @@ class ServoConfig(BaseModel):
     0.65 m, a margin)."""
 
     # youBot_2: the take
-    handover_height_m: float = 0.45
-    """The height youBot_1 holds the object out at (the agreed handover height); youBot_2
-    measures it with its depth camera while it is beyond the depth's 0.8 m minimum and uses
-    this only until then."""
     take_end_x_m: float = 0.48
     """youBot_2 stops with the object's end face this far ahead of its base centre (m): the
     middle of the arm's reach for the take at the handover height (the end face from 0.445 to
@@ -193,9 +186,6 @@ class ServoConfig(BaseModel):
     place_reach_x_m: float = 0.45
     """approach_place ends with the set-down spot this far ahead of the base centre (m): where
     the arm sets an object down pointing straight down."""
-    place_spot_from_board_m: float = 0.58
-    """The task's convention: the set-down spot is this far in front of the place code, on the
-    floor, straight below its centre line."""
     place_depth_tol_m: float = 0.01
     gains_lat_place: PdGains = PdGains(kp=0.8, kd=0.0, u_max=0.06)
     """approach_place: the spot's lateral offset e_lat (m) -> v_t (m/s) ..."""

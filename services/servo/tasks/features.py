@@ -9,6 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from protocol.task import (
+    HANDOVER_HEIGHT_M,
+    PLACE_SPOT_FROM_BOARD_M,
+    WORKPIECE_LENGTH_M,
+    WORKPIECE_RADIUS_M,
+)
+
 from .core import Context
 from .leaves import Measurement
 
@@ -26,7 +33,7 @@ def object_centroid(ctx: Context, target_x_m: float) -> Measurement | None:
     blob = s.blob()
     if blob is None or blob.area_px < c.min_blob_area_px:
         return None
-    ref = s.project(np.array([target_x_m, 0.0, c.object_centre_height_m]))
+    ref = s.project(np.array([target_x_m, 0.0, WORKPIECE_LENGTH_M / 2]))
     if ref is None:
         return None
     cx, cy = blob.centroid_px
@@ -51,14 +58,14 @@ def measure_end_face_height(ctx: Context) -> None:
     if p is None:
         return
     mem = ctx.mem
-    mem.end_face_heights = (mem.end_face_heights + [float(p[2]) + ctx.c.object_radius_m])[-15:]
+    mem.end_face_heights = (mem.end_face_heights + [float(p[2]) + WORKPIECE_RADIUS_M])[-15:]
     mem.end_face_height_m = float(np.median(mem.end_face_heights))
 
 
 def end_face_height_m(ctx: Context) -> float:
     """The held object's end-face height: measured, or the agreed handover height."""
     h = ctx.mem.end_face_height_m
-    return h if h is not None else ctx.c.handover_height_m
+    return h if h is not None else HANDOVER_HEIGHT_M
 
 
 def end_face(ctx: Context) -> Measurement | None:
@@ -70,7 +77,7 @@ def end_face(ctx: Context) -> Measurement | None:
         return None
     measure_end_face_height(ctx)
     h = end_face_height_m(ctx)
-    ref = s.project(np.array([c.take_end_x_m, 0.0, h - c.object_radius_m]))
+    ref = s.project(np.array([c.take_end_x_m, 0.0, h - WORKPIECE_RADIUS_M]))
     if ref is None:
         return None
     x, y, w, hgt = blob.bbox_px
@@ -85,7 +92,7 @@ def end_face_point(ctx: Context) -> np.ndarray | None:
     if blob is None:
         return None
     h = end_face_height_m(ctx)
-    hit = ctx.s.blob_foot_at_height(blob, h - ctx.c.object_radius_m)
+    hit = ctx.s.blob_foot_at_height(blob, h - WORKPIECE_RADIUS_M)
     return None if hit is None else np.array([hit[0], hit[1], h])
 
 
@@ -115,10 +122,10 @@ def code_alignment(ctx: Context, text: str, distance_m: float, top_depths: bool
 
 
 def place_spot(ctx: Context) -> np.ndarray | None:
-    """The set-down spot in base_link (m): ``place_spot_from_board_m`` in front of the place
-    code, on the floor, from the latest frame's code."""
+    """The set-down spot in base_link (m): ``PLACE_SPOT_FROM_BOARD_M`` (the task contract) in
+    front of the place code, on the floor, from the latest frame's code."""
     mk = ctx.s.marker(ctx.c.place_marker)
-    return None if mk is None else ctx.s.spot_before_marker(mk, ctx.c.place_spot_from_board_m)
+    return None if mk is None else ctx.s.spot_before_marker(mk, PLACE_SPOT_FROM_BOARD_M)
 
 
 def place_approach(ctx: Context) -> Measurement | None:

@@ -15,6 +15,7 @@ import py_trees
 from py_trees.common import Status
 
 from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
+from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
 from ..senses import FRONT_X_M, LASER_XY_M
@@ -385,7 +386,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     align = ServoTask(Feature("e_x_px", "v_t", c.gains_x_partner),
                       Feature("e_d_m", "omega", c.gains_d_partner),
                       Feature("e_z_m", "v_l", c.gains_z_partner))
-    near_x_m = FRONT_X_M + c.stop_gap_m + c.object_radius_m
+    near_x_m = FRONT_X_M + c.stop_gap_m + WORKPIECE_RADIUS_M
 
     look_around = Sel("look around", memory=True, children=[
         Search("turn in the search pose", ctx, f.blob_seen, direction=_laser_direction),
@@ -428,7 +429,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     grasp = Seq("grasp", memory=True, children=[
         Do("fix the target", ctx, lambda x: setattr(
             x.mem, "grasp_target_m",
-            x.s.object_on_floor(c.object_radius_m, c.object_centre_height_m))),
+            x.s.object_on_floor(WORKPIECE_RADIUS_M, WORKPIECE_LENGTH_M / 2))),
         ArmGoal("pre-grasp", ctx, "pre_grasp", target, "object not in view for the grasp"),
         ArmGoal("close on it", ctx, "grasp", target, "object not in view for the grasp"),
         ArmGoal("lift", ctx, "lift")])
