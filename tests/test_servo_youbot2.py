@@ -86,6 +86,7 @@ def run_approach(start_gap_m: float, lateral_m: float, seconds: float = 60.0):
     out = None
     for tick in range(int(seconds / DT)):
         now = tick * DT
+        agent.senses.on_odom(odom(x, y, 0.0, now))
         if tick % 2 == 0:
             agent.senses.on_object(m.PerceptionObject(
                 stamp=now, tick=tick, frame_seq=tick, latency_s=0.0,
@@ -104,7 +105,7 @@ def test_the_end_face_height_comes_from_the_faces_depth_not_the_blobs_centroid_d
     object's side behind the face and returns from behind it: back-projecting the face's
     lower edge at that depth puts the face too low. The nearest surface in the blob box's
     lower half is the face."""
-    from services.servo.tasks.features import measure_end_face_height
+    from services.servo.tasks.features import measure_end_face
 
     end_base = np.array([1.2, 0.0, HELD_HEIGHT_M])
     blob = end_face_blob(end_base)
@@ -113,7 +114,7 @@ def test_the_end_face_height_comes_from_the_faces_depth_not_the_blobs_centroid_d
     agent = agent_in("youbot2", "approach_object")
     agent.senses.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
                                               blob=behind))
-    measure_end_face_height(agent.ctx)
+    measure_end_face(agent.ctx)
     assert abs(agent.ctx.mem.end_face_height_m - HELD_HEIGHT_M) > 0.01  # without depth: low
     depth = np.zeros((INFO.height, INFO.width), np.uint16)
     x, y, w, h = blob.bbox_px
@@ -124,7 +125,7 @@ def test_the_end_face_height_comes_from_the_faces_depth_not_the_blobs_centroid_d
     agent.senses.on_depth(depth, 0.0)
     agent.senses.on_object(m.PerceptionObject(stamp=0.0, tick=0, frame_seq=0, latency_s=0.0,
                                               blob=behind))
-    measure_end_face_height(agent.ctx)
+    measure_end_face(agent.ctx)
     assert agent.ctx.mem.end_face_height_m == pytest.approx(HELD_HEIGHT_M, abs=0.003)
 
 
@@ -137,6 +138,25 @@ def test_approach_object_stops_at_the_take_point_and_targets_the_measured_end_fa
     assert agent.ctx.mem.end_face_height_m == pytest.approx(HELD_HEIGHT_M, abs=0.002)
     assert out.arm_goal.name == "take"  # at once
     np.testing.assert_allclose(out.arm_goal.target_base_m, end_base, atol=0.006)
+
+
+def test_the_take_target_is_where_depth_measured_the_end_face_followed_by_odometry():
+    """Beyond the depth minimum the face's position is measured (odometry frame); at the take,
+    nearer, the target is that point in base_link, not the pixel row's poorer estimate: a
+    blob one row off at the take (1.4 cm of distance there) leaves the target where depth
+    put it."""
+    agent, out, end_base = run_approach(1.40, 0.06)
+    assert agent.ctx.mem.end_face_odom is not None
+    np.testing.assert_allclose(agent.ctx.mem.end_face_odom, [1.40, 0.06], atol=0.004)
+    from services.servo.tasks.features import end_face_point
+
+    blob = end_face_blob(end_base)
+    x0, y0, w, h = blob.bbox_px
+    agent.senses.on_object(object_seen(blob.model_copy(update={"bbox_px": (x0, y0 + 1, w, h)}),
+                                       99.0))
+    np.testing.assert_allclose(end_face_point(agent.ctx), end_base, atol=0.005)
+    agent.ctx.mem.end_face_odom = None  # without the measurement: the pixel row's estimate
+    assert abs(end_face_point(agent.ctx)[0] - end_base[0]) > 0.008
 
 
 def test_approach_object_errors_point_the_way():

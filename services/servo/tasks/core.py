@@ -56,6 +56,10 @@ class Memory:
     end_face_height_m: float | None = None
     """youBot_2: the held object's end-face height, measured by depth (median)."""
     end_face_heights: list[float] = field(default_factory=list)
+    end_face_odom: np.ndarray | None = None
+    """youBot_2: the held end face's centre (x, y in the odometry frame), measured by depth
+    while it was beyond the depth minimum (median), followed by odometry from there on."""
+    end_face_odoms: list[np.ndarray] = field(default_factory=list)
     take_target_m: np.ndarray | None = None
     place_spot_m: np.ndarray | None = None
     """youBot_2: the set-down spot in base_link, fixed at the start of the place."""

@@ -41,25 +41,39 @@ def object_centroid(ctx: Context, target_x_m: float) -> Measurement | None:
                        (float(ref[0]), float(ref[1])))
 
 
-def measure_end_face_height(ctx: Context) -> None:
-    """youBot_2, while the held object's end face is beyond the depth minimum: its centre's
-    height from the blob's lower edge (the face's lowest point) at the face's depth, plus the
-    radius; the median of the last 15 is remembered. The face's depth is the nearest surface
-    in the lower half of the blob's box (the camera looks down on the object: the blob's
-    upper part is its side, deeper, and the blob's centroid depth lies behind the face);
-    the blob's depth without a depth image."""
-    blob = ctx.s.blob()
-    if blob is None or blob.depth_m is None:
+END_FACE_SAMPLES = 15
+"""The end face's height and position are the medians of this many latest measurements."""
+END_FACE_HEIGHT_TOL_M = 0.15
+"""A measured end face more than this off the handover height is not the held object's."""
+
+
+def measure_end_face(ctx: Context) -> None:
+    """youBot_2, while the held object's end face is beyond the depth minimum: the face's
+    lowest point from the blob's lower edge at the face's depth; the face's centre is the
+    radius above it. The medians of the last ``END_FACE_SAMPLES`` are remembered: its height,
+    and its position in the odometry frame (odometry then follows it as youBot_2 drives on,
+    closer than the depth sees). The face's depth is the nearest surface in the lower half of
+    the blob's box (the camera looks down on the object: the blob's upper part is its side,
+    deeper, and the blob's centroid depth lies behind the face); the blob's depth without a
+    depth image."""
+    s, mem = ctx.s, ctx.mem
+    blob = s.blob()
+    if blob is None or blob.depth_m is None or s.info is None:
         return
     x, y, w, h = blob.bbox_px
-    face = ctx.s.near_depth_m((x + w // 4, y + h // 2, max(1, w // 2), max(1, (h + 1) // 2)))
-    depth = face if face is not None and face >= ctx.s.info.depth_min_m else blob.depth_m
-    p = ctx.s.camera_point(x + (w - 1) / 2.0, y + h - 0.5, depth)
-    if p is None:
+    face = s.near_depth_m((x + w // 4, y + h // 2, max(1, w // 2), max(1, (h + 1) // 2)))
+    depth = face if face is not None and face >= s.info.depth_min_m else blob.depth_m
+    p = s.camera_point(x + (w - 1) / 2.0, y + h - 0.5, depth)
+    if p is None or abs(float(p[2]) + WORKPIECE_RADIUS_M - HANDOVER_HEIGHT_M) > \
+            END_FACE_HEIGHT_TOL_M:
         return
-    mem = ctx.mem
-    mem.end_face_heights = (mem.end_face_heights + [float(p[2]) + WORKPIECE_RADIUS_M])[-15:]
+    odom = s.to_odom(p[:2])
+    mem.end_face_heights = (mem.end_face_heights + [float(p[2]) + WORKPIECE_RADIUS_M])[
+        -END_FACE_SAMPLES:]
     mem.end_face_height_m = float(np.median(mem.end_face_heights))
+    if odom is not None:
+        mem.end_face_odoms = (mem.end_face_odoms + [odom])[-END_FACE_SAMPLES:]
+        mem.end_face_odom = np.median(np.asarray(mem.end_face_odoms), axis=0)
 
 
 def end_face_height_m(ctx: Context) -> float:
@@ -75,7 +89,7 @@ def end_face(ctx: Context) -> Measurement | None:
     blob = s.blob()
     if blob is None or blob.area_px < c.min_blob_area_px:
         return None
-    measure_end_face_height(ctx)
+    measure_end_face(ctx)
     h = end_face_height_m(ctx)
     ref = s.project(np.array([c.take_end_x_m, 0.0, h - WORKPIECE_RADIUS_M]))
     if ref is None:
@@ -86,12 +100,18 @@ def end_face(ctx: Context) -> Measurement | None:
 
 
 def end_face_point(ctx: Context) -> np.ndarray | None:
-    """The held object's end-face centre in base_link (m), from its blob's lower edge (a disc
-    of the known radius, at the measured height)."""
+    """The held object's end-face centre in base_link (m) at its measured height: where depth
+    measured it (followed by odometry); without a measurement, from its blob's lower edge (a
+    disc of the known radius at that height: at the take, where a pixel row is about 1.4 cm
+    of distance, the poorer estimate). None with the object out of view."""
     blob = ctx.s.blob()
     if blob is None:
         return None
     h = end_face_height_m(ctx)
+    if ctx.mem.end_face_odom is not None:
+        xy = ctx.s.to_base(ctx.mem.end_face_odom)
+        if xy is not None:
+            return np.array([xy[0], xy[1], h])
     hit = ctx.s.blob_foot_at_height(blob, h - WORKPIECE_RADIUS_M)
     return None if hit is None else np.array([hit[0], hit[1], h])
 
@@ -146,4 +166,4 @@ def place_approach(ctx: Context) -> Measurement | None:
 
 
 __all__ = ["blob_seen", "code_alignment", "end_face", "end_face_height_m", "end_face_point",
-           "measure_end_face_height", "object_centroid", "place_approach", "place_spot"]
+           "measure_end_face", "object_centroid", "place_approach", "place_spot"]
