@@ -101,11 +101,13 @@ OBJECT_LENGTH_M = WORKPIECE_LENGTH_M
 """The workpiece: a 30 mm x 90 mm cylinder (the task contract's known object)."""
 GRASP_TCP_ABOVE_CENTRE_M = 0.015
 """youbot1 grips it from above with the tcp this far above its centre (ArmConfig default)."""
-TAKE_INSERTION_M = 0.035
+TAKE_INSERTION_M = 0.025
 """youbot2 closes with its tcp this far beyond the end face it takes the object by, along the
-object's axis: the pads (from 40 mm behind to 10 mm beyond the tcp) hold its last 45 mm and
-stop 5 mm short of youbot1's fingertips, 50 mm from that end face. (The two grippers close
-crosswise, so an overshoot of the estimate slides the pads past each other.)"""
+object's axis: the pads (from 40 mm behind to 10 mm beyond the tcp) hold its last 35 mm and
+stop 15 mm short of youbot1's fingertips, 50 mm from that end face, and the palm (40 mm
+behind the tcp) stays 15 mm short of the face: an error of the end face's estimate up to
+15 mm either way touches neither (both margins are 40 mm less the insertion). (The two
+grippers close crosswise, so an overshoot slides the pads past each other.)"""
 
 
 def held_object_span_m(robot: str) -> tuple[float, float]:
