@@ -658,6 +658,28 @@ def test_search_partner_first_looks_at_a_partner_sized_thing_from_afar():
     assert agent.phase == "search_partner" and t < 60.0
 
 
+def test_youbot1_drives_round_a_box_the_laser_shows_on_a_planned_path():
+    """youBot_2's front known behind a box: the drive there plans on the laser's occupancy
+    grid and goes round the box, its base centre never nearer the box than the chassis'
+    half diagonal, where the straight way (and the old blocked-way check) would stop."""
+    agent = agent_in("search_partner")
+    mem = agent.ctx.mem
+    box = (1.4, 0.0, 0.6)
+    mem.partner_front_odom, mem.partner_front_heading_rad = np.array([2.8, 0.0]), 0.0
+    scan = box_room_scan((-2.0, 4.5, -2.5, 2.5), box)
+    drive = next(n for n, _ in walk(agent.root) if n.name == "drive in front of youbot2")
+    path = []
+    pose, t, _ = kinematic_base(
+        agent, (0.0, 0.0, 0.0), 0.0, DT,
+        lambda t, out: path.append(agent.senses.pose_xy_yaw()) or t > 90.0 or
+        drive.status == Status.SUCCESS, laser=scan)
+    assert drive.status == Status.SUCCESS and t < 90.0
+    assert math.dist(pose[:2], mem.partner_front_odom) < C.point_tol_m + 0.05
+    gap = min(max(abs(p[0] - box[0]), abs(p[1] - box[1])) for p in path) - box[2] / 2
+    assert gap > 0.35  # round it, clear of it
+    assert max(abs(p[1]) for p in path) > box[2] / 2 + 0.35
+
+
 def test_youbot1_in_front_of_youbot2_backs_away_until_it_reads_the_front_code():
     """Its front estimated a little near (from a code seen from afar): facing it there without
     reading it, youBot_1 backs away, and aligns once it reads it."""

@@ -108,6 +108,12 @@ class ServoConfig(BaseModel):
     travel_speed_mps: float = 0.25
     """Driving to a point (odometry): the speed ahead (at most the distance left per second, not
     under ``back_off_speed_mps``) ..."""
+    plan_clearance_m: float = 0.5
+    """... on a path planned on the laser's occupancy grid (youBot_1), keeping its base centre
+    this far from what the laser has shown (the base's half diagonal 0.35 m and a margin; the
+    held object's sweep when turning is the sweep guard's) ..."""
+    replan_s: float = 0.5
+    """... planned anew this often (sim s) ..."""
     point_tol_m: float = 0.15
     """... within this of it, it is there ..."""
     heading_tol_rad: float = 0.2

@@ -24,6 +24,7 @@ from py_trees.common import Status
 from protocol import messages as m
 
 from ..config import ServoConfig
+from ..mapping import OccupancyGrid
 from ..senses import Senses, Twist
 
 FailureKind = str
@@ -81,6 +82,10 @@ class Memory:
     """youBot_1: the partner-sized laser objects it has looked at from a distance."""
     candidate_odom: np.ndarray | None = None
     """... and the one it goes to look at now."""
+    grid: OccupancyGrid | None = None
+    """youBot_1: its laser's occupancy grid (odometry frame), every scan integrated."""
+    grid_stamp_s: float = -1.0
+    """... the stamp of the latest scan in it."""
 
 
 @dataclass

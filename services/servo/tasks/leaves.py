@@ -17,6 +17,7 @@ import numpy as np
 from py_trees.common import Status
 
 from ..laws import ServoTask
+from ..mapping import plan_path
 from ..senses import Twist
 from .core import Condition, Context, FailureKind, Leaf
 
@@ -235,27 +236,54 @@ class DriveToPoint(Leaf):
     the distance left per second), steering on, while ``way_free(ctx, distance)`` says
     the way is free; SUCCESS within ``tol_m`` of it. FAILURE ("unseen") without a goal,
     ("blocked") when the way stays blocked for ``blocked_s``; SUCCESS early once ``until``
-    holds. The path is the straight line, or, when it passes within the circle ``avoid(ctx)``
-    ((centre in the odometry frame, radius m): something to go round), towards a point on
-    the circle's side first, re-chosen every tick. (The planner of the next issue plugs in
-    here.)"""
+    holds. With ``plan``, it heads for the next waypoint of a path planned on youBot_1's
+    occupancy grid (:func:`..mapping.plan_path`: round what the laser has shown and the
+    circle ``avoid(ctx)``, keeping ``plan_clearance_m``), planned anew every ``replan_s``.
+    Without a grid or a path (or without ``plan``), the path is the straight line, or, when
+    it passes within the circle ``avoid(ctx)`` ((centre in the odometry frame, radius m):
+    something to go round), towards a point on the circle's side first, re-chosen every
+    tick."""
 
     def __init__(self, name: str, ctx: Context,
                  goal: Callable[[Context], np.ndarray | None], tol_m: float,
                  way_free: Callable[[Context, float], bool], blocked_s: float = 3.0,
                  speed_mps: float | None = None,
                  until: Callable[[Context], bool] | None = None,
-                 avoid: Callable[[Context], tuple[np.ndarray, float] | None] | None = None
-                 ) -> None:
+                 avoid: Callable[[Context], tuple[np.ndarray, float] | None] | None = None,
+                 plan: bool = False) -> None:
         super().__init__(name, ctx)
         self.goal, self.tol_m, self.way_free = goal, tol_m, way_free
         self.blocked_s, self.speed_mps = blocked_s, speed_mps
-        self.until, self.avoid = until, avoid
+        self.until, self.avoid, self.plan = until, avoid, plan
         self._blocked_since: float | None = None
+        self.path: list[np.ndarray] | None = None
+        """The latest planned path (odometry frame), start first; None without one."""
+        self._planned_s = -math.inf
 
     def initialise(self) -> None:
         self._blocked_since = None
+        self.path, self._planned_s = None, -math.inf
         self.feedback_message = ""
+
+    def _waypoint(self, goal: np.ndarray, circle: tuple[np.ndarray, float] | None
+                  ) -> np.ndarray | None:
+        """The next waypoint (odometry frame) of a path to ``goal`` on the occupancy grid,
+        planned anew every ``replan_s``; None without a grid, a pose or a path."""
+        ctx, c = self.ctx, self.ctx.c
+        grid, pose = ctx.mem.grid, ctx.s.pose_xy_yaw()
+        if grid is None or pose is None:
+            return None
+        here = np.array(pose[:2])
+        if ctx.now - self._planned_s >= c.replan_s:
+            extra = None if circle is None else grid.mark_disc(
+                circle[0], max(0.0, circle[1] - c.plan_clearance_m))
+            self.path = plan_path(grid, here, np.asarray(goal, float), c.plan_clearance_m,
+                                  extra)
+            self._planned_s = ctx.now
+        if not self.path:
+            return None
+        return next((wp for wp in self.path[1:]
+                     if float(np.linalg.norm(wp - here)) > c.point_tol_m), self.path[-1])
 
     def update(self) -> Status:
         ctx, c = self.ctx, self.ctx.c
@@ -274,7 +302,11 @@ class DriveToPoint(Leaf):
         speed = self.speed_mps or max(c.back_off_speed_mps,
                                         min(c.travel_speed_mps, dist - self.tol_m))
         circle = self.avoid(ctx) if self.avoid is not None else None
-        if circle is not None:
+        via = self._waypoint(goal, circle) if self.plan else None
+        if via is not None:
+            rel = ctx.s.to_base(via)
+            dist = float(np.hypot(*rel))
+        elif circle is not None:
             centre = ctx.s.to_base(circle[0])
             via = detour(np.zeros(2), rel, centre, DETOUR_MARGIN * circle[1])
             if via is not None:
@@ -282,7 +314,8 @@ class DriveToPoint(Leaf):
                 dist = float(np.hypot(*rel))
         bearing = math.atan2(rel[1], rel[0])
         omega = turn_rate(ctx, bearing)
-        self.feedback_message = f"{dist:.2f} m to go, bearing {math.degrees(bearing):+.0f} deg"
+        self.feedback_message = f"{dist:.2f} m to go, bearing {math.degrees(bearing):+.0f} deg" + (
+            f" (path of {len(self.path)} points)" if via is not None and self.path else "")
         if abs(bearing) > c.heading_tol_rad:
             ctx.drive(0.0, 0.0, omega)
             return Status.RUNNING

@@ -18,7 +18,8 @@ from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
 from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
-from ..senses import FRONT_X_M, LASER_XY_M
+from ..mapping import OccupancyGrid
+from ..senses import FRONT_X_M, LASER_SELF_M, LASER_XY_M
 from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
 from .guards import SweepClear, bump_guard
@@ -316,7 +317,7 @@ def partner_front_from_code(ctx: Context) -> tuple[np.ndarray, float, np.ndarray
 def observe(ctx: Context) -> None:
     """What youBot_1 remembers of this tick's frame and scan: youBot_2's front (from any of
     its codes), the set-down spot (from the place code) and the partner-sized things the
-    laser shows, in the odometry frame."""
+    laser shows, in the odometry frame; the scan goes into the occupancy grid."""
     front = partner_front_from_code(ctx)
     if front is not None:
         (ctx.mem.partner_front_odom, ctx.mem.partner_front_heading_rad,
@@ -325,6 +326,22 @@ def observe(ctx: Context) -> None:
     if spot is not None:
         ctx.mem.place_spot_odom = ctx.s.to_odom(spot)
     remember_laser_objects(ctx)
+    map_scan(ctx)
+
+
+def map_scan(ctx: Context) -> None:
+    """A scan not yet in youBot_1's occupancy grid goes in (the grid made with the first)."""
+    s, mem = ctx.s, ctx.mem
+    pose = s.pose_xy_yaw()
+    if s.laser is None or pose is None or s.laser.stamp == mem.grid_stamp_s:
+        return
+    if mem.grid is None:
+        mem.grid = OccupancyGrid()
+    scan = s.laser
+    r = np.asarray(scan.ranges_m, float)
+    ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+    mem.grid.integrate_scan(pose, LASER_XY_M, ang, r, scan.range_max_m, LASER_SELF_M)
+    mem.grid_stamp_s = scan.stamp
 
 
 def _laser_direction(ctx: Context) -> float:
@@ -441,7 +458,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             Known("a laser object not looked at", ctx,
                   lambda x: True if _pick_candidate(x) else None),
             DriveToPoint("to the distance codes read from", ctx, _standoff, c.point_tol_m,
-                         _way_free, until=_partner_pose_seen),
+                         _way_free, until=_partner_pose_seen, plan=True),
             TurnTo("face it", ctx, _facing_candidate, c.heading_tol_rad)])
 
     find_partner = Recover("look from elsewhere", Sel("look for youbot2's front", memory=True,
@@ -457,7 +474,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             Fail("a code seen: go round", ctx, "again", "a code seen")]),
         Seq("go round to its front", memory=True, children=[
             DriveToPoint("drive in front of youbot2", ctx, lambda x: x.mem.partner_front_odom,
-                         c.point_tol_m, _way_free, avoid=_partner_circle),
+                         c.point_tol_m, _way_free, avoid=_partner_circle, plan=True),
             TurnTo("face youbot2's front", ctx, lambda x: x.mem.partner_front_heading_rad,
                    c.heading_tol_rad),
             Sel("read its front code", memory=True, children=[
