@@ -60,7 +60,7 @@ def test_a_restarted_youbot2_servo_learns_the_handover_from_youbot1s_queryable(
             # Its first clock resumes the agent (not back to wait_view) and does not reset
             # what the link learnt, though no episode was known before it.
             svc.on_clock(clock(2200))
-            assert svc.link.state == "view_heard" and svc.agent.phase == "approach_object"
+            assert svc.link.state == "view_heard" and svc.agent.phase == "face_object"
             assert svc.agent.phase_since == pytest.approx(2200 / 30.0)
     finally:
         stop.set()

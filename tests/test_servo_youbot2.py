@@ -31,6 +31,8 @@ C = ServoConfig()
 DT = 1.0 / 30.0
 INFO = camera_info("youbot2")
 T_CAM = T_base_camera("youbot2", np.zeros(5))
+CAM_XY = T_CAM[:2, 3]
+HALF_FOV = math.atan2(INFO.width / 2, INFO.fx_px)
 HELD_HEIGHT_M = 0.451  # where youBot_1 holds the end face out (a little off the agreed 0.45)
 
 
@@ -74,7 +76,35 @@ def test_youbot2_stays_put_until_it_hears_view():
     assert agent.phase == "wait_view"
     agent.senses.on_word("view")
     agent.step(2.5, DT)
-    assert agent.phase == "approach_object"
+    assert agent.phase == "face_object"
+
+
+def test_after_view_youbot2_turns_to_face_the_object_held_out_at_its_side():
+    """youBot_1 stood at youBot_2's left code (its front had no room): the held object is
+    1.5 m to youBot_2's left, out of its camera's view. youBot_2 turns towards it, centres
+    its blob, then approaches it."""
+    agent = agent_in("youbot2", "face_object")
+    end_w = np.array([-0.2, 1.5, HELD_HEIGHT_M])
+    yaw, t, first = 0.0, 0.0, None
+    while t < 30.0 and agent.phase == "face_object":
+        agent.senses.on_odom(odom(0.0, 0.0, yaw, t))
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        end_base = np.array([c * end_w[0] + s_ * end_w[1], -s_ * end_w[0] + c * end_w[1],
+                             end_w[2]])
+        visible = abs(math.atan2(end_base[1] - CAM_XY[1], end_base[0] - CAM_XY[0])) < HALF_FOV
+        agent.senses.on_object(object_seen(end_face_blob(end_base) if visible else None, t))
+        out = agent.step(t, DT)
+        if agent.phase == "face_object":
+            assert out.twist[:2] == (0.0, 0.0)  # on the spot
+        first = out.twist[2] if first is None else first
+        yaw += out.twist[2] * DT
+        t += DT
+    assert agent.phase == "approach_object" and first > 0.0  # turned CCW, then approached
+    # Facing it: its blob centred, i.e. the camera's axis through it.
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    end_base = np.array([c * end_w[0] + s_ * end_w[1], -s_ * end_w[0] + c * end_w[1]])
+    off = math.atan2(end_base[1] - CAM_XY[1], end_base[0] - CAM_XY[0])
+    assert abs(off) < math.atan2(C.face_tol_px + 2.0, INFO.fx_px)
 
 
 def run_approach(start_gap_m: float, lateral_m: float, seconds: float = 60.0):
@@ -409,8 +439,8 @@ def stalled_inputs(agent: Agent, phase: str) -> None:
 
 def test_every_timeout_of_youbot2_is_defined():
     names = Agent("youbot2", C).phase_names
-    assert names == ["init", "wait_view", "approach_object", "take", "wait_left", "back_away",
-                     "carry", "search_place", "align_place", "approach_place", "place",
+    assert names == ["init", "wait_view", "face_object", "approach_object", "take", "wait_left",
+                     "back_away", "carry", "search_place", "align_place", "approach_place", "place",
                      "leave", "stow"]
     for node in phases(Agent("youbot2", C).root):
         phase, timeout_s = node.name, node.timeout_s

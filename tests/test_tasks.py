@@ -1714,3 +1714,73 @@ def test_every_servo_setting_is_read_by_the_task_layer():
     src = "".join(p.read_text() for p in root.rglob("*.py") if p.name != "config.py")
     dead = [f for f in ServoConfig.model_fields if not re.search(rf"\.{f}\b", src)]
     assert dead == []
+
+
+# -- youBot_1's choice of the side of youBot_2 to hand over at ---------------------------------
+def _room_grid(x_min: float, x_max: float, y_min: float, y_max: float):
+    """An occupancy grid of an empty rectangular room (odometry frame), seen all over: the
+    walls occupied, the inside free, the outside unknown."""
+    from services.servo.mapping import OccupancyGrid
+
+    grid = OccupancyGrid()
+    n = grid.logodds.shape[0]
+    xy = np.array([[grid.centre_m(r, c) for c in range(n)] for r in range(n)])
+    inside = ((xy[..., 0] > x_min) & (xy[..., 0] < x_max) & (xy[..., 1] > y_min)
+              & (xy[..., 1] < y_max))
+    wall = ((xy[..., 0] > x_min - 0.1) & (xy[..., 0] < x_max + 0.1)
+            & (xy[..., 1] > y_min - 0.1) & (xy[..., 1] < y_max + 0.1) & ~inside)
+    grid.logodds[inside] = -2.0
+    grid.logodds[wall] = 3.0
+    return grid
+
+
+@pytest.mark.parametrize("wall_ahead_m, want", [(3.0, "front"), (1.2, "left")])
+def test_youbot1_hands_over_at_the_front_code_unless_it_cannot_reach_the_point_before_it(
+        wall_ahead_m, want):
+    """youBot_2 at (1, 0) facing +y: with the wall 3 m ahead of it youBot_1 goes to its front
+    code; with the wall 1.2 m ahead (no room before the front code) to the side it can reach
+    first (youBot_1 stands at the origin, on youBot_2's left)."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, wall_ahead_m)
+    ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = np.array([1.5, 0.0]), math.pi / 2
+    youbot1.choose_partner_side(ctx)
+    assert ctx.mem.partner_side == want
+    assert youbot1.partner_code(ctx) == PARTNER_CODE_TEXTS[want]
+    stand, heading = youbot1.stand_before(ctx.mem.partner_centre_odom, math.pi / 2, want,
+                                          C.partner_front_look_m)
+    if want == "front":
+        assert stand[1] > 1.5 and heading == pytest.approx(-math.pi / 2)
+    else:
+        assert stand[0] < 1.5 - C.partner_front_look_m and abs(stand[1]) < 0.3  # its left: -x
+        assert abs(heading) < 1e-9  # facing +x, the code
+
+
+def test_youbot1_keeps_a_reachable_side_and_changes_one_it_can_no_longer_reach():
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.mem.grid = _room_grid(-2.0, 4.5, -2.5, 3.0)
+    ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = np.array([1.5, 0.0]), math.pi / 2
+    ctx.now = 0.0
+    youbot1.choose_partner_side(ctx)
+    assert ctx.mem.partner_side == "front"
+    ctx.mem.grid = _room_grid(-2.0, 4.5, -2.5, 1.2)  # the front's point now beyond a wall
+    ctx.now = 0.5
+    youbot1.choose_partner_side(ctx)
+    assert ctx.mem.partner_side == "front"  # not checked again yet
+    ctx.now = 0.5 + youbot1.SIDE_CHECK_S
+    youbot1.choose_partner_side(ctx)
+    assert ctx.mem.partner_side in ("left", "right", "back")
+
+
+def test_observe_takes_the_median_of_youbot2s_pose_estimates(monkeypatch):
+    """One estimate far off (a code misread from afar) does not move youBot_2's pose."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    estimates = iter([(np.array([2.0, 0.0]), 0.1)] * 4 + [(np.array([2.6, 0.5]), 1.2)])
+    monkeypatch.setattr(youbot1, "partner_pose_from_code", lambda x: next(estimates))
+    for _ in range(5):
+        youbot1.observe(ctx)
+    assert ctx.mem.partner_centre_odom == pytest.approx([2.0, 0.0])
+    assert ctx.mem.partner_yaw_odom == pytest.approx(0.3, abs=0.05)  # the circular mean
+    assert ctx.mem.partner_front_odom is not None and ctx.mem.partner_side == "front"

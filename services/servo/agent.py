@@ -24,7 +24,7 @@ from .tasks.core import Context, Phase, phases, tree_message, walk
 from .tasks.leaves import SayWord
 
 RESUME_PHASES = {"view_said": "wait_grasped", "grasped_heard": "release",
-                 "left_said": "retreat", "view_heard": "approach_object",
+                 "left_said": "retreat", "view_heard": "face_object",
                  "grasped_said": "wait_left", "left_heard": "back_away"}
 """Where a restarted servo goes on, from the handover state its link learnt."""
 

@@ -29,6 +29,8 @@ class ServoConfig(BaseModel):
     """e_x (px, QR centroid) -> v_t (m/s) while aligning with the partner."""
     gains_z_partner: PdGains = PdGains(kp=0.3, kd=0.0, u_max=0.10)
     """distance error (m, QR depth) -> v_l (m/s) while aligning with the partner."""
+    gains_face_object: PdGains = PdGains(kp=0.003, kd=0.0, u_max=0.30)
+    """e_x (px, the held object's blob) -> omega (rad/s): youBot_2 turning to face it."""
     limits: TwistLimits = TwistLimits()
 
     # references and tolerances
@@ -136,6 +138,9 @@ class ServoConfig(BaseModel):
     0.65 m, a margin)."""
 
     # youBot_2: the take
+    face_tol_px: float = 8.0
+    """youBot_2, after "view", turns until it sees the object youBot_1 holds out (youBot_1 may
+    stand at any of its codes) and on until its blob is within this of the image centre."""
     take_end_x_m: float = 0.48
     """youBot_2 stops with the object's end face this far ahead of its base centre (m): the
     middle of the arm's reach for the take at the handover height (the end face from 0.445 to
@@ -215,6 +220,7 @@ class ServoConfig(BaseModel):
     release_timeout_s: float = 10.0
     retreat_timeout_s: float = 10.0
     approach_object_timeout_s: float = 60.0
+    face_object_timeout_s: float = 30.0
     take_timeout_s: float = 40.0
     wait_left_timeout_s: float = 60.0
     """youBot_2 waits this long for "left"; then it fails holding the object, not moving."""

@@ -71,11 +71,21 @@ class Memory:
     depth image showed that place empty."""
     partner_gone_s: float | None = None
     partner_front_odom: np.ndarray | None = None
-    """youBot_1: a point (x, y) in front of youBot_2's front code, where it was last seen."""
+    """youBot_1: the point (x, y) before the code of youBot_2 it hands over at (its front's,
+    or a side's: :func:`.youbot1.choose_partner_side`)."""
     partner_front_heading_rad: float | None = None
     """... and the heading (odometry frame) that faces that code from there ..."""
     partner_centre_odom: np.ndarray | None = None
-    """... and youBot_2's pedestal centre."""
+    """... and youBot_2's pedestal centre ..."""
+    partner_yaw_odom: float | None = None
+    """... and its heading ..."""
+    partner_poses: list[tuple[float, float, float]] = field(default_factory=list)
+    """... from these latest estimates (x, y, yaw) ..."""
+    partner_side: str | None = None
+    """... and the side of it youBot_1 hands over at ("front", "left", ...; None: not chosen
+    yet, the front) ..."""
+    partner_side_checked_s: float = -1.0
+    """... last checked reachable at this sim time."""
     laser_objects_odom: list[np.ndarray] = field(default_factory=list)
     """youBot_1: partner-sized things the laser has shown (odometry frame), latest first."""
     looked_at_odom: list[np.ndarray] = field(default_factory=list)

@@ -47,6 +47,16 @@ END_FACE_HEIGHT_TOL_M = 0.15
 """A measured end face more than this off the handover height is not the held object's."""
 
 
+def blob_centring(ctx: Context) -> Measurement | None:
+    """e_x (px): the image centre's column minus the blob's centroid (turning on it faces the
+    object); None without a blob of ``min_blob_area_px``."""
+    s = ctx.s
+    blob, ref_u = s.blob(), s.image_centre_u_px()
+    if blob is None or blob.area_px < ctx.c.min_blob_area_px or ref_u is None:
+        return None
+    return Measurement({"e_x_px": ref_u - blob.centroid_px[0]}, s.obj.stamp, (ref_u, None))
+
+
 def measure_end_face(ctx: Context) -> None:
     """youBot_2, while the held object's end face is beyond the depth minimum: the face's
     lowest point from the blob's lower edge at the face's depth; the face's centre is the
@@ -165,5 +175,6 @@ def place_approach(ctx: Context) -> Measurement | None:
                        extra={"e_x_px": None if ref_u is None else ref_u - mk.centroid_px[0]})
 
 
-__all__ = ["blob_seen", "code_alignment", "end_face", "end_face_height_m", "end_face_point",
-           "measure_end_face", "object_centroid", "place_approach", "place_spot"]
+__all__ = ["blob_centring", "blob_seen", "code_alignment", "end_face", "end_face_height_m",
+           "end_face_point", "measure_end_face", "object_centroid", "place_approach",
+           "place_spot"]

@@ -18,7 +18,7 @@ from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
 from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
-from ..mapping import OccupancyGrid
+from ..mapping import OccupancyGrid, plan_path
 from ..senses import FRONT_X_M, LASER_SELF_M, LASER_XY_M
 from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
@@ -288,45 +288,123 @@ _FACE_YAW_RAD = {side: math.atan2(T[1, 0], T[0, 0]) for side, T in T_PEDESTAL_QR
 """Each board's outward normal as a yaw in youBot_2's pedestal frame (front 0, left +90 deg)."""
 
 
-def partner_front_from_code(ctx: Context) -> tuple[np.ndarray, float, np.ndarray] | None:
-    """From any of youBot_2's codes in the latest frame (the front one first): the point
-    ``partner_front_look_m`` in front of its front code, the heading facing it and the
-    pedestal's centre, in the odometry frame. The code's pose (centre, normal) gives the
-    pedestal's pose, and the robot description where the front code is on it."""
+def partner_pose_from_code(ctx: Context) -> tuple[np.ndarray, float] | None:
+    """youBot_2's pedestal origin and yaw (odometry frame) from any of its codes in the latest
+    frame (the front one first): the code's pose (centre, normal) gives the pedestal's pose,
+    the robot description where the code is on it. None without a code with its pose."""
     s = ctx.s
-    if s.markers is None or s.odom is None:
+    pose = s.pose_xy_yaw()
+    if s.markers is None or pose is None:
         return None
     seen = sorted((mk for mk in s.markers.markers if mk.text in _SIDE_BY_TEXT),
                   key=lambda mk: mk.text != ctx.c.partner_marker)
     for mk in seen:
-        pose = s.marker_pose(mk)
-        if pose is None:
+        code = s.marker_pose(mk)
+        if code is None:
             continue
-        centre, normal = pose
+        centre, normal = code
         side = _SIDE_BY_TEXT[mk.text]
         forward = _rot(normal, -_FACE_YAW_RAD[side])  # the pedestal's x axis, base_link
         yaw = math.atan2(forward[1], forward[0])
         origin = centre[:2] - _rot(T_PEDESTAL_QR_BOARDS[side][:2, 3], yaw)
-        front = origin + _rot(T_PEDESTAL_QR_BOARDS["front"][:2, 3], yaw)
-        stand = front + ctx.c.partner_front_look_m * forward
-        heading = s.pose_xy_yaw()[2] + math.atan2(-forward[1], -forward[0])
-        return s.to_odom(stand), math.remainder(heading, 2 * math.pi), s.to_odom(origin)
+        return s.to_odom(origin), math.remainder(pose[2] + yaw, 2 * math.pi)
     return None
 
 
+def stand_before(origin_odom: np.ndarray, yaw_rad: float, side: str, distance_m: float
+                 ) -> tuple[np.ndarray, float]:
+    """The point ``distance_m`` before youBot_2's code on ``side`` (its pedestal at
+    ``origin_odom`` with yaw ``yaw_rad``, odometry frame) and the heading that faces it."""
+    T = T_PEDESTAL_QR_BOARDS[side]
+    centre = np.asarray(origin_odom, float) + _rot(T[:2, 3], yaw_rad)
+    normal = _rot(T[:2, 0], yaw_rad)
+    heading = math.atan2(-normal[1], -normal[0])
+    return centre + distance_m * normal, heading
+
+
+def partner_front_from_code(ctx: Context, side: str = "front"
+                            ) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """From any of youBot_2's codes in the latest frame: the point ``partner_front_look_m``
+    before its code on ``side``, the heading facing it and the pedestal's centre, in the
+    odometry frame (None without a code with its pose)."""
+    pose = partner_pose_from_code(ctx)
+    if pose is None:
+        return None
+    stand, heading = stand_before(pose[0], pose[1], side, ctx.c.partner_front_look_m)
+    return stand, heading, pose[0]
+
+
+PARTNER_POSE_SAMPLES = 15
+"""youBot_2's pose is the median (the circular mean for its yaw) of this many latest estimates
+from its codes: one code seen from afar is a few degrees and centimetres off."""
+SIDE_CHECK_S = 1.0
+"""How often youBot_1 checks that it can reach the side of youBot_2 it chose (sim s)."""
+
+
+def partner_code(ctx: Context) -> str:
+    """The text of youBot_2's code youBot_1 goes to and aligns with: the side it chose."""
+    side = ctx.mem.partner_side
+    return ctx.c.partner_marker if side is None else PARTNER_CODE_TEXTS[side]
+
+
+def _side_reachable(ctx: Context, side: str, here: np.ndarray) -> bool:
+    mem, c = ctx.mem, ctx.c
+    if mem.grid is None:
+        return True
+    stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side,
+                            c.partner_front_look_m)
+    extra = mem.grid.mark_disc(mem.partner_centre_odom,
+                               max(0.0, c.partner_clear_m - c.plan_clearance_m))
+    return plan_path(mem.grid, here, stand, c.plan_clearance_m, extra) is not None
+
+
+def choose_partner_side(ctx: Context) -> None:
+    """youBot_1 hands over at youBot_2's front code when it can reach the point before it,
+    else at the side whose point it can reach (the nearest first): youBot_2 turns to face the
+    object it holds out when it hears "view". Checked every ``SIDE_CHECK_S``; a reachable
+    choice is kept."""
+    mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
+    if mem.partner_centre_odom is None or pose is None or (
+            mem.partner_side is not None and ctx.now - mem.partner_side_checked_s < SIDE_CHECK_S):
+        return
+    mem.partner_side_checked_s = ctx.now
+    here = np.array(pose[:2])
+    if mem.partner_side is not None and _side_reachable(ctx, mem.partner_side, here):
+        return
+
+    def distance(side: str) -> float:
+        stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side,
+                                ctx.c.partner_front_look_m)
+        return float(np.linalg.norm(stand - here))
+
+    others = sorted((s for s in T_PEDESTAL_QR_BOARDS if s != "front"), key=distance)
+    chosen = next((s for s in ["front", *others] if _side_reachable(ctx, s, here)), None)
+    if chosen is not None or mem.partner_side is None:
+        mem.partner_side = chosen or "front"
+
+
 def observe(ctx: Context) -> None:
-    """What youBot_1 remembers of this tick's frame and scan: youBot_2's front (from any of
-    its codes), the set-down spot (from the place code) and the partner-sized things the
-    laser shows, in the odometry frame; the scan goes into the occupancy grid."""
-    front = partner_front_from_code(ctx)
-    if front is not None:
-        (ctx.mem.partner_front_odom, ctx.mem.partner_front_heading_rad,
-         ctx.mem.partner_centre_odom) = front
+    """What youBot_1 remembers of this tick's frame and scan: youBot_2's pose (from any of its
+    codes; the median of the latest estimates) and the point before the code it chose to hand
+    over at, the set-down spot (from the place code) and the partner-sized things the laser
+    shows, in the odometry frame; the scan goes into the occupancy grid."""
+    mem = ctx.mem
+    map_scan(ctx)
+    pose = partner_pose_from_code(ctx)
+    if pose is not None:
+        mem.partner_poses = (mem.partner_poses + [(*pose[0], pose[1])])[-PARTNER_POSE_SAMPLES:]
+        arr = np.asarray(mem.partner_poses)
+        mem.partner_centre_odom = np.median(arr[:, :2], axis=0)
+        mem.partner_yaw_odom = math.atan2(float(np.sin(arr[:, 2]).mean()),
+                                          float(np.cos(arr[:, 2]).mean()))
+        choose_partner_side(ctx)
+        mem.partner_front_odom, mem.partner_front_heading_rad = stand_before(
+            mem.partner_centre_odom, mem.partner_yaw_odom, mem.partner_side or "front",
+            ctx.c.partner_front_look_m)
     spot = f.place_spot(ctx)
     if spot is not None:
         ctx.mem.place_spot_odom = ctx.s.to_odom(spot)
     remember_laser_objects(ctx)
-    map_scan(ctx)
 
 
 def map_scan(ctx: Context) -> None:
@@ -451,7 +529,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         ArmGoal("close on it", ctx, "grasp", target, "object not in view for the grasp"),
         ArmGoal("lift", ctx, "lift")])
 
-    front_seen = _code_seen(c.partner_marker)
+    code_seen = lambda x: x.s.marker(partner_code(x)) is not None  # noqa: E731
 
     def look_from_afar(name: str) -> py_trees.behaviour.Behaviour:
         return Seq(name, memory=True, children=[
@@ -461,30 +539,30 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
                          _way_free, until=_partner_pose_seen, plan=True),
             TurnTo("face it", ctx, _facing_candidate, c.heading_tol_rad)])
 
-    find_partner = Recover("look from elsewhere", Sel("look for youbot2's front", memory=True,
-                                                      children=[
-        Known("front code in view", ctx, lambda x: x.s.marker(c.partner_marker)),
+    find_partner = Recover("look from elsewhere", Sel(
+        "look for youbot2's code to hand over at", memory=True, children=[
+        Known("its code in view", ctx, lambda x: x.s.marker(partner_code(x))),
         Seq("look for any of its codes", memory=True, children=[
-            Known("youbot2's front not known yet", ctx,
+            Known("youbot2's pose not known yet", ctx,
                   lambda x: True if x.mem.partner_front_odom is None else None),
             Sel("first at the nearest partner-sized thing", memory=True, children=[
                 look_from_afar("look at it from afar"),
                 Known("none: turn from here", ctx, lambda x: True)]),
             Search("turn for a code with its pose", ctx, _partner_pose_seen),
             Fail("a code seen: go round", ctx, "again", "a code seen")]),
-        Seq("go round to its front", memory=True, children=[
+        Seq("go round to that code", memory=True, children=[
             DriveToPoint("drive in front of youbot2", ctx, lambda x: x.mem.partner_front_odom,
                          c.point_tol_m, _way_free, avoid=_partner_circle, plan=True),
-            TurnTo("face youbot2's front", ctx, lambda x: x.mem.partner_front_heading_rad,
+            TurnTo("face its code", ctx, lambda x: x.mem.partner_front_heading_rad,
                    c.heading_tol_rad),
-            Sel("read its front code", memory=True, children=[
-                Known("front code read", ctx, lambda x: x.s.marker(c.partner_marker)),
+            Sel("read its code", memory=True, children=[
+                Known("its code read", ctx, lambda x: x.s.marker(partner_code(x))),
                 DriveByOdometry("back away until it reads", ctx, c.partner_back_away_m,
-                                (-c.back_off_speed_mps, 0.0), until=front_seen,
+                                (-c.back_off_speed_mps, 0.0), until=code_seen,
                                 fail_at_distance="backed away without reading it"),
-                Search("look for its front code", ctx, front_seen)])])]),
+                Search("look for its code", ctx, code_seen)])])]),
         ctx, on={"unseen", "blocked", "again"}, attempts=c.explore_steps,
-        reason="youbot2's front not in view from here",
+        reason="that code not in view from here",
         recovery=Sel("a new vantage point", memory=True, children=[
             look_from_afar("look at a partner-sized thing from afar"),
             StepToFreeSpace("step towards free space", ctx)]),
@@ -494,7 +572,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
               c.search_partner_timeout_s),
         Phase("align_partner", SweepClear("keep the sweep clear", Servo(
             "align with youbot2's code", ctx, align,
-            lambda x: f.code_alignment(x, c.partner_marker, c.partner_distance_m, True),
+            lambda x: f.code_alignment(x, partner_code(x), c.partner_distance_m, True),
             {"e_d_m": c.align_tol_m, "e_x_px": c.partner_ex_tol_px}, c.hold_s, c.lost_s), ctx),
             ctx, c.align_partner_timeout_s)]),
         ctx, on={"lost"}, attempts=c.lost_retries, reason="lost youbot2's code: search again")

@@ -166,9 +166,16 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         Phase("stow", ArmGoal("arm to stow pose", ctx, "stow"), ctx, c.arm_timeout_s)]),
         ctx)
 
+    face = ServoTask(Feature("e_x_px", "omega", c.gains_face_object))
+    face_object = Phase("face_object", Seq("face the held object", memory=True, children=[
+        Search("turn for the held object", ctx, f.blob_seen),
+        Servo("turn to centre it", ctx, face, f.blob_centring, {"e_x_px": c.face_tol_px},
+              c.stop_hold_s, c.lost_s)]), ctx, c.face_object_timeout_s)
+
     return Seq("youbot2", memory=True, children=[
         Phase("init", ArmGoal("arm to search pose", ctx, "search"), ctx, c.arm_timeout_s),
         Phase("wait_view", WaitForWord("wait for view", ctx, "view"), ctx, None),
+        face_object,
         take,
         SayWord("say grasped", ctx, "grasped"),
         guarded("holding it, youbot1 too", Holding("still holding", ctx),
