@@ -780,6 +780,35 @@ def test_sweep_clear_steps_away_from_a_return_inside_the_sweep():
     assert tick(guard, ctx, 0.3) == Status.RUNNING and child.ticks == 2
 
 
+def test_sweep_clear_lets_a_child_drive_on_past_a_return_inside_the_sweep():
+    """Driving ahead (not turning on the spot) along a wall 0.5 m beside the base: the guard
+    lets the child drive; once the child turns on the spot, it steps away first."""
+    ctx = make_ctx()
+    child = Script("drive", ctx, ["run"], twist=(0.2, 0.0, 0.1))
+    guard = SweepClear("keep the sweep clear", child, ctx)
+    ctx.s.on_laser(scan({math.pi / 2: 0.5}))
+    assert tick(guard, ctx, 0.0) == Status.RUNNING and child.ticks == 0  # at first: stepping
+    guard.child_turns = False  # (as after a tick of the child driving on)
+    for i in range(3):
+        assert tick(guard, ctx, 0.1 * (i + 1)) == Status.RUNNING
+        assert ctx.cmd.twist == (0.2, 0.0, 0.1) and child.ticks == i + 1
+    child.twist = (0.0, 0.0, 0.3)  # now a turn on the spot ...
+    tick(guard, ctx, 0.5)
+    assert ctx.cmd.twist == (0.0, 0.0, 0.3) and child.ticks == 4
+    tick(guard, ctx, 0.6)  # ... so the guard steps away before the next
+    assert ctx.cmd.twist[2] == 0.0 and ctx.cmd.twist[1] < 0.0 and child.ticks == 4
+
+
+def test_pursuit_point_is_the_lookahead_along_the_path_beyond_the_nearest_point():
+    from services.servo.tasks.leaves import pursuit_point
+
+    path = [np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([1.0, 1.0])]
+    assert pursuit_point(path, np.array([0.2, 0.1]), 0.3) == pytest.approx([0.5, 0.0])
+    assert pursuit_point(path, np.array([0.9, -0.1]), 0.3) == pytest.approx([1.0, 0.2])
+    assert pursuit_point(path, np.array([1.1, 0.9]), 0.3) == pytest.approx([1.0, 1.0])  # end
+    assert pursuit_point(path[:1], np.array([5.0, 5.0]), 0.3) == pytest.approx([0.0, 0.0])
+
+
 def test_sweep_clear_steps_straight_away_from_the_nearest_return():
     ctx = make_ctx()
     child = Script("turn", ctx, ["run"], twist=(0.0, 0.0, 0.3))
@@ -1784,3 +1813,18 @@ def test_observe_takes_the_median_of_youbot2s_pose_estimates(monkeypatch):
     assert ctx.mem.partner_centre_odom == pytest.approx([2.0, 0.0])
     assert ctx.mem.partner_yaw_odom == pytest.approx(0.3, abs=0.05)  # the circular mean
     assert ctx.mem.partner_front_odom is not None and ctx.mem.partner_side == "front"
+
+
+def test_youbot1_looks_from_nearer_before_the_code_where_the_room_is_short():
+    """The wall 2.3 m before youBot_2's front (at y = 0): no room 1.8 m before its front code,
+    room nearer: youBot_1 still hands over at the front, from nearer."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, 2.3)
+    ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = np.array([1.5, 0.0]), math.pi / 2
+    youbot1.choose_partner_side(ctx)
+    assert ctx.mem.partner_side == "front"
+    assert C.partner_distance_m <= ctx.mem.partner_stand_m < C.partner_front_look_m
+    stand, _ = youbot1.stand_before(ctx.mem.partner_centre_odom, math.pi / 2, "front",
+                                    ctx.mem.partner_stand_m)
+    assert stand[1] < 2.3 - C.plan_clearance_m

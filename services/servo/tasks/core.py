@@ -84,6 +84,9 @@ class Memory:
     partner_side: str | None = None
     """... and the side of it youBot_1 hands over at ("front", "left", ...; None: not chosen
     yet, the front) ..."""
+    partner_stand_m: float | None = None
+    """... the distance from that code youBot_1 goes to look for it from (None: not chosen
+    yet, ``partner_front_look_m``) ..."""
     partner_side_checked_s: float = -1.0
     """... last checked reachable at this sim time."""
     laser_objects_odom: list[np.ndarray] = field(default_factory=list)

@@ -282,8 +282,7 @@ class DriveToPoint(Leaf):
             self._planned_s = ctx.now
         if not self.path:
             return None
-        return next((wp for wp in self.path[1:]
-                     if float(np.linalg.norm(wp - here)) > c.point_tol_m), self.path[-1])
+        return pursuit_point(self.path, here, PURSUIT_LOOKAHEAD_M)
 
     def update(self) -> Status:
         ctx, c = self.ctx, self.ctx.c
@@ -329,6 +328,36 @@ class DriveToPoint(Leaf):
         self._blocked_since = None
         ctx.drive(speed, 0.0, omega)
         return Status.RUNNING
+
+
+PURSUIT_LOOKAHEAD_M = 0.3
+"""A planned path is followed towards the point this far along it beyond the robot's nearest
+point on it (pure pursuit): a corner is cut by less than a tenth of a metre."""
+
+
+def pursuit_point(path: list[np.ndarray], here: np.ndarray, lookahead_m: float) -> np.ndarray:
+    """The point ``lookahead_m`` along the polyline ``path`` beyond the point of it nearest
+    ``here`` (the path's end at most)."""
+    pts = [np.asarray(p, float) for p in path]
+    if len(pts) == 1:
+        return pts[0]
+    best = (math.inf, 0, 0.0)
+    for i in range(len(pts) - 1):
+        a, d = pts[i], pts[i + 1] - pts[i]
+        n2 = float(d @ d)
+        t = 0.0 if n2 < 1e-12 else min(1.0, max(0.0, float((here - a) @ d) / n2))
+        dist = float(np.linalg.norm(a + t * d - here))
+        if dist < best[0]:
+            best = (dist, i, t)
+    _, i, t = best
+    point, left = pts[i] + t * (pts[i + 1] - pts[i]), lookahead_m
+    for j in range(i, len(pts) - 1):
+        seg = float(np.linalg.norm(pts[j + 1] - point))
+        if seg >= left:
+            return point + left * (pts[j + 1] - point) / seg
+        left -= seg
+        point = pts[j + 1]
+    return pts[-1]
 
 
 DETOUR_MARGIN = 1.1
@@ -517,4 +546,4 @@ class Known(Condition):
 
 __all__ = ["ArmGoal", "ArmPoseIs", "Do", "DriveByOdometry", "DriveToPoint", "Fail", "Feature",
            "HeldFor", "Holding", "Known", "Measurement", "Search", "SayWord", "Servo",
-           "TurnTo", "TwistFilter", "WaitForWord", "detour", "turn_rate"]
+           "TurnTo", "TwistFilter", "WaitForWord", "detour", "pursuit_point", "turn_rate"]

@@ -347,29 +347,38 @@ def partner_code(ctx: Context) -> str:
     return ctx.c.partner_marker if side is None else PARTNER_CODE_TEXTS[side]
 
 
-def _side_reachable(ctx: Context, side: str, here: np.ndarray) -> bool:
+def _stand_distances(ctx: Context) -> list[float]:
+    """The distances from a code youBot_1 may look for it from: ``partner_front_look_m`` first,
+    nearer ones down to ``partner_distance_m`` (the alignment's) where the room is short."""
+    c = ctx.c
+    n = max(1, int(round((c.partner_front_look_m - c.partner_distance_m) / 0.1)) + 1)
+    return list(np.linspace(c.partner_front_look_m, c.partner_distance_m, n))
+
+
+def _reachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -> bool:
     mem, c = ctx.mem, ctx.c
     if mem.grid is None:
         return True
-    stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side,
-                            c.partner_front_look_m)
+    stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side, distance_m)
     extra = mem.grid.mark_disc(mem.partner_centre_odom,
                                max(0.0, c.partner_clear_m - c.plan_clearance_m))
     return plan_path(mem.grid, here, stand, c.plan_clearance_m, extra) is not None
 
 
 def choose_partner_side(ctx: Context) -> None:
-    """youBot_1 hands over at youBot_2's front code when it can reach the point before it,
-    else at the side whose point it can reach (the nearest first): youBot_2 turns to face the
-    object it holds out when it hears "view". Checked every ``SIDE_CHECK_S``; a reachable
-    choice is kept."""
+    """youBot_1 hands over at youBot_2's front code when it can reach a point before it
+    (``partner_front_look_m`` away, nearer where the room is short), else at the side whose
+    point it can reach (the nearest first): youBot_2 turns to face the object it holds out
+    when it hears "view". Checked every ``SIDE_CHECK_S``; a reachable choice is kept, and
+    with none reachable the latest stands."""
     mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
     if mem.partner_centre_odom is None or pose is None or (
             mem.partner_side is not None and ctx.now - mem.partner_side_checked_s < SIDE_CHECK_S):
         return
     mem.partner_side_checked_s = ctx.now
     here = np.array(pose[:2])
-    if mem.partner_side is not None and _side_reachable(ctx, mem.partner_side, here):
+    if mem.partner_side is not None and _reachable(
+            ctx, mem.partner_side, mem.partner_stand_m or ctx.c.partner_front_look_m, here):
         return
 
     def distance(side: str) -> float:
@@ -378,9 +387,12 @@ def choose_partner_side(ctx: Context) -> None:
         return float(np.linalg.norm(stand - here))
 
     others = sorted((s for s in T_PEDESTAL_QR_BOARDS if s != "front"), key=distance)
-    chosen = next((s for s in ["front", *others] if _side_reachable(ctx, s, here)), None)
-    if chosen is not None or mem.partner_side is None:
-        mem.partner_side = chosen or "front"
+    chosen = next(((s, d) for s in ["front", *others] for d in _stand_distances(ctx)
+                   if _reachable(ctx, s, d, here)), None)
+    if chosen is not None:
+        mem.partner_side, mem.partner_stand_m = chosen
+    elif mem.partner_side is None:
+        mem.partner_side, mem.partner_stand_m = "front", ctx.c.partner_front_look_m
 
 
 def observe(ctx: Context) -> None:
@@ -400,7 +412,7 @@ def observe(ctx: Context) -> None:
         choose_partner_side(ctx)
         mem.partner_front_odom, mem.partner_front_heading_rad = stand_before(
             mem.partner_centre_odom, mem.partner_yaw_odom, mem.partner_side or "front",
-            ctx.c.partner_front_look_m)
+            mem.partner_stand_m or ctx.c.partner_front_look_m)
     spot = f.place_spot(ctx)
     if spot is not None:
         ctx.mem.place_spot_odom = ctx.s.to_odom(spot)
