@@ -782,10 +782,17 @@ def test_sweep_clear_steps_away_from_a_return_inside_the_sweep():
 
 def test_sweep_clear_lets_a_child_drive_on_past_a_return_inside_the_sweep():
     """Driving ahead (not turning on the spot) along a wall 0.5 m beside the base: the guard
-    lets the child drive; once the child turns on the spot, it steps away first."""
+    with ``drives_pass`` lets the child drive; once the child turns on the spot, it steps away
+    first. Without ``drives_pass`` (the alignment) it steps away from the wall at once."""
     ctx = make_ctx()
+    strict = SweepClear("keep the sweep clear", Script("drive", ctx, ["run"],
+                                                       twist=(0.2, 0.0, 0.1)), ctx)
+    ctx.s.on_laser(scan({math.pi / 2: 0.5}))
+    for i in range(3):
+        tick(strict, ctx, 0.1 * i)
+        assert ctx.cmd.twist[1] < 0.0 and strict.decorated.ticks == 0
     child = Script("drive", ctx, ["run"], twist=(0.2, 0.0, 0.1))
-    guard = SweepClear("keep the sweep clear", child, ctx)
+    guard = SweepClear("keep the sweep clear", child, ctx, drives_pass=True)
     ctx.s.on_laser(scan({math.pi / 2: 0.5}))
     assert tick(guard, ctx, 0.0) == Status.RUNNING and child.ticks == 0  # at first: stepping
     guard.child_turns = False  # (as after a tick of the child driving on)
@@ -1828,3 +1835,21 @@ def test_youbot1_looks_from_nearer_before_the_code_where_the_room_is_short():
     stand, _ = youbot1.stand_before(ctx.mem.partner_centre_odom, math.pi / 2, "front",
                                     ctx.mem.partner_stand_m)
     assert stand[1] < 2.3 - C.plan_clearance_m
+
+
+def test_youbot1_faces_the_code_from_where_it_stands_not_along_the_codes_normal():
+    """Its stand a little off the code's normal (youBot_2's pose estimate moved since): the
+    turn points youBot_1 at the code's centre, so the code is in its view."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom(0.5, -2.0, 0.0))
+    ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = np.array([0.0, 0.0]), -math.pi / 2
+    ctx.mem.partner_side = "front"
+    code = _rot2(T_PEDESTAL_QR_BOARDS["front"][:2, 3], -math.pi / 2)
+    want = math.atan2(code[1] + 2.0, code[0] - 0.5)
+    assert youbot1._facing_code(ctx) == pytest.approx(want)
+    assert abs(want - math.pi / 2) > 0.1  # not the normal's reverse
+
+
+def _rot2(v, a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])

@@ -39,13 +39,15 @@ class SweepClear(py_trees.decorators.Decorator):
     """youBot_1 with the object held out: while a laser return lies inside the circle the
     object sweeps when the base turns on the spot (``sweep_radius_m`` about the base centre;
     out to ``sweep_radius_m + sweep_margin_m`` once stepping), the child pauses and the base
-    steps straight away from the nearest such return. A child that drives on (its latest
-    twist not a turn on the spot) passes: driving ahead is the laser's way check's, and a
-    wall beside the way is no danger to the object held out ahead."""
+    steps straight away from the nearest such return. With ``drives_pass``, a child that
+    drives on (its latest twist not a turn on the spot) passes: driving ahead is the laser's
+    way check's, and a wall beside the way is no danger to the object held out ahead."""
 
-    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, ctx: Context) -> None:
+    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, ctx: Context,
+                 drives_pass: bool = False) -> None:
         super().__init__(name=name, child=child)
         self.ctx = ctx
+        self.drives_pass = drives_pass
         self.stepping = False
         self.child_turns = True
         """Whether the child's latest twist turned on the spot (so at first)."""
@@ -78,8 +80,8 @@ class SweepClear(py_trees.decorators.Decorator):
             self.stepping = self.stepping and self.child_turns
             yield from super().tick()
             v_l, v_t, w = self.ctx.cmd.twist
-            self.child_turns = abs(w) > SPOT_TURN_RADPS and math.hypot(v_l, v_t) < \
-                SPOT_TURN_MAX_MPS
+            self.child_turns = not self.drives_pass or (
+                abs(w) > SPOT_TURN_RADPS and math.hypot(v_l, v_t) < SPOT_TURN_MAX_MPS)
             return
         self.ctx.drive(*twist)
         self.feedback_message = "stepping away from a return inside the held object's sweep"

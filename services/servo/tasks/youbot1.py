@@ -271,6 +271,17 @@ def _standoff(ctx: Context) -> np.ndarray | None:
     return cand + ctx.c.partner_look_m * away
 
 
+def _facing_code(ctx: Context) -> float | None:
+    """The heading (odometry frame) that points youBot_1 from where it stands at the centre of
+    the code of youBot_2 it hands over at (by youBot_2's latest pose)."""
+    mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
+    if mem.partner_centre_odom is None or mem.partner_yaw_odom is None or pose is None:
+        return mem.partner_front_heading_rad
+    T = T_PEDESTAL_QR_BOARDS[mem.partner_side or "front"]
+    code = mem.partner_centre_odom + _rot(T[:2, 3], mem.partner_yaw_odom)
+    return math.atan2(code[1] - pose[1], code[0] - pose[0])
+
+
 def _facing_candidate(ctx: Context) -> float | None:
     cand, pose = ctx.mem.candidate_odom, ctx.s.pose_xy_yaw()
     if cand is None or pose is None:
@@ -565,8 +576,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         Seq("go round to that code", memory=True, children=[
             DriveToPoint("drive in front of youbot2", ctx, lambda x: x.mem.partner_front_odom,
                          c.point_tol_m, _way_free, avoid=_partner_circle, plan=True),
-            TurnTo("face its code", ctx, lambda x: x.mem.partner_front_heading_rad,
-                   c.heading_tol_rad),
+            TurnTo("face its code", ctx, _facing_code, c.heading_tol_rad),
             Sel("read its code", memory=True, children=[
                 Known("its code read", ctx, lambda x: x.s.marker(partner_code(x))),
                 DriveByOdometry("back away until it reads", ctx, c.partner_back_away_m,
@@ -580,7 +590,8 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             StepToFreeSpace("step towards free space", ctx)]),
         recover_on={"unseen", "blocked"})
     partner = Recover("find youbot2 again", Seq("find and align", memory=True, children=[
-        Phase("search_partner", SweepClear("keep the sweep clear", find_partner, ctx), ctx,
+        Phase("search_partner", SweepClear("keep the sweep clear", find_partner, ctx,
+                                           drives_pass=True), ctx,
               c.search_partner_timeout_s),
         Phase("align_partner", SweepClear("keep the sweep clear", Servo(
             "align with youbot2's code", ctx, align,
