@@ -22,6 +22,11 @@ from .robot.gripper import CLOSED_GAP_M, GRIP_FORCE_MAX_N, OPEN_GAP_M
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegFinite = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 PosFinite = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+MAX_DEPTH_M = 20.0
+"""No depth the robots' sensors report is beyond this (the Xtion reads to 3.5 m): a message
+with a farther one is not a measurement."""
+DepthM = Annotated[float, Field(ge=0.0, le=MAX_DEPTH_M, allow_inf_nan=False)]
+MAX_IMAGE_SIDE_PX = 4096
 Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="sim time, s")]
 Tick = Annotated[int, Field(ge=0, description="sim tick counter since the episode reset")]
 RobotField = Literal["youbot1", "youbot2"]
@@ -142,7 +147,8 @@ class SimControl(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     command: Literal["reset", "pause", "resume"]
-    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1, strict=True)] | None = None
+    """(strictly an integer: ``true`` is not seed 1)"""
 
     @model_validator(mode="after")
     def _seed_only_with_reset(self) -> SimControl:
@@ -224,17 +230,17 @@ class CameraInfo(Message):
     seq: Annotated[int, Field(ge=0)]
     tick: Tick
     frame: str
-    width: int
-    height: int
-    fx_px: Finite
-    fy_px: Finite
+    width: Annotated[int, Field(ge=1, le=MAX_IMAGE_SIDE_PX)]
+    height: Annotated[int, Field(ge=1, le=MAX_IMAGE_SIDE_PX)]
+    fx_px: PosFinite
+    fy_px: PosFinite
     cx_px: Finite
     cy_px: Finite
-    hfov_deg: Finite
-    vfov_deg: Finite
-    depth_min_m: Finite = Field(description="closer returns read 0, as the device reports")
-    depth_max_m: Finite
-    rate_hz: Finite
+    hfov_deg: Annotated[float, Field(gt=0.0, lt=180.0, allow_inf_nan=False)]
+    vfov_deg: Annotated[float, Field(gt=0.0, lt=180.0, allow_inf_nan=False)]
+    depth_min_m: DepthM = Field(description="closer returns read 0, as the device reports")
+    depth_max_m: DepthM
+    rate_hz: PosFinite
 
 
 class LaserScan(Message):
@@ -366,7 +372,7 @@ class BlobDetection(BaseModel):
     centroid_px: tuple[Finite, Finite]
     area_px: NonNegFinite
     bbox_px: tuple[int, int, int, int] = Field(description="x, y, width, height")
-    depth_m: NonNegFinite | None = Field(description="depth at the centroid, None when invalid")
+    depth_m: DepthM | None = Field(description="depth at the centroid, None when invalid")
     contour_px: Annotated[list[tuple[Finite, Finite]], Field(max_length=MAX_CONTOUR_POINTS)] = \
         Field(default_factory=list, description="the blob's outer contour, simplified to within "
                                                 "1 px (u, v), for display")
@@ -392,9 +398,7 @@ class Marker(BaseModel):
     centroid_px: tuple[Finite, Finite]
     area_px: NonNegFinite
     orientation_rad: Finite
-    corner_depth_m: tuple[
-        NonNegFinite | None, NonNegFinite | None, NonNegFinite | None, NonNegFinite | None
-    ]
+    corner_depth_m: tuple[DepthM | None, DepthM | None, DepthM | None, DepthM | None]
 
 
 class PerceptionMarkers(Message):

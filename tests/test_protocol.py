@@ -65,6 +65,36 @@ def test_messages_reject_bad_values():
     assert m.SimControl(command="reset", seed=4).seed == 4
 
 
+@pytest.mark.parametrize("model, payload", [
+    # A blob 1e308 m away (it made youBot_2's servo divide into infinity and die).
+    (m.PerceptionObject, {"stamp": 1.0, "tick": 30, "frame_seq": 1, "latency_s": 0.0, "blob": {
+        "centroid_px": [160, 120], "area_px": 50, "bbox_px": [150, 110, 20, 20],
+        "depth_m": 1e308}}),
+    # A focal length of 0 (a division by zero in the servo's camera geometry).
+    (m.CameraInfo, {"stamp": 1.0, "seq": 1, "tick": 30, "frame": "youbot2/camera", "width": 320,
+                    "height": 240, "fx_px": 0.0, "fy_px": 290.0, "cx_px": 159.5, "cy_px": 119.5,
+                    "hfov_deg": 57.0, "vfov_deg": 45.0, "depth_min_m": 0.8, "depth_max_m": 3.5,
+                    "rate_hz": 15.0}),
+    # A bool for a seed (it reset the sim to seed 1).
+    (m.SimControl, {"command": "reset", "seed": True}),
+])
+def test_schema_valid_looking_but_absurd_messages_are_refused_at_decoding(model, payload):
+    import json
+
+    from protocol import codec
+
+    with pytest.raises(codec.DecodeError):
+        codec.decode(model, json.dumps(payload).encode())
+    good = dict(payload)
+    if model is m.SimControl:
+        good["seed"] = 1
+    elif model is m.CameraInfo:
+        good["fx_px"] = 290.0
+    else:
+        good["blob"] = {**payload["blob"], "depth_m": 1.2}
+    codec.decode(model, json.dumps(good).encode())  # the same with a sensible value passes
+
+
 def test_codec_json_round_trip_and_errors():
     cmd = m.BaseCommand(stamp=1.5, wheel_speeds_radps=(1, -1, 1, -1))
     assert codec.decode(m.BaseCommand, codec.encode(cmd)) == cmd
