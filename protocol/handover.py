@@ -166,6 +166,9 @@ class LinkEnd:
         self._transit: list[_InTransit] = []
         self._arrivals = 0
         self._acks_due: list[SaidWord] = []  # heard by sync, acked at the next step
+        self.refused: int = 0
+        """Words dropped because they cannot be true: said (by their own ``said_s``) before
+        the word of mine they answer (e.g. a ``grasped`` said before my ``view``)."""
 
     # -- identity -------------------------------------------------------------------------
     @property
@@ -368,14 +371,21 @@ class LinkEnd:
             send.append(self._ack(w, now_s))
 
     def _deliver(self) -> list[SaidWord]:
-        """Move waiting words to heard while the next seq is there and its turn has come."""
+        """Move waiting words to heard while the next seq is there and its turn has come; drop
+        (unacked, counted in :attr:`refused`) one said before the word of mine it answers: it
+        cannot be true, and the partner's real word, under the same seq, still can be heard."""
         out: list[SaidWord] = []
-        said = {s.word for s in self._said}
+        first_said = {}
+        for s in self._said:
+            first_said.setdefault(s.word, s.said_s)
         while (w := self._waiting.get(len(self._heard) + 1)) is not None:
             needs = _HEARD_AFTER_SAID.get(w.word)
-            if needs is not None and needs not in said:
+            if needs is not None and needs not in first_said:
                 break
             del self._waiting[w.seq]
+            if needs is not None and w.said_s < first_said[needs] - _TIME_EPS_S:
+                self.refused += 1
+                continue
             self._heard.append(w)
             out.append(w)
         return out

@@ -740,3 +740,21 @@ def test_word_arriving_before_the_restarted_end_synced_waits_for_the_sync():
     assert h.restarted_s < left_said_s < sync_s, "'left' reached the end before its sync"
     assert h.heard_at(Y2, "left") == [pytest.approx(sync_s)]
     assert len(h.channel.words(Y2, "ack", "left")) == 1, "acked only once heard"
+
+
+def test_a_grasped_said_before_view_cannot_be_true_is_refused_and_the_real_one_heard():
+    """A forged early ``grasped`` (seq 1, said before youbot1 said ``view``) reached youbot1: it
+    used to be held, then consumed unheard once youbot1 said ``view``, so that youbot2's real
+    ``grasped`` later counted as a duplicate and youbot1 never opened. It is refused (not
+    acked, counted), and the real one, under the same seq, is heard."""
+    y1 = LinkEnd("youbot1", CLEAN, seed=0)
+    y1.receive(LinkWord(stamp=0.9, kind="word", seq=1, word="grasped", said_s=0.9), 1.0)
+    assert y1.step(1.1).heard == []  # held: youbot1 has not said view
+    y1.say("view", 2.0)
+    r = y1.step(2.1)
+    assert r.heard == [] and y1.refused == 1 and not y1.has_heard("grasped")
+    assert [m.kind for m in r.send] == ["word"]  # its view goes out; no ack of the forgery
+    y1.receive(LinkWord(stamp=3.0, kind="word", seq=1, word="grasped", said_s=3.0), 3.0)
+    r = y1.step(3.1)
+    assert r.heard == ["grasped"] and y1.may_open()
+    assert [(m.kind, m.word) for m in r.send] == [("ack", "grasped"), ("word", "view")]

@@ -97,6 +97,7 @@ class ServoService:
         self.frame_tick: int | None = None
         self.link_config = link or LinkConfig()
         self.link = self._new_link()
+        self._refused = 0
         self._link_stamp = 0.0
         self.blocked_goals = 0
         self._tree_sig: tuple | None = None
@@ -197,6 +198,7 @@ class ServoService:
             self.last_tick = (clock.episode, -1)
             self.frame_tick = None
             self.link = self._new_link()
+            self._refused = 0
         if (clock.episode, clock.tick) <= self.last_tick:
             return  # a repeat of a tick already answered
         self.pending = clock
@@ -238,7 +240,15 @@ class ServoService:
                 node.log.error("not saying %r: %s", word, exc)
                 continue
             node.log.info("said %r at %.2f s", word, clock.stamp)
-        for msg in [*first.send, *self.link.step(clock.stamp).send]:
+        second = self.link.step(clock.stamp)  # sends what was said; may deliver a held word
+        for word in second.heard:
+            self.agent.senses.on_word(word)
+            node.log.info("heard %r at %.2f s", word, clock.stamp)
+        if self.link.refused > self._refused:
+            node.count_invalid(k.link(self.partner, r), "a word said before the word of "
+                                                        "this robot it answers: not true")
+            self._refused = self.link.refused
+        for msg in [*first.send, *second.send]:
             node.publish(k.link(r, self.partner), msg)
         a = self.agent
         node.publish(k.servo_error(r), m.ServoError(
