@@ -5,7 +5,7 @@ origin only) and queues the samples of registered keys in arrival order: zenoh-p
 each subscriber's callback on its own thread, so separate subscribers would reorder samples
 (a sensor message overtaking the clock that closes its tick). Handlers run in the main thread,
 with the decoded, validated message; invalid ones are counted per key, logged, and never
-reach a handler.
+reach a handler, nor does a clock that jumps (:class:`protocol.clock.ClockFollower`).
 
 Lockstep (``--lockstep``): the sim publishes every sensor message of tick k and then the clock
 of tick k. The servo acts at the clock (after waiting for its perception's results of that
@@ -28,6 +28,7 @@ from pydantic import BaseModel
 
 from protocol import codec
 from protocol import messages as m
+from protocol.clock import ClockFollower
 from protocol.keys import Keys
 from protocol.session import (
     ZenohSettings,
@@ -65,6 +66,8 @@ class Node:
         self._inbox: queue.Queue[_Sample] = queue.Queue()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.invalid: dict[str, int] = {}
+        self.clock = ClockFollower()
+        """The sim clock as followed: a clock that jumps is refused (:mod:`protocol.clock`)."""
         self._sub = None
 
     # -- registration ---------------------------------------------------------------------
@@ -137,6 +140,11 @@ class Node:
         except codec.DecodeError as exc:
             self.count_invalid(s.key, exc.reason)
             return
+        if s.key == self.keys.clock:
+            reason = self.clock.check(msg)
+            if reason is not None:
+                self.count_invalid(s.key, f"not the sim's clock: {reason}")
+                return
         handler(*args, msg)
 
     def poll(self, timeout_s: float) -> bool:

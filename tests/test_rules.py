@@ -146,3 +146,30 @@ def test_invalid_messages_are_counted_and_never_handled(session, client_settings
             node.poll(0.1)
     assert got == [good]
     assert node.invalid == {"coop/youbot1/joints/state": 2}
+
+
+def test_a_clock_that_jumps_is_refused_and_the_followed_clock_goes_on(session, client_settings):
+    """A tick 2**62 ahead froze the servos; an episode 5 ahead reset them: through a service's
+    Node, such clocks are counted as invalid and never handled; the sim's next ticks and its
+    next episode are."""
+    import time
+
+    from protocol import messages as m
+    from protocol.session import open_session
+
+    node = Node(session, Keys(), "youbot1", "test")
+    got = []
+    node.on("coop/sim/clock", m.Clock, got.append)
+    node.declare()
+    ticks = [(0, 10), (0, 4611686018427387904), (5, 11), (0, 11), (1, 0), (0, 12)]
+    with open_session(client_settings) as other:
+        time.sleep(0.3)
+        for episode, tick in ticks:
+            codec.put_json(other, "coop/sim/clock", m.Clock(stamp=tick / 30.0 if tick < 1e6
+                                                            else 1.0, tick=tick, dt_s=1 / 30,
+                                                            episode=episode))
+        deadline = time.monotonic() + 5
+        while (len(got) < 3 or sum(node.invalid.values()) < 3) and time.monotonic() < deadline:
+            node.poll(0.1)
+    assert [(c.episode, c.tick) for c in got] == [(0, 10), (0, 11), (1, 0)]
+    assert node.invalid == {"coop/sim/clock": 3}  # the jump, the skipped episode, the old one
