@@ -20,30 +20,41 @@ class ClockFollower:
 
     def __init__(self) -> None:
         self.latest: Clock | None = None
+        self._refused: Clock | None = None
 
     def check(self, clock: Clock) -> str | None:
         """None (and ``clock`` becomes the latest) when it follows the latest: the same
         episode with the tick at most ``MAX_TICK_STEP`` ahead (a repeat or an older tick
         is let through for the caller to ignore), or the next episode from a tick at most
         ``MAX_TICK_STEP``; the reason it cannot be the sim's else. The first clock is taken
-        as it comes (a process started while the sim runs)."""
-        last = self.latest
-        if last is not None:
-            if clock.episode == last.episode:
-                if clock.tick - last.tick > MAX_TICK_STEP:
-                    return (f"tick {clock.tick} jumps {clock.tick - last.tick} ticks ahead of "
-                            f"{last.tick} (at most {MAX_TICK_STEP})")
-                if clock.tick < last.tick:
-                    return None  # late: the caller ignores a tick it has answered
-            elif clock.episode == last.episode + 1:
-                if clock.tick > MAX_TICK_STEP:
-                    return (f"episode {clock.episode} starts at tick {clock.tick} (a reset "
-                            f"starts at 0)")
-            else:
-                return (f"episode {clock.episode} after {last.episode} (only the next episode "
-                        f"may follow)")
-        self.latest = clock
+        as it comes (a process started while the sim runs), and so is one that follows the
+        clock refused just before it: two in a row that agree are the sim's, moved on while
+        this process was stopped longer than ``MAX_TICK_STEP`` ticks."""
+        reason = None if self.latest is None else _jump(self.latest, clock)
+        if reason is not None and self._refused is not None and \
+                _jump(self._refused, clock) is None and clock.tick > self._refused.tick:
+            reason = None
+        if reason is not None:
+            self._refused = clock
+            return reason
+        self._refused = None
+        if self.latest is None or (clock.episode, clock.tick) > (self.latest.episode,
+                                                                 self.latest.tick):
+            self.latest = clock
         return None
+
+
+def _jump(last: Clock, clock: Clock) -> str | None:
+    if clock.episode == last.episode:
+        if clock.tick - last.tick > MAX_TICK_STEP:
+            return (f"tick {clock.tick} jumps {clock.tick - last.tick} ticks ahead of "
+                    f"{last.tick} (at most {MAX_TICK_STEP})")
+        return None  # ahead by a few, or a late one the caller ignores
+    if clock.episode == last.episode + 1:
+        if clock.tick > MAX_TICK_STEP:
+            return f"episode {clock.episode} starts at tick {clock.tick} (a reset starts at 0)"
+        return None
+    return f"episode {clock.episode} after {last.episode} (only the next episode may follow)"
 
 
 __all__ = ["MAX_TICK_STEP", "ClockFollower"]

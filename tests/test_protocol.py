@@ -175,3 +175,22 @@ def test_schema_command_lists_every_message():
     cmd = next(e for e in entries if e["key"] == "coop/*/base/cmd")
     assert cmd["message"] == "BaseCommand"
     assert "wheel_speeds_radps" in cmd["schema"]["properties"]
+
+
+def test_the_clock_follower_refuses_jumps_and_takes_a_sim_that_moved_on_while_stopped():
+    from protocol.clock import MAX_TICK_STEP, ClockFollower
+
+    def clock(episode, tick):
+        return m.Clock(stamp=tick / 30.0, tick=tick, dt_s=1 / 30, episode=episode)
+
+    f = ClockFollower()
+    assert f.check(clock(2, 500)) is None  # the first, as it comes
+    assert f.check(clock(2, 501)) is None and f.check(clock(2, 499)) is None  # late: let by
+    assert f.latest.tick == 501
+    assert "jumps" in f.check(clock(2, 501 + MAX_TICK_STEP + 1))
+    assert "only the next episode" in f.check(clock(5, 0))  # not in a row with the one before
+    assert "a reset starts at 0" in f.check(clock(3, 4000))
+    assert f.check(clock(3, 0)) is None  # the next episode
+    # Stopped for a minute: the sim's clocks, two in a row, are taken again.
+    assert f.check(clock(3, 1800)) is not None
+    assert f.check(clock(3, 1801)) is None and f.latest.tick == 1801
