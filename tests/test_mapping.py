@@ -349,3 +349,14 @@ def test_plan_through_a_passage_one_cell_wide():
     # A little narrower and it is closed.
     grid = grid_with([lower, (-0.1, 0.6, 0.1, 6.0)])
     assert plan_path(grid, (-2.0, 0.0), (2.0, 0.5), clearance_m=0.3) is None
+
+
+def test_occupied_near_segment_finds_what_stands_in_a_corridor():
+    from services.servo.mapping import OccupancyGrid
+
+    grid = OccupancyGrid()
+    grid.logodds[grid.cell((1.0, 0.3))] = 3.0
+    assert grid.occupied_near_segment((0.0, 0.0), (2.0, 0.0), 0.35)
+    assert not grid.occupied_near_segment((0.0, 0.0), (2.0, 0.0), 0.25)
+    assert not grid.occupied_near_segment((1.5, 0.0), (3.0, 0.0), 0.35)  # beyond its end
+    assert not OccupancyGrid().occupied_near_segment((0.0, 0.0), (2.0, 0.0), 1.0)

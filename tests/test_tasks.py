@@ -1853,3 +1853,31 @@ def test_youbot1_faces_the_code_from_where_it_stands_not_along_the_codes_normal(
 def _rot2(v, a):
     c, s = math.cos(a), math.sin(a)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+def test_youbot1_does_not_hand_over_where_a_box_stands_between_it_and_youbot2():
+    """A box in the way from youBot_2's front code to the point before it (youBot_2 would run
+    into it on its approach, under the object held out above it): another side."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    grid = _room_grid(-2.0, 4.5, -2.5, 3.5)
+    box = grid.mark_disc(np.array([1.5, 1.2]), 0.15)
+    grid.logodds[box] = 3.0
+    ctx.mem.grid = grid
+    ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = np.array([1.5, 0.0]), math.pi / 2
+    youbot1.choose_partner_side(ctx)
+    assert ctx.mem.partner_side != "front"
+    grid.logodds[box] = -2.0  # the box gone: the front again
+    ctx.mem.partner_side = None
+    youbot1.choose_partner_side(ctx)
+    assert ctx.mem.partner_side == "front"
+
+
+def test_youbot1_drives_on_only_with_the_held_objects_reach_free_ahead():
+    """However near the point it drives to (a path's next point 0.3 m ahead), the way must be
+    free for ``way_free_min_m`` ahead of the laser: the object held out reaches beyond it."""
+    ctx = make_ctx()
+    ctx.s.on_laser(scan({0.0: C.way_free_min_m - 0.05}, fill=4.0))
+    assert not youbot1._way_free(ctx, 0.3)
+    ctx.s.on_laser(scan({0.0: C.way_free_min_m + 0.05}, fill=4.0))
+    assert youbot1._way_free(ctx, 0.3) and not youbot1._way_free(ctx, C.explore_free_m)

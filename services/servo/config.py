@@ -77,6 +77,9 @@ class ServoConfig(BaseModel):
     """search_partner: step ahead this far after a full turn without the code."""
     explore_free_m: float = 0.8
     """... only while the laser sees at least this much free space ahead (m)."""
+    way_free_min_m: float = 0.45
+    """Driving on (to a point, to a waypoint) needs at least this free ahead of the laser (m),
+    however near the point: the object held out reaches 0.25 m beyond the laser."""
     partner_marker: str = "youbot2/front"
     partner_distance_m: float = 1.4
     """Distance kept from the partner's QR board while aligning (m, within the depth range)."""

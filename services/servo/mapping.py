@@ -183,6 +183,20 @@ class OccupancyGrid:
             mask[here] = True
         return mask
 
+    def occupied_near_segment(self, a_xy_m, b_xy_m, half_width_m: float) -> bool:
+        """Whether any occupied cell's centre lies within ``half_width_m`` of the segment a-b
+        (odometry frame): something stands in that corridor."""
+        rows, cols = np.nonzero(self.occupied())
+        if not rows.size:
+            return False
+        p = np.stack([self._centres_m[cols], self._centres_m[rows]], axis=1)
+        a, b = np.asarray(a_xy_m, float), np.asarray(b_xy_m, float)
+        d = b - a
+        n2 = float(d @ d)
+        t = np.zeros(len(p)) if n2 < 1e-12 else np.clip((p - a) @ d / n2, 0.0, 1.0)
+        dist = np.linalg.norm(p - (a + t[:, None] * d), axis=1)
+        return bool((dist < half_width_m).any())
+
 
 # --- planning -------------------------------------------------------------------------------
 

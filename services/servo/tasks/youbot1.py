@@ -366,11 +366,24 @@ def _stand_distances(ctx: Context) -> list[float]:
     return list(np.linspace(c.partner_front_look_m, c.partner_distance_m, n))
 
 
+APPROACH_HALF_WIDTH_M = 0.25
+"""youBot_2 comes to the object youBot_1 holds out along the code's normal: nothing the laser
+has shown may stand within this of that line (youBot_2's half width 0.19 m and a margin) ..."""
+OWN_CHASSIS_M = 0.75
+"""... from this far before the code to youBot_1's point (nearer lies youBot_2's own chassis:
+its front 0.46 m before its front code, and the corridor's half width)."""
+
+
 def _reachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -> bool:
+    """youBot_1 can hand over ``distance_m`` before youBot_2's code on ``side``: a planned
+    path reaches the point, and the way from the code to it is free for youBot_2."""
     mem, c = ctx.mem, ctx.c
     if mem.grid is None:
         return True
     stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side, distance_m)
+    near, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side, OWN_CHASSIS_M)
+    if mem.grid.occupied_near_segment(near, stand, APPROACH_HALF_WIDTH_M):
+        return False
     extra = mem.grid.mark_disc(mem.partner_centre_odom,
                                max(0.0, c.partner_clear_m - c.plan_clearance_m))
     return plan_path(mem.grid, here, stand, c.plan_clearance_m, extra) is not None
@@ -475,8 +488,11 @@ def _nothing_nearer(ctx: Context, dist_m: float) -> bool:
 
 
 def _way_free(ctx: Context, dist_m: float) -> bool:
+    """The laser shows the way ahead free for ``dist_m`` (at least ``way_free_min_m``, at
+    most ``explore_free_m``)."""
+    c = ctx.c
     ahead = ctx.s.laser_ahead_m()
-    return ahead is not None and ahead >= min(dist_m, ctx.c.explore_free_m)
+    return ahead is not None and ahead >= min(max(dist_m, c.way_free_min_m), c.explore_free_m)
 
 
 def _code_seen(text: str):
