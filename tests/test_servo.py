@@ -638,17 +638,25 @@ def box_room_scan(room: tuple[float, float, float, float], box: tuple[float, flo
     return scan
 
 
+def run_until_node(agent: Agent, scan, name: str, status: Status, limit_s: float):
+    """youBot_1 on a kinematic base from the origin, its laser ``scan(pose)``, until the tree's
+    node ``name`` has ``status`` or ``limit_s``: the final pose, the time and the poses."""
+    node = next(n for n, _ in walk(agent.root) if n.name == name)
+    path = []
+    pose, t, _ = kinematic_base(
+        agent, (0.0, 0.0, 0.0), 0.0, DT,
+        lambda t, out: path.append(agent.senses.pose_xy_yaw()) or t > limit_s or
+        node.status == status, laser=scan)
+    return pose, t, path
+
+
 def test_search_partner_first_looks_at_a_partner_sized_thing_from_afar():
     """youBot_1 ends the pickup 1 m from a partner-sized box, too near to read codes: before
     any turn on the spot, it drives to ``partner_look_m`` from it and turns to face it."""
     agent = agent_in("search_partner")
     scan = box_room_scan((-3.5, 3.0, -3.0, 3.0), (1.2, 0.0, 0.5))
-    turn = next(n for n, _ in walk(agent.root) if n.name == "turn for a code with its pose")
-    path = []
-    pose, t, _ = kinematic_base(
-        agent, (0.0, 0.0, 0.0), 0.0, DT,
-        lambda t, out: path.append(agent.senses.pose_xy_yaw()) or t > 60.0 or
-        turn.status == Status.RUNNING, laser=scan)
+    pose, t, path = run_until_node(agent, scan, "turn for a code with its pose", Status.RUNNING,
+                                   60.0)
     turned = sum(abs(math.remainder(b[2] - a[2], 2 * math.pi))
                  for a, b in zip(path, path[1:], strict=False))
     assert turned < 2 * math.pi + 0.4  # about to drive there, and back to face it: no more
@@ -660,20 +668,16 @@ def test_search_partner_first_looks_at_a_partner_sized_thing_from_afar():
 
 def test_youbot1_drives_round_a_box_the_laser_shows_on_a_planned_path():
     """youBot_2's front known behind a box: the drive there plans on the laser's occupancy
-    grid and goes round the box, its base centre never nearer the box than the chassis'
-    half diagonal, where the straight way (and the old blocked-way check) would stop."""
+    grid and goes round the box, clear of it, where the straight way (and the blocked-way
+    check) would stop."""
     agent = agent_in("search_partner")
     mem = agent.ctx.mem
     box = (1.4, 0.0, 0.6)
     mem.partner_front_odom, mem.partner_front_heading_rad = np.array([2.8, 0.0]), 0.0
     scan = box_room_scan((-2.0, 4.5, -2.5, 2.5), box)
-    drive = next(n for n, _ in walk(agent.root) if n.name == "drive in front of youbot2")
-    path = []
-    pose, t, _ = kinematic_base(
-        agent, (0.0, 0.0, 0.0), 0.0, DT,
-        lambda t, out: path.append(agent.senses.pose_xy_yaw()) or t > 90.0 or
-        drive.status == Status.SUCCESS, laser=scan)
-    assert drive.status == Status.SUCCESS and t < 90.0
+    pose, t, path = run_until_node(agent, scan, "drive in front of youbot2", Status.SUCCESS,
+                                   90.0)
+    assert t < 90.0
     assert math.dist(pose[:2], mem.partner_front_odom) < C.point_tol_m + 0.05
     gap = min(math.hypot(max(abs(p[0] - box[0]) - box[2] / 2, 0.0),
                          max(abs(p[1] - box[1]) - box[2] / 2, 0.0)) for p in path)
