@@ -277,8 +277,7 @@ def _facing_code(ctx: Context) -> float | None:
     mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
     if mem.partner_centre_odom is None or mem.partner_yaw_odom is None or pose is None:
         return mem.partner_front_heading_rad
-    T = T_PEDESTAL_QR_BOARDS[mem.partner_side or "front"]
-    code = mem.partner_centre_odom + _rot(T[:2, 3], mem.partner_yaw_odom)
+    code = code_centre(mem.partner_centre_odom, mem.partner_yaw_odom, mem.partner_side or "front")
     return math.atan2(code[1] - pose[1], code[0] - pose[0])
 
 
@@ -322,13 +321,18 @@ def partner_pose_from_code(ctx: Context) -> tuple[np.ndarray, float] | None:
     return None
 
 
+def code_centre(origin_odom: np.ndarray, yaw_rad: float, side: str) -> np.ndarray:
+    """The centre (x, y) of youBot_2's code on ``side``, its pedestal at ``origin_odom`` with
+    yaw ``yaw_rad`` (odometry frame)."""
+    return np.asarray(origin_odom, float) + _rot(T_PEDESTAL_QR_BOARDS[side][:2, 3], yaw_rad)
+
+
 def stand_before(origin_odom: np.ndarray, yaw_rad: float, side: str, distance_m: float
                  ) -> tuple[np.ndarray, float]:
     """The point ``distance_m`` before youBot_2's code on ``side`` (its pedestal at
     ``origin_odom`` with yaw ``yaw_rad``, odometry frame) and the heading that faces it."""
-    T = T_PEDESTAL_QR_BOARDS[side]
-    centre = np.asarray(origin_odom, float) + _rot(T[:2, 3], yaw_rad)
-    normal = _rot(T[:2, 0], yaw_rad)
+    centre = code_centre(origin_odom, yaw_rad, side)
+    normal = _rot(T_PEDESTAL_QR_BOARDS[side][:2, 0], yaw_rad)
     heading = math.atan2(-normal[1], -normal[0])
     return centre + distance_m * normal, heading
 
@@ -502,7 +506,7 @@ def _code_seen(text: str):
 def _partner_pose_seen(ctx: Context) -> bool:
     """One of youBot_2's codes is in this frame with the depth that gives its pose (a code
     beyond the depth range tells no pose: turning on, the search looks for a nearer view)."""
-    return partner_front_from_code(ctx) is not None
+    return partner_pose_from_code(ctx) is not None
 
 
 def _pose_or_on(ctx: Context, pose: str) -> py_trees.behaviour.Behaviour:
