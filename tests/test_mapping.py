@@ -261,6 +261,23 @@ def test_plan_none_when_the_goal_is_blocked_or_outside():
     assert plan_path(grid, (-2.0, 0.0), (0.0, 0.0), clearance_m=0.3) is None  # inside
     assert plan_path(grid, (-2.0, 0.0), (0.7, 0.0), clearance_m=0.3) is None  # within clearance
     assert plan_path(grid, (-2.0, 0.0), (0.9, 0.0), clearance_m=0.3) is not None
+
+
+def test_plan_reaches_a_goal_within_clearance_where_the_body_fits():
+    """A goal 0.4 m from a box with a clearance of 0.5: refused, but reached with a goal
+    clearance of 0.35 (the base's body fits there), the path keeping the full clearance until
+    near the goal; a goal 0.25 m from it: refused."""
+    box = (-0.5, -0.5, 0.5, 0.5)
+    grid = grid_with([box])
+    assert plan_path(grid, (-2.0, 2.0), (0.9, 0.0), clearance_m=0.5) is None
+    path = plan_path(grid, (-2.0, 2.0), (0.9, 0.0), clearance_m=0.5, goal_clearance_m=0.35)
+    assert path is not None and np.allclose(path[-1], (0.9, 0.0))
+    pts = samples(path)
+    assert box_distance(pts, box).min() > 0.35 - grid.resolution_m
+    far = np.linalg.norm(pts - np.array([0.9, 0.0]), axis=1) > 0.5 + 2 * grid.resolution_m
+    assert box_distance(pts[far], box).min() > 0.5 - 2 * grid.resolution_m
+    assert plan_path(grid, (-2.0, 2.0), (0.75, 0.0), clearance_m=0.5,
+                     goal_clearance_m=0.35) is None
     assert plan_path(grid, (-2.0, 0.0), (7.0, 0.0), clearance_m=0.3) is None  # off the grid
 
 
@@ -360,3 +377,96 @@ def test_occupied_near_segment_finds_what_stands_in_a_corridor():
     assert not grid.occupied_near_segment((0.0, 0.0), (2.0, 0.0), 0.25)
     assert not grid.occupied_near_segment((1.5, 0.0), (3.0, 0.0), 0.35)  # beyond its end
     assert not OccupancyGrid().occupied_near_segment((0.0, 0.0), (2.0, 0.0), 1.0)
+
+
+# --- scan matching ------------------------------------------------------------------------------
+
+ROOM_BOXES = [(-2.05, -2.5, -2.0, 2.5), (2.0, -2.5, 2.05, 2.5), (-2.0, -2.55, 2.0, -2.5),
+              (-2.0, 2.5, 2.0, 2.55), (0.5, 0.5, 1.0, 0.9)]
+"""A 4 x 5 m room with 5 cm walls and a box."""
+
+
+def compose(a, d):
+    """Pose ``a`` moved by ``d`` (in a's frame)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], a[2] + d[2])
+
+
+def relative(a, b):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return (c * dx + s * dy, -s * dx + c * dy, math.remainder(b[2] - a[2], 2 * math.pi))
+
+
+def room_map(rng, pose=(0.0, 0.0, 0.0)):
+    grid = OccupancyGrid()
+    for yaw in np.linspace(0.0, 2.0 * math.pi, 12, endpoint=False):
+        p = (pose[0], pose[1], float(yaw))
+        grid.integrate_scan(p, SENSOR_XY_BASE_M, ANGLES_RAD,
+                            cast_scan(p, ROOM_BOXES) + rng.normal(0.0, 0.01, ANGLES_RAD.size),
+                            RANGE_MAX_M)
+    return grid
+
+
+@pytest.mark.parametrize("truth", [(0.3, -0.2, 0.4), (-1.0, 1.0, 2.5), (1.2, -1.5, -2.0)])
+@pytest.mark.parametrize("off", [(0.05, -0.03, math.radians(2.0)), (0.0, 0.0, 0.0),
+                                 (-0.04, 0.04, math.radians(-1.5))])
+def test_match_scan_finds_the_pose_a_scan_was_taken_at(truth, off):
+    from services.servo.mapping import match_scan
+
+    rng = np.random.default_rng(1)
+    grid = room_map(rng)
+    ranges = cast_scan(truth, ROOM_BOXES) + rng.normal(0.0, 0.01, ANGLES_RAD.size)
+    guess = tuple(t + o for t, o in zip(truth, off, strict=True))
+    got = match_scan(grid, guess, SENSOR_XY_BASE_M, ANGLES_RAD, ranges, RANGE_MAX_M)
+    assert got is not None
+    assert math.hypot(got[0] - truth[0], got[1] - truth[1]) < 0.03
+    assert abs(math.degrees(math.remainder(got[2] - truth[2], 2 * math.pi))) < 1.0
+
+
+def test_match_scan_refuses_what_it_cannot_fit():
+    from services.servo.mapping import match_scan
+
+    rng = np.random.default_rng(2)
+    ranges = cast_scan((0.0, 0.0, 0.0), ROOM_BOXES)
+    assert match_scan(OccupancyGrid(), (0.0, 0.0, 0.0), SENSOR_XY_BASE_M, ANGLES_RAD, ranges,
+                      RANGE_MAX_M) is None  # nothing mapped yet
+    grid = room_map(rng)
+    other_room = [(-3.05, -1.5, -3.0, 1.5), (0.8, -1.5, 0.85, 1.5), (-3.0, -1.55, 0.8, -1.5),
+                  (-3.0, 1.5, 0.8, 1.55)]
+    assert match_scan(grid, (0.0, 0.0, 0.0), SENSOR_XY_BASE_M, ANGLES_RAD,
+                      cast_scan((0.0, 0.0, 0.0), other_room), RANGE_MAX_M) is None
+    assert match_scan(grid, (0.0, 0.0, 0.0), SENSOR_XY_BASE_M, ANGLES_RAD,
+                      np.zeros(ANGLES_RAD.size), RANGE_MAX_M) is None  # no return at all
+    # A guess far off (0.4 m) is no small drift to correct: refused, not jumped to.
+    assert match_scan(grid, (0.4, 0.0, 0.0), SENSOR_XY_BASE_M, ANGLES_RAD, ranges,
+                      RANGE_MAX_M) is None
+
+
+@pytest.mark.parametrize("yaw_scale", [1.03, 0.97])
+def test_matching_every_scan_holds_the_pose_where_odometry_drifts(yaw_scale):
+    """A base that turns, drives and turns again with odometry 3 % off in yaw and 1 % in
+    distance: odometry ends degrees off; the pose corrected scan by scan stays within a degree
+    and a few centimetres of the truth, the map built at it."""
+    from services.servo.mapping import match_scan
+
+    rng = np.random.default_rng(3)
+    truth = [(0.0, 0.0, 0.0)]
+    for n, step in [(140, (0.0, 0.0, 0.045)), (40, (0.025, 0.0, 0.0)), (70, (0.0, 0.0, -0.045)),
+                    (50, (0.025, 0.0, 0.0)), (140, (0.0, 0.0, 0.045)), (30, (0.025, 0.0, 0.0))]:
+        for _ in range(n):
+            truth.append(compose(truth[-1], step))
+    grid, est, odom = OccupancyGrid(), truth[0], truth[0]
+    for k, pose in enumerate(truth):
+        if k:
+            d = relative(truth[k - 1], pose)
+            d = (1.01 * d[0], 1.01 * d[1], yaw_scale * d[2])
+            odom, est = compose(odom, d), compose(est, d)
+        ranges = cast_scan(pose, ROOM_BOXES) + rng.normal(0.0, 0.01, ANGLES_RAD.size)
+        got = match_scan(grid, est, SENSOR_XY_BASE_M, ANGLES_RAD, ranges, RANGE_MAX_M)
+        est = got if got is not None else est
+        grid.integrate_scan(est, SENSOR_XY_BASE_M, ANGLES_RAD, ranges, RANGE_MAX_M)
+    end = truth[-1]
+    assert abs(math.degrees(math.remainder(odom[2] - end[2], 2 * math.pi))) > 5.0
+    assert abs(math.degrees(math.remainder(est[2] - end[2], 2 * math.pi))) < 1.0
+    assert math.hypot(est[0] - end[0], est[1] - end[1]) < 0.05

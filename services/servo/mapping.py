@@ -203,7 +203,8 @@ class OccupancyGrid:
 
 def plan_path(grid: OccupancyGrid, start_xy_m, goal_xy_m, clearance_m: float,
               extra_obstacles: np.ndarray | None = None,
-              unknown_cost: float = 0.5, max_expansions: int = 200_000) -> list[np.ndarray] | None:
+              unknown_cost: float = 0.5, max_expansions: int = 200_000,
+              goal_clearance_m: float | None = None) -> list[np.ndarray] | None:
     """A shortest collision-free path from start to goal (odometry frame, m) for a round robot
     of radius clearance_m, or None.
 
@@ -214,7 +215,10 @@ def plan_path(grid: OccupancyGrid, start_xy_m, goal_xy_m, clearance_m: float,
     clearance, ramping down to 0) keeps a margin where there is room. A start inside the
     inflated zone (the robot near a wall) may leave it: blocked cells that are not obstacle
     cells are allowed within max(0.3 m, clearance_m) of the start, in the connected region of
-    such cells around it, at a high cost; the start cell itself is always allowed.
+    such cells around it, at a high cost; the start cell itself is always allowed. With
+    ``goal_clearance_m`` (less than clearance_m), a goal inside the inflated zone but at least
+    that far from every obstacle is reached the same way, through the cells near it that keep
+    that distance (a goal estimate that wobbles at a wall's clearance).
 
     The search is 8-connected (no diagonal step past a corner of a disallowed cell), each step
     costing its length times the mean of its two cells' costs per metre; it runs on 0.1 m
@@ -222,10 +226,10 @@ def plan_path(grid: OccupancyGrid, start_xy_m, goal_xy_m, clearance_m: float,
     shortcut segments all pass the check on the cells. The result is the waypoints from start
     to goal, simplified by line-of-sight shortcutting (each straight segment stays in allowed
     cells), the first being start_xy_m itself and the last goal_xy_m itself. None when the
-    start or the goal is out of the grid, the goal is blocked (inside an inflated obstacle),
-    the goal is unreachable (also from a start on an obstacle cell walled in by others), or
-    the region the search would have to cover (the allowed cells connected to the start) holds
-    more than max_expansions cells.
+    start or the goal is out of the grid, the goal is blocked (within clearance_m of an
+    obstacle, or goal_clearance_m where given), the goal is unreachable (also from a start on
+    an obstacle cell walled in by others), or the region the search would have to cover (the
+    allowed cells connected to the start) holds more than max_expansions cells.
     """
     n, res = grid.n, grid.resolution_m
     start_rc = grid.cell(start_xy_m)
@@ -247,7 +251,9 @@ def plan_path(grid: OccupancyGrid, start_xy_m, goal_xy_m, clearance_m: float,
     else:
         dist_m = np.full((n, n), np.inf)
     blocked = dist_m <= clearance_m + 1e-9
-    if blocked[goal_rc]:
+    goal_clear_m = clearance_m if goal_clearance_m is None else min(goal_clearance_m,
+                                                                     clearance_m)
+    if blocked[goal_rc] and dist_m[goal_rc] <= goal_clear_m + 1e-9:
         return None
 
     cost = 1.0 + unknown_cost * (~occupied & ~grid.free() & ~obstacles)
@@ -259,6 +265,12 @@ def plan_path(grid: OccupancyGrid, start_xy_m, goal_xy_m, clearance_m: float,
                                 max(_ESCAPE_RADIUS_M, clearance_m))
         allowed |= escape
         cost += (_SOFT_COST_PER_M + _ESCAPE_COST_PER_M) * escape
+    if blocked[goal_rc]:  # a goal near a wall: reached through the cells near it that the
+        # base's own body fits in
+        near_goal = _escape_region(grid, blocked & (dist_m > goal_clear_m + 1e-9), goal_rc,
+                                   clearance_m)
+        allowed |= near_goal
+        cost += (_SOFT_COST_PER_M + _ESCAPE_COST_PER_M) * near_goal
 
     if start_rc == goal_rc:
         return [start_xy, goal_xy]
@@ -395,3 +407,98 @@ def _shortcut(grid: OccupancyGrid, allowed: np.ndarray, pts: np.ndarray,
             i += 1
         out.append(pts[i])
     return [np.array(p, dtype=float) for p in out]
+
+
+# --- localisation -----------------------------------------------------------------------------
+
+MATCH_MIN_CELLS = 150
+"""The grid needs at least this many occupied cells before a scan is matched against it."""
+MATCH_INLIER_M = 0.15
+"""A return counts towards the fit when it lies within this of an occupied cell (at the pose
+being refined); farther ones (something new, or unseen before) are left out."""
+MATCH_FINE_INLIER_M = 0.05
+"""... and within this in the fit's second half (a wall's stretch newly in view beyond its mapped
+end, or a box's new face beside its mapped corner, must not drag the pose along)."""
+MATCH_MIN_INLIER_FRACTION = 0.6
+"""The fit is used only when at least this share of the scan's returns are inliers ..."""
+MATCH_MIN_INLIERS = 40
+"""... and at least this many."""
+MATCH_MAX_STEP_M = 0.1
+MATCH_MAX_STEP_RAD = math.radians(3.0)
+"""A correction larger than this in one scan is refused (a bad fit, not odometry's drift:
+between two scans at 10 Hz the base turns at most ~0.1 rad, and odometry's error is a few
+per cent of that)."""
+_MATCH_SIGMA_M = 0.02
+"""The fit's weight of one return (its distance to the nearest occupied cell's centre, m) ..."""
+_PRIOR_SIGMA_M = 0.05
+_PRIOR_SIGMA_RAD = math.radians(1.0)
+"""... against the prediction's (odometry's step since the last scan): where the scan alone
+does not fix the pose (one straight wall), the prediction does."""
+
+
+def match_scan(grid: OccupancyGrid, pose_xy_yaw: tuple[float, float, float], sensor_xy_base_m,
+               angles_rad: np.ndarray, ranges_m: np.ndarray, range_max_m: float,
+               range_min_m: float = 0.08, iterations: int = 8
+               ) -> tuple[float, float, float] | None:
+    """The base pose (grid frame) near ``pose_xy_yaw`` (the prediction: odometry's) at which
+    the scan's returns best fit the grid's occupied cells, or None when the grid holds too
+    little to match against or the fit is poor (too few returns near occupied cells, or a
+    correction beyond ``MATCH_MAX_STEP_*``).
+
+    A likelihood-field fit: the distance from each return to the nearest occupied cell's
+    centre (a Euclidean distance transform, interpolated), minimised by Gauss-Newton over
+    (x, y, yaw) with a prior on the prediction, inliers (within ``MATCH_INLIER_M``) only.
+    Matching every scan before it goes into the grid keeps the grid and the pose
+    consistent: odometry's slow drift (wheel radii, the rollers' slip when turning) is
+    corrected scan by scan instead of smearing the map.
+    """
+    occupied = grid.occupied()
+    if int(occupied.sum()) < MATCH_MIN_CELLS:
+        return None
+    res = grid.resolution_m
+    # The distance to the nearest occupied cell's edge (its centre's less half a cell, at least
+    # 0): a return anywhere in an occupied cell fits, so the cells' quantisation (a wall on a
+    # cell boundary lies half a cell from the centres) does not pull the pose.
+    field = np.maximum(ndimage.distance_transform_edt(~occupied) * res - 0.5 * res, 0.0)
+    grad_r, grad_c = np.gradient(field, res)
+    ranges = np.asarray(ranges_m, dtype=np.float64).ravel()
+    angles = np.asarray(angles_rad, dtype=np.float64).ravel()
+    with np.errstate(invalid="ignore"):
+        valid = (ranges >= range_min_m) & (ranges < float(range_max_m)) & (ranges > 0.0)
+    if int(valid.sum()) < MATCH_MIN_INLIERS:
+        return None
+    sx, sy = float(sensor_xy_base_m[0]), float(sensor_xy_base_m[1])
+    px = sx + ranges[valid] * np.cos(angles[valid])  # the returns in base_link
+    py = sy + ranges[valid] * np.sin(angles[valid])
+    prior = np.array([_PRIOR_SIGMA_M, _PRIOR_SIGMA_M, _PRIOR_SIGMA_RAD]) ** -2
+    x0 = np.array([float(v) for v in pose_xy_yaw])
+    est = x0.copy()
+    inliers = np.zeros(px.shape, dtype=bool)
+    for k in range(iterations):
+        gate = MATCH_INLIER_M if k < iterations // 2 else MATCH_FINE_INLIER_M
+        c, s = math.cos(est[2]), math.sin(est[2])
+        wx, wy = est[0] + c * px - s * py, est[1] + s * px + c * py
+        coords = np.stack([(wy + grid.half_size_m) / res - 0.5,
+                           (wx + grid.half_size_m) / res - 0.5])
+        d = ndimage.map_coordinates(field, coords, order=1, mode="nearest")
+        gx = ndimage.map_coordinates(grad_c, coords, order=1, mode="nearest")
+        gy = ndimage.map_coordinates(grad_r, coords, order=1, mode="nearest")
+        inside = (coords[0] >= 0) & (coords[0] <= grid.n - 1) & (coords[1] >= 0) & (
+            coords[1] <= grid.n - 1)
+        inliers = inside & (d < gate)
+        if int(inliers.sum()) < MATCH_MIN_INLIERS:
+            return None
+        # d(world point)/d(yaw) = (-(s px + c py), c px - s py)
+        j_yaw = gx * -(s * px + c * py) + gy * (c * px - s * py)
+        jac = np.stack([gx, gy, j_yaw], axis=1)[inliers]
+        r = d[inliers]
+        w = 1.0 / (1.0 + (r / _MATCH_SIGMA_M) ** 2) / _MATCH_SIGMA_M ** 2  # Cauchy weights
+        h = (jac * w[:, None]).T @ jac + np.diag(prior)
+        g = jac.T @ (w * r) + prior * (est - x0)
+        est = est + np.linalg.solve(h, -g)
+    if inliers.sum() < MATCH_MIN_INLIER_FRACTION * px.size:
+        return None
+    if math.hypot(est[0] - x0[0], est[1] - x0[1]) > MATCH_MAX_STEP_M or abs(
+            math.remainder(est[2] - x0[2], 2 * math.pi)) > MATCH_MAX_STEP_RAD:
+        return None
+    return float(est[0]), float(est[1]), math.remainder(float(est[2]), 2 * math.pi)

@@ -3,7 +3,8 @@
 Pure: no I/O and no decisions. The servo service feeds it (``on_*``); the behaviour trees'
 leaves read it. Everything is in the robot's own frames: ``base_link`` (x ahead, y left, z up,
 on the floor under the chassis centre), the camera from the joint angles and the mounts of
-:mod:`protocol.robot`, and the odometry frame (where the robot started, by dead reckoning).
+:mod:`protocol.robot`, and the odometry frame (where the robot started, by dead reckoning; on
+youBot_1 corrected by matching each laser scan against its map, :func:`.mapping.match_scan`).
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ class Senses:
         self.markers: m.PerceptionMarkers | None = None
         self.joints: m.JointState | None = None
         self.odom: m.Odometry | None = None
+        self.odom_correction: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        """The correction applied to odometry's pose (x m, y m, yaw rad: the corrected pose is
+        this transform composed with odometry's): kept by the scan matching, identity without."""
         self.info: m.CameraInfo | None = None
         self.laser: m.LaserScan | None = None
         self.depth_mm: np.ndarray | None = None
@@ -229,11 +233,26 @@ class Senses:
 
     # -- odometry -----------------------------------------------------------------------------
     def pose_xy_yaw(self) -> tuple[float, float, float] | None:
-        """(x m, y m, yaw rad) in the odometry frame, None before odometry."""
+        """(x m, y m, yaw rad) in the odometry frame (odometry's pose, corrected), None before
+        odometry."""
         if self.odom is None:
             return None
         p = self.odom.pose
-        return p.x_m, p.y_m, p.yaw_rad
+        cx, cy, cyaw = self.odom_correction
+        c, s = math.cos(cyaw), math.sin(cyaw)
+        return (cx + c * p.x_m - s * p.y_m, cy + s * p.x_m + c * p.y_m,
+                math.remainder(cyaw + p.yaw_rad, 2 * math.pi))
+
+    def correct_pose(self, pose_xy_yaw: tuple[float, float, float]) -> None:
+        """From now on odometry's latest pose is taken to be ``pose_xy_yaw`` (a scan match's), and
+        every later one moved by the same correction."""
+        if self.odom is None:
+            return
+        p = self.odom.pose
+        cyaw = math.remainder(pose_xy_yaw[2] - p.yaw_rad, 2 * math.pi)
+        c, s = math.cos(cyaw), math.sin(cyaw)
+        self.odom_correction = (pose_xy_yaw[0] - (c * p.x_m - s * p.y_m),
+                                pose_xy_yaw[1] - (s * p.x_m + c * p.y_m), cyaw)
 
     def to_odom(self, p_base) -> np.ndarray | None:
         """A base_link point's (x, y) in the odometry frame (m), None before odometry."""

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from py_trees.common import Status
 
+from protocol.task import PARTNER_HALF_DIAGONAL_M
+
 from ..laws import ServoTask
 from ..mapping import plan_path
 from ..senses import Twist
@@ -238,7 +240,10 @@ class DriveToPoint(Leaf):
     ("blocked") when the way stays blocked for ``blocked_s``; SUCCESS early once ``until``
     holds. With ``plan``, it heads for the next waypoint of a path planned on youBot_1's
     occupancy grid (:func:`..mapping.plan_path`: round what the laser has shown and the
-    circle ``avoid(ctx)``, keeping ``plan_clearance_m``), planned anew every ``replan_s``.
+    circle ``avoid(ctx)``, keeping ``plan_clearance_m``), planned anew every ``replan_s``; when
+    a new plan finds no path, the last path found is followed on for up to ``PATH_KEPT_S``
+    (a goal estimate wobbling at a wall's clearance must not switch the drive between the path
+    and the straight line every replan).
     Without a grid or a path (or without ``plan``), the path is the straight line, or, when
     it passes within the circle ``avoid(ctx)`` ((centre in the odometry frame, radius m):
     something to go round), towards a point on the circle's side first, re-chosen every
@@ -259,10 +264,11 @@ class DriveToPoint(Leaf):
         self.path: list[np.ndarray] | None = None
         """The latest planned path (odometry frame), start first; None without one."""
         self._planned_s = -math.inf
+        self._path_found_s = -math.inf
 
     def initialise(self) -> None:
         self._blocked_since = None
-        self.path, self._planned_s = None, -math.inf
+        self.path, self._planned_s, self._path_found_s = None, -math.inf, -math.inf
         self.feedback_message = ""
 
     def _waypoint(self, goal: np.ndarray, circle: tuple[np.ndarray, float] | None
@@ -277,8 +283,13 @@ class DriveToPoint(Leaf):
         if ctx.now - self._planned_s >= c.replan_s:
             extra = None if circle is None else grid.mark_disc(
                 circle[0], max(0.0, circle[1] - c.plan_clearance_m))
-            self.path = plan_path(grid, here, np.asarray(goal, float), c.plan_clearance_m,
-                                  extra)
+            path = plan_path(grid, here, np.asarray(goal, float), c.plan_clearance_m, extra,
+                             goal_clearance_m=GOAL_CLEARANCE_M)
+            if path is not None or self.path is None or ctx.now - self._path_found_s > \
+                    PATH_KEPT_S:
+                self.path = path
+            if path is not None:
+                self._path_found_s = ctx.now
             self._planned_s = ctx.now
         if not self.path:
             return None
@@ -330,6 +341,11 @@ class DriveToPoint(Leaf):
         return Status.RUNNING
 
 
+GOAL_CLEARANCE_M = PARTNER_HALF_DIAGONAL_M
+"""A drive's goal nearer than ``plan_clearance_m`` to what the laser has shown is still planned
+for while a youBot's base fits there (half its diagonal from it)."""
+PATH_KEPT_S = 3.0
+"""How long a drive follows its last path on while new plans find none (sim s)."""
 PURSUIT_LOOKAHEAD_M = 0.3
 """A planned path is followed towards the point this far along it beyond the robot's nearest
 point on it (pure pursuit): a corner is cut by less than a tenth of a metre."""

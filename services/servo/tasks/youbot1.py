@@ -8,6 +8,7 @@ visual servoing, grasp it, find youBot_2's code, align with it, say "view", wait
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -18,7 +19,7 @@ from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
 from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
-from ..mapping import OccupancyGrid, plan_path
+from ..mapping import OccupancyGrid, match_scan, plan_path
 from ..senses import FRONT_X_M, LASER_SELF_M, LASER_XY_M
 from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
@@ -40,6 +41,7 @@ from .leaves import (
     turn_rate,
 )
 
+log = logging.getLogger(__name__)
 Seq = py_trees.composites.Sequence
 Sel = py_trees.composites.Selector
 
@@ -374,23 +376,33 @@ APPROACH_HALF_WIDTH_M = 0.25
 """youBot_2 comes to the object youBot_1 holds out along the code's normal: nothing the laser
 has shown may stand within this of that line (youBot_2's half width 0.19 m and a margin) ..."""
 OWN_CHASSIS_M = 0.75
-"""... from this far before the code to youBot_1's point (nearer lies youBot_2's own chassis:
-its front 0.46 m before its front code, and the corridor's half width)."""
+"""... from this far before the code (nearer lies youBot_2's own chassis: its front 0.46 m
+before its front code, and the corridor's half width) ..."""
+HELD_AHEAD_M = 0.6
+"""... to this much short of youBot_1's point: youBot_1 holds the object out at most this far
+ahead of its base centre (the arm's present pose: 0.45 m by default, at most 0.6), and youBot_2
+comes no nearer than the object. (A wall behind or beside youBot_1's point is none of youBot_2's
+business.)"""
 
 
-def _reachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -> bool:
-    """youBot_1 can hand over ``distance_m`` before youBot_2's code on ``side``: a planned
-    path reaches the point, and the way from the code to it is free for youBot_2."""
+def unreachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -> str | None:
+    """Why youBot_1 cannot hand over ``distance_m`` before youBot_2's code on ``side``
+    (None: it can): no planned path reaches the point, or the way from the code to it is not
+    free for youBot_2."""
     mem, c = ctx.mem, ctx.c
     if mem.grid is None:
-        return True
+        return None
     stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side, distance_m)
     near, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side, OWN_CHASSIS_M)
-    if mem.grid.occupied_near_segment(near, stand, APPROACH_HALF_WIDTH_M):
-        return False
+    held, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side,
+                           max(OWN_CHASSIS_M, distance_m - HELD_AHEAD_M))
+    if mem.grid.occupied_near_segment(near, held, APPROACH_HALF_WIDTH_M):
+        return "something stands in youBot_2's way to it"
     extra = mem.grid.mark_disc(mem.partner_centre_odom,
                                max(0.0, c.partner_clear_m - c.plan_clearance_m))
-    return plan_path(mem.grid, here, stand, c.plan_clearance_m, extra) is not None
+    if plan_path(mem.grid, here, stand, c.plan_clearance_m, extra) is None:
+        return "no path to it"
+    return None
 
 
 def choose_partner_side(ctx: Context) -> None:
@@ -405,9 +417,13 @@ def choose_partner_side(ctx: Context) -> None:
         return
     mem.partner_side_checked_s = ctx.now
     here = np.array(pose[:2])
-    if mem.partner_side is not None and _reachable(
-            ctx, mem.partner_side, mem.partner_stand_m or ctx.c.partner_front_look_m, here):
-        return
+    if mem.partner_side is not None:
+        why = unreachable(ctx, mem.partner_side,
+                          mem.partner_stand_m or ctx.c.partner_front_look_m, here)
+        if why is None:
+            return
+        log.info("%.2f s: youbot2's %s side, %.2f m before its code: %s", ctx.now,
+                 mem.partner_side, mem.partner_stand_m or ctx.c.partner_front_look_m, why)
 
     def distance(side: str) -> float:
         stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side,
@@ -416,8 +432,11 @@ def choose_partner_side(ctx: Context) -> None:
 
     others = sorted((s for s in T_PEDESTAL_QR_BOARDS if s != "front"), key=distance)
     chosen = next(((s, d) for s in ["front", *others] for d in _stand_distances(ctx)
-                   if _reachable(ctx, s, d, here)), None)
+                   if unreachable(ctx, s, d, here) is None), None)
     if chosen is not None:
+        if chosen != (mem.partner_side, mem.partner_stand_m):
+            log.info("%.2f s: handing over at youbot2's %s side, %.2f m before its code",
+                     ctx.now, *chosen)
         mem.partner_side, mem.partner_stand_m = chosen
     elif mem.partner_side is None:
         mem.partner_side, mem.partner_stand_m = "front", ctx.c.partner_front_look_m
@@ -448,7 +467,9 @@ def observe(ctx: Context) -> None:
 
 
 def map_scan(ctx: Context) -> None:
-    """A scan not yet in youBot_1's occupancy grid goes in (the grid made with the first)."""
+    """A scan not yet in youBot_1's occupancy grid goes in (the grid made with the first), at
+    the pose where it fits the grid best (:func:`..mapping.match_scan`; odometry's when it does
+    not fit): that pose corrects odometry's from then on."""
     s, mem = ctx.s, ctx.mem
     pose = s.pose_xy_yaw()
     if s.laser is None or pose is None or s.laser.stamp == mem.grid_stamp_s:
@@ -458,6 +479,10 @@ def map_scan(ctx: Context) -> None:
     scan = s.laser
     r = np.asarray(scan.ranges_m, float)
     ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+    matched = match_scan(mem.grid, pose, LASER_XY_M, ang, r, scan.range_max_m, LASER_SELF_M)
+    if matched is not None:
+        s.correct_pose(matched)
+        pose = matched
     mem.grid.integrate_scan(pose, LASER_XY_M, ang, r, scan.range_max_m, LASER_SELF_M)
     mem.grid_stamp_s = scan.stamp
 
