@@ -340,13 +340,13 @@ class GripperCommand(Message):
 
 # -- services ---------------------------------------------------------------------------------
 ArmGoalName = Literal[
-    "search", "approach", "pre_grasp", "grasp", "lift", "present", "release", "stow",
+    "search", "survey", "approach", "pre_grasp", "grasp", "lift", "present", "release", "stow",
     "take", "carry", "place",
 ]
-"""youbot1: search, approach (camera poses), pre_grasp, grasp (target: the object's centre on
-the floor), lift, present, release, stow. youbot2: search, take (target: the centre of the end
-face of the object held out by youbot1), carry, place (target: the floor point to set the object
-down on), release, stow."""
+"""youbot1: search, survey, approach (camera poses), pre_grasp, grasp (target: the object's
+centre on the floor), lift, present, release, stow. youbot2: search, take (target: the centre
+of the end face of the object held out by youbot1), carry, place (target: the floor point to
+set the object down on), release, stow."""
 
 
 class ArmGoal(Message):

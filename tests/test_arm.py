@@ -764,3 +764,10 @@ def test_youbot2_take_and_place_plans():
     assert low[2, 3] - held_object_span_m("youbot2")[1] == pytest.approx(C.place_gap_m, abs=1e-3)
     np.testing.assert_allclose(low[:2, 3], (0.45, 0.0), atol=1e-3)
     assert place.holding_after is False
+
+
+def test_every_goal_of_either_robot_has_a_timeout():
+    from services.arm.goals import YOUBOT1_GOALS, YOUBOT2_GOALS
+
+    for name in YOUBOT1_GOALS | YOUBOT2_GOALS:
+        assert C.timeout_s(name) > 0.0, name

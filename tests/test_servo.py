@@ -256,8 +256,51 @@ def test_init_waits_for_the_search_pose_then_aligns_to_the_wall():
     assert out.twist[2] < 0
     agent.senses.on_wall_depth(3.0, 1.500, 1.505)
     for i in range(30):
-        agent.step(3.0 + i * DT, DT)
+        out = agent.step(3.0 + i * DT, DT)
+        if out.arm_goal is not None:
+            break
+    assert agent.phase == "survey" and out.arm_goal.name == "survey"  # looking up, for codes
+
+
+def survey_agent(q) -> Agent:
+    agent = agent_in("survey", q)
+    agent.senses.on_odom(odom(0.0))
+    out = agent.step(0.0, DT)
+    assert out.arm_goal.name == "survey"
+    arm_answer(agent, 0.05)
+    return agent
+
+
+def test_the_survey_turns_until_youbot2s_pose_rests_on_its_codes_then_takes_the_search_pose():
+    from services.servo.tasks.youbot1 import SURVEY_POSE_SAMPLES
+
+    agent = survey_agent(look_down_q())
+    assert agent.step(0.1, DT).twist[2] > 0  # turning
+    agent.senses.on_markers(front_code(0.2, 2.0, 2.1))
+    t = 0.2
+    for _ in range(SURVEY_POSE_SAMPLES + 2):
+        out = agent.step(t, DT)
+        t += DT
+        if agent.phase != "survey":
+            break
+    assert agent.phase == "to_search_pose" and out.arm_goal.name == "search"
+    assert agent.ctx.mem.partner_centre_odom is not None  # remembered for the partner search
+    assert len(agent.ctx.mem.partner_poses) >= SURVEY_POSE_SAMPLES
+    arm_answer(agent, t)
+    agent.step(t + DT, DT)
     assert agent.phase == "search_object"
+
+
+def test_a_survey_that_sees_no_code_goes_on_after_one_turn():
+    agent = survey_agent(look_down_q())
+    t, yaw = 0.1, 0.0
+    while agent.phase == "survey" and t < 20.0:
+        agent.senses.on_odom(odom(0.0, yaw=yaw, stamp=t))
+        out = agent.step(t, DT)
+        yaw += out.twist[2] * DT
+        t += DT
+    assert agent.phase == "to_search_pose" and yaw >= 2 * math.pi - 0.1
+    assert agent.ctx.mem.partner_centre_odom is None
 
 
 def front_code(t: float, d_left: float, d_right: float, cx: float = 159.5,
@@ -287,7 +330,7 @@ def stalled_inputs(agent: Agent, phase: str) -> None:
 
 def test_every_timeout_is_defined():
     names = Agent("youbot1", C).phase_names
-    assert names[0] == "init" and names[-1] == "clear_place" and len(names) == 16
+    assert names[0] == "init" and names[-1] == "clear_place" and len(names) == 18
     first = {}
     for node in phases(Agent("youbot1", C).root):  # a recovery's phase repeats a name
         first.setdefault(node.name, node)
@@ -301,7 +344,9 @@ def test_every_timeout_is_defined():
         assert agent.phase == phase, (phase, agent.failure)  # running until its timeout
         out = agent.step(timeout_s + 0.1, DT)
         if phase == "align_wall":
-            assert node.timeout_ok and agent.phase == "search_object"  # go on unaligned
+            assert node.timeout_ok and agent.phase == "survey"  # go on unaligned
+        elif phase == "survey":
+            assert node.timeout_ok and agent.phase == "to_search_pose"  # with what it saw
         elif phase == "clear_place":
             assert node.timeout_ok and agent.phase == "done"  # as far as it got
         else:

@@ -50,6 +50,13 @@ class ArmConfig(BaseModel):
     search_camera_pitch_rad: float = Field(math.radians(20.0), ge=0.0, le=math.radians(60.0))
     """search: optical axis below the horizontal (the floor from 0.74 m ahead of the camera to
     the horizon lies above the gripper in the image)."""
+    survey_camera_x_m: float = Field(0.30, ge=0.1, le=0.6)
+    """survey: optical centre x in base_link ..."""
+    survey_camera_height_m: float = Field(0.50, ge=0.3, le=0.7)
+    survey_camera_pitch_rad: float = Field(math.radians(-15.0), ge=math.radians(-30.0), le=0.0)
+    """survey: optical axis below the horizontal (negative: above): looking 15 deg up from
+    0.50 m, youbot2's QR boards (0.59-1.04 m above the floor) are whole in the image from 0.8 m
+    (the depth's near limit) on; level, as in the present pose, only from about 1.3 m on."""
     approach_camera_x_m: float = Field(0.26, ge=0.1, le=0.6)
     approach_camera_height_m: float = Field(0.415, ge=0.25, le=0.7)
     approach_camera_pitch_rad: float = Field(math.radians(60.0), ge=math.radians(20.0),
@@ -164,6 +171,7 @@ class ArmConfig(BaseModel):
 
     # -- timeouts (sim s, from acceptance) ------------------------------------------------------
     search_timeout_s: float = Field(8.0, gt=0.0)
+    survey_timeout_s: float = Field(8.0, gt=0.0)
     approach_timeout_s: float = Field(8.0, gt=0.0)
     pre_grasp_timeout_s: float = Field(8.0, gt=0.0)
     grasp_timeout_s: float = Field(12.0, gt=0.0)

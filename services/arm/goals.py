@@ -36,8 +36,8 @@ from .geometry import (
 
 YOUBOT2_GOALS = frozenset({"search", "take", "carry", "place", "release", "stow"})
 """The goals youbot2's arm has: it takes the object from youbot1 and sets it down."""
-YOUBOT1_GOALS = frozenset({"search", "approach", "pre_grasp", "grasp", "lift", "present",
-                           "release", "stow"})
+YOUBOT1_GOALS = frozenset({"search", "survey", "approach", "pre_grasp", "grasp", "lift",
+                           "present", "release", "stow"})
 """youbot1's: camera poses, the pick-up from the floor, presenting and letting go."""
 
 TARGET_GOALS = frozenset({"pre_grasp", "grasp", "take", "place"})
@@ -215,7 +215,7 @@ def _target(goal: m.ArmGoal) -> np.ndarray:
 
 
 def camera_pose_q(name: str, c: ArmConfig, q_ref) -> np.ndarray:
-    """Joint angles of youbot1's named camera pose ("search" or "approach"), IK closest to
+    """Joint angles of youbot1's named camera pose ("search", "survey" or "approach"), IK closest to
     ``q_ref``; raises :class:`GoalRefused` when unreachable."""
     x, h, pitch = (getattr(c, f"{name}_camera_{k}") for k in ("x_m", "height_m", "pitch_rad"))
     return _ik(tcp_for_camera(x, h, pitch), pitch, np.asarray(q_ref, float))
@@ -239,7 +239,7 @@ def plan_goal(robot: str, goal: m.ArmGoal, state: ArmState, c: ArmConfig) -> Pla
     holding_after: bool | None = None
     payload = state.holding
 
-    if name in ("search", "approach"):
+    if name in ("search", "survey", "approach"):
         if robot == "youbot1":
             q = camera_pose_q(name, c, q0)
         else:

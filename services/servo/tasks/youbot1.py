@@ -1,6 +1,8 @@
-"""youBot_1's task as a behaviour tree: align to the wall, find the cylinder, approach it by
-visual servoing, grasp it, find youBot_2's code, align with it, say "view", wait for
-"grasped", open, say "left", back off, stow and clear the way.
+"""youBot_1's task as a behaviour tree: align to the wall, look round once for youBot_2 (the
+camera looking up: its codes are above the search pose's view), find
+the cylinder, approach it by visual servoing, grasp it, go to youBot_2's code (found again if
+the survey did not show it), align with it, say "view", wait for "grasped", open, say "left",
+back off, stow and clear the way.
 
 :func:`build` returns the tree; :func:`observe` is what youBot_1 remembers from every frame
 (youBot_2's front from any of its four codes, the set-down spot from the place code).
@@ -534,6 +536,16 @@ def _partner_pose_seen(ctx: Context) -> bool:
     return partner_pose_from_code(ctx) is not None
 
 
+SURVEY_POSE_SAMPLES = 8
+"""The survey stops turning once youBot_2's pose rests on this many estimates from its codes."""
+
+
+def _partner_pose_surveyed(ctx: Context) -> bool:
+    """One of youBot_2's codes gives its pose in this frame, and its pose already rests on
+    ``SURVEY_POSE_SAMPLES`` such estimates."""
+    return _partner_pose_seen(ctx) and len(ctx.mem.partner_poses) >= SURVEY_POSE_SAMPLES
+
+
 def _pose_or_on(ctx: Context, pose: str) -> py_trees.behaviour.Behaviour:
     """The arm to a camera pose for a search; a search goes on from where the arm is when the
     arm fails the goal (as the state machine before the trees did)."""
@@ -649,6 +661,15 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         Phase("init", ArmGoal("arm to search pose", ctx, "search"), ctx, c.arm_timeout_s),
         Phase("align_wall", AlignWall("align to the wall", ctx), ctx, c.align_wall_timeout_s,
               timeout_ok=True),
+        Phase("survey", Seq("look round for youbot2", memory=True, children=[
+            ArmGoal("arm to survey pose", ctx, "survey"),
+            Sel("its pose from its codes", memory=True, children=[
+                Search("turn for its codes", ctx, _partner_pose_surveyed, frames=1),
+                look_from_afar("look at the nearest partner-sized thing from afar"),
+                Known("not seen: find it later", ctx, lambda x: True)])]),
+            ctx, c.survey_timeout_s, timeout_ok=True),
+        Phase("to_search_pose", ArmGoal("arm to search pose", ctx, "search"), ctx,
+              c.arm_timeout_s),
         Recover("reach the object", reach, ctx, on={"lost"}, attempts=c.lost_retries,
                 reason="lost the object: search again",
                 recovery=Phase("search_object", Sel("back to the search pose", memory=True,
