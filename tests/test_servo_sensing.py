@@ -163,3 +163,31 @@ def test_youbot1_near_a_wall_steps_away_from_it_before_turning(sim):
     assert v_t < 0.0 and abs(v_l) < 0.5 * abs(v_t) and w == 0.0
     out = agent.step(0.0, DT)  # the tree: the step away, the search paused
     assert out.twist[1] < 0.0 and out.twist[2] == 0.0 and agent.phase == "search_partner"
+
+
+def test_the_map_takes_no_return_on_youbot1s_own_body():
+    """A return off the chassis' side (a wheel, 0.1 m from the laser) is left out of what the
+    map takes in (NaN); one beyond the footprint stays."""
+    import math
+
+    import numpy as np
+
+    from protocol import messages as m
+    from services.servo.senses import LASER_XY_M, Senses
+
+    s = Senses("youbot1")
+    n = 241
+    inc = math.radians(1.0)
+    ranges = [3.0] * n
+    # beam at -110 deg (the right side, backwards): a point 0.1 m away lies on the chassis
+    k = 10
+    ranges[k] = 0.1
+    s.on_laser(m.LaserScan(stamp=0.0, seq=0, tick=0, frame="youbot1/laser_link",
+                           angle_min_rad=-math.radians(120.0),
+                           angle_max_rad=math.radians(120.0), angle_increment_rad=inc,
+                           range_min_m=0.02, range_max_m=5.6, ranges_m=ranges))
+    ang, r = s.laser_ranges_off_body()
+    assert len(ang) == n and math.isnan(r[k])
+    p = LASER_XY_M + 0.1 * np.array([math.cos(ang[k]), math.sin(ang[k])])
+    assert abs(p[1]) < 0.25  # on the chassis, not beyond it
+    assert np.isfinite(np.delete(r, k)).all() and r[n // 2] == 3.0

@@ -187,6 +187,22 @@ class Senses:
         return np.array([xy[0], xy[1], 0.0])
 
     # -- the laser ----------------------------------------------------------------------------
+    def laser_ranges_off_body(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest scan's beam angles (rad, CCW from ahead) and ranges (m), every beam, with
+        NaN for a return on the robot's own body (within the chassis footprint, wheels
+        included, and ``SELF_MARGIN_M``): what the map may take in. (A return that moves with
+        the robot would pin the scan matching to where it was.) Empty without a scan."""
+        if self.laser is None:
+            return np.zeros(0), np.zeros(0)
+        scan = self.laser
+        r = np.asarray(scan.ranges_m, dtype=float)
+        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+        pts = LASER_XY_M + np.c_[r * np.cos(ang), r * np.sin(ang)]
+        with np.errstate(invalid="ignore"):
+            own = (r > 0.0) & np.all(np.abs(pts) <= CHASSIS_SIZE_M[:2] / 2.0 + SELF_MARGIN_M,
+                                     axis=1)
+        return ang, np.where(own, np.nan, r)
+
     def laser_returns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The latest scan's valid returns off the robot's own body: ranges (m), beam angles
         (rad, CCW from ahead) and the points in base_link (m, (N, 2)). Empty without a scan."""

@@ -469,7 +469,8 @@ def observe(ctx: Context) -> None:
 
 
 def map_scan(ctx: Context) -> None:
-    """A scan not yet in youBot_1's occupancy grid goes in (the grid made with the first), at
+    """A scan not yet in youBot_1's occupancy grid goes in (the grid made with the first; the
+    returns on youBot_1's own body left out), at
     the pose where it fits the grid best (:func:`..mapping.match_scan`; odometry's when it does
     not fit): that pose corrects odometry's from then on."""
     s, mem = ctx.s, ctx.mem
@@ -479,8 +480,7 @@ def map_scan(ctx: Context) -> None:
     if mem.grid is None:
         mem.grid = OccupancyGrid()
     scan = s.laser
-    r = np.asarray(scan.ranges_m, float)
-    ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
+    ang, r = s.laser_ranges_off_body()
     matched = match_scan(mem.grid, pose, LASER_XY_M, ang, r, scan.range_max_m, LASER_SELF_M)
     if matched is not None:
         s.correct_pose(matched)
