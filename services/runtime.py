@@ -66,6 +66,9 @@ class Node:
         self._inbox: queue.Queue[_Sample] = queue.Queue()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.invalid: dict[str, int] = {}
+        self.failed: dict[str, int] = {}
+        """Per key (one a handler is registered for), how many valid messages its handler
+        failed on: the failure is logged and counted, and the process goes on."""
         self.clock = ClockFollower()
         """The sim clock as followed: a clock that jumps is refused (:mod:`protocol.clock`)."""
         self._sub = None
@@ -145,7 +148,13 @@ class Node:
             if reason is not None:
                 self.count_invalid(s.key, f"not the sim's clock: {reason}")
                 return
-        handler(*args, msg)
+        try:
+            handler(*args, msg)
+        except Exception:  # noqa: BLE001 - no message may kill the process
+            n = self.failed.get(s.key, 0) + 1
+            self.failed[s.key] = n
+            if n <= 5 or n % 100 == 0:
+                self.log.exception("the handler of %s failed (#%d); going on", s.key, n)
 
     def poll(self, timeout_s: float) -> bool:
         """Handle every queued sample, waiting up to ``timeout_s`` for the first."""

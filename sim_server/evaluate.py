@@ -137,6 +137,8 @@ PLACED_HOLD_S = 1.0
 """Placed: resting on the floor, no robot touching it, for this long (sim s)."""
 STALE_S = 1.0
 """A word or agent state stamped this far past the newest truth is from a previous episode."""
+STALL_WALL_S = 180.0
+"""An episode whose sim clock stands this long (wall s) fails as stalled."""
 DEFAULT_MAX_SIM_TIME_S = 300.0
 
 MILESTONES = ("grasped_by_youbot1", "view_sent", "grasped_by_youbot2", "grasped_sent",
@@ -459,6 +461,13 @@ class Judge:
             return
         r.success = True
         self.done = True
+
+    def stalled(self, wall_s: float) -> None:
+        """The sim's clock has not moved for ``wall_s`` of wall time: the episode fails (a
+        lockstep responder that no longer answers would otherwise hold the eval forever)."""
+        if not self.done:
+            self._fail(f"stalled: the sim's clock stood at {self._latest_s:.2f} s for "
+                       f"{wall_s:.0f} s of wall time ({self._phases()})", self._latest_s)
 
     def _fail(self, reason: str, stamp: float) -> None:
         self.result.failure = reason
@@ -823,9 +832,15 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
     judge = Judge(seed, 0, config.max_sim_time_s)
     trace: list[str] = []
     last_print = 0.0
+    last_sim_s, moved_wall = -1.0, time.monotonic()
     while not judge.done:
         if stop.is_set():
             raise Interrupted(f"seed {seed} interrupted at sim {judge.result.sim_time_s:.1f} s")
+        if judge.result.sim_time_s > last_sim_s:
+            last_sim_s, moved_wall = judge.result.sim_time_s, time.monotonic()
+        elif time.monotonic() - moved_wall > STALL_WALL_S:
+            judge.stalled(time.monotonic() - moved_wall)
+            break
         try:
             s = inbox.get(timeout=1.0)
         except queue.Empty:

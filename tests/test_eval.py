@@ -499,6 +499,18 @@ def test_timeout_names_the_phases_and_the_next_milestone():
                                            "(youbot1 in init, youbot2 in place)")
 
 
+def test_a_stalled_episode_fails_naming_where_the_clock_stood():
+    j = Judge(seed=6, episode=1, max_sim_time_s=100.0)
+    j.on_truth(truth(12.5, 0.045, ["floor"]))
+    j.on_agent(agent(12.5, "youbot1", "survey"), episode=1)
+    j.stalled(181.0)
+    assert j.done and not j.result.success and j.result.sim_time_s == 12.5
+    assert j.result.failure == ("stalled: the sim's clock stood at 12.50 s for 181 s of wall "
+                                "time (youbot1 in survey)")
+    j.stalled(300.0)  # once failed, the verdict stands
+    assert "181 s" in j.result.failure
+
+
 def test_summary_line_and_report():
     eps = [Episode(seed=1, success=True, sim_time_s=100.0, wall_time_s=50.0),
            Episode(seed=2, success=True, sim_time_s=120.0, wall_time_s=70.0),

@@ -148,6 +148,38 @@ def test_invalid_messages_are_counted_and_never_handled(session, client_settings
     assert node.invalid == {"coop/youbot1/joints/state": 2}
 
 
+def test_a_handler_that_fails_is_counted_and_the_node_goes_on(session, client_settings):
+    """A valid message its handler fails on (a bug, or a case it did not foresee) no longer
+    kills the service: the failure is logged and counted per key, and the next message is
+    handled."""
+    import time
+
+    from protocol import messages as m
+    from protocol.session import open_session
+
+    node = Node(session, Keys(), "youbot1", "test")
+    got = []
+
+    def handler(msg):
+        if msg.tick == 13:
+            raise AttributeError("a field the handler did not expect")
+        got.append(msg.tick)
+
+    node.on("coop/youbot1/joints/state", m.JointState, handler)
+    node.declare()
+    with open_session(client_settings) as other:
+        time.sleep(0.3)
+        for tick in (12, 13, 14):
+            codec.put_json(other, "coop/youbot1/joints/state", m.JointState(
+                stamp=tick / 30.0, tick=tick, arm_q_rad=(0.0,) * 5, arm_dq_radps=(0.0,) * 5,
+                finger_position_m=(0.0, 0.0), finger_stalled=(False, False)))
+        deadline = time.monotonic() + 5
+        while len(got) < 2 and time.monotonic() < deadline:
+            node.poll(0.1)
+    assert got == [12, 14]
+    assert node.failed == {"coop/youbot1/joints/state": 1} and node.invalid == {}
+
+
 def test_a_clock_that_jumps_is_refused_and_the_followed_clock_goes_on(session, client_settings):
     """A tick 2**62 ahead froze the servos; an episode 5 ahead reset them: through a service's
     Node, such clocks are counted as invalid and never handled; the sim's next ticks and its
