@@ -267,10 +267,10 @@ def canvas_renders(page) -> bool:
 @pytest.mark.timeout(900)
 def test_the_page_follows_the_running_task_and_resets_it():
     port, endpoint = free_port(), free_loopback_endpoint()
-    # Lockstep, so the episode is the sweep's: seed 3 of the honest world, in which youBot_1
-    # says "view" at 79.9 s of sim time (README, "The whole task", revision aa1e191; most
-    # layouts do not get there yet).
-    proc = start(["up", "--listen", endpoint, "--dashboard-port", str(port), "--seed", "3",
+    # Lockstep, so the episode is the sweep's: seed 4 of the honest world, in which youBot_1
+    # says "view" at about 92 s of sim time (README, "The whole task", revision 2399ba4; not
+    # every layout gets there yet).
+    proc = start(["up", "--listen", endpoint, "--dashboard-port", str(port), "--seed", "4",
                   "--sim-mode", "lockstep"])
     try:
         wait_http(port, proc, timeout_s=120)

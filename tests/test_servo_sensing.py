@@ -191,3 +191,22 @@ def test_the_map_takes_no_return_on_youbot1s_own_body():
     p = LASER_XY_M + 0.1 * np.array([math.cos(ang[k]), math.sin(ang[k])])
     assert abs(p[1]) < 0.25  # on the chassis, not beyond it
     assert np.isfinite(np.delete(r, k)).all() and r[n // 2] == 3.0
+
+
+def test_a_corrected_pose_moves_on_with_odometry():
+    """After the scan matching's correction, odometry's later steps move the corrected pose as
+    they move odometry's (in the corrected heading)."""
+    import math
+
+    import pytest
+
+    from services.servo.senses import Senses
+
+    s = Senses("youbot1")
+    s.on_odom(odom(1.0, 0.0, 0.0))
+    s.correct_pose((1.1, 0.2, 0.1))
+    assert s.pose_xy_yaw() == pytest.approx((1.1, 0.2, 0.1))
+    s.on_odom(odom(2.0, 0.0, 0.0))  # 1 m ahead by odometry
+    assert s.pose_xy_yaw() == pytest.approx((1.1 + math.cos(0.1), 0.2 + math.sin(0.1), 0.1))
+    assert s.to_base((1.1 + math.cos(0.1), 0.2 + math.sin(0.1))) == pytest.approx([0.0, 0.0],
+                                                                                 abs=1e-9)

@@ -214,8 +214,8 @@ class ServoConfig(BaseModel):
     align_wall_timeout_s: float = 25.0
     survey_timeout_s: float = 40.0
     """survey: youBot_1 looks round once for youBot_2's codes before the object search (and at
-    the nearest partner-sized thing from afar when the turn showed none); at
-    this timeout it goes on with what it saw."""
+    the nearest partner-sized thing from afar when the turn showed none); at this timeout it
+    goes on with what it saw."""
     search_timeout_s: float = 60.0
     search_partner_timeout_s: float = 120.0
     approach_timeout_s: float = 45.0

@@ -208,14 +208,11 @@ class Senses:
         (rad, CCW from ahead) and the points in base_link (m, (N, 2)). Empty without a scan."""
         if self.laser is None:
             return np.zeros(0), np.zeros(0), np.zeros((0, 2))
-        scan = self.laser
-        r = np.asarray(scan.ranges_m)
-        ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
-        ok = (r > LASER_SELF_M) & (r < scan.range_max_m)
+        ang, r = self.laser_ranges_off_body()
+        with np.errstate(invalid="ignore"):
+            ok = (r > LASER_SELF_M) & (r < self.laser.range_max_m)  # NaN (own body) fails
         r, ang = r[ok], ang[ok]
-        pts = LASER_XY_M + np.c_[r * np.cos(ang), r * np.sin(ang)]
-        own = np.all(np.abs(pts) <= CHASSIS_SIZE_M[:2] / 2.0 + SELF_MARGIN_M, axis=1)
-        return r[~own], ang[~own], pts[~own]
+        return r, ang, LASER_XY_M + np.c_[r * np.cos(ang), r * np.sin(ang)]
 
     def laser_ahead_m(self, bearing_rad: float = 0.0, half_width_rad: float = math.radians(15)
                       ) -> float | None:

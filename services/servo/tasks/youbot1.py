@@ -1,8 +1,8 @@
 """youBot_1's task as a behaviour tree: align to the wall, look round once for youBot_2 (the
-camera looking up: its codes are above the search pose's view), find
-the cylinder, approach it by visual servoing, grasp it, go to youBot_2's code (found again if
-the survey did not show it), align with it, say "view", wait for "grasped", open, say "left",
-back off, stow and clear the way.
+camera looking up: its codes are above the search pose's view), find the cylinder, approach it
+by visual servoing, grasp it, go to youBot_2's code (found again if the survey did not show
+it), align with it, say "view", wait for "grasped", open, say "left", back off, stow and clear
+the way.
 
 :func:`build` returns the tree; :func:`observe` is what youBot_1 remembers from every frame
 (youBot_2's front from any of its four codes, the set-down spot from the place code).
@@ -387,7 +387,7 @@ comes no nearer than the object. (A wall behind or beside youBot_1's point is no
 business.)"""
 
 
-def unreachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -> str | None:
+def _unreachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -> str | None:
     """Why youBot_1 cannot hand over ``distance_m`` before youBot_2's code on ``side``
     (None: it can): no planned path reaches the point, or the way from the code to it is not
     free for youBot_2."""
@@ -420,7 +420,7 @@ def choose_partner_side(ctx: Context) -> None:
     mem.partner_side_checked_s = ctx.now
     here = np.array(pose[:2])
     if mem.partner_side is not None:
-        why = unreachable(ctx, mem.partner_side,
+        why = _unreachable(ctx, mem.partner_side,
                           mem.partner_stand_m or ctx.c.partner_front_look_m, here)
         if why is None:
             return
@@ -434,7 +434,7 @@ def choose_partner_side(ctx: Context) -> None:
 
     others = sorted((s for s in T_PEDESTAL_QR_BOARDS if s != "front"), key=distance)
     chosen = next(((s, d) for s in ["front", *others] for d in _stand_distances(ctx)
-                   if unreachable(ctx, s, d, here) is None), None)
+                   if _unreachable(ctx, s, d, here) is None), None)
     if chosen is not None:
         if chosen != (mem.partner_side, mem.partner_stand_m):
             log.info("%.2f s: handing over at youbot2's %s side, %.2f m before its code",
@@ -470,9 +470,9 @@ def observe(ctx: Context) -> None:
 
 def map_scan(ctx: Context) -> None:
     """A scan not yet in youBot_1's occupancy grid goes in (the grid made with the first; the
-    returns on youBot_1's own body left out), at
-    the pose where it fits the grid best (:func:`..mapping.match_scan`; odometry's when it does
-    not fit): that pose corrects odometry's from then on."""
+    returns on youBot_1's own body left out), at the pose where it fits the grid best
+    (:func:`..mapping.match_scan`; odometry's when it does not fit): that pose corrects
+    odometry's from then on."""
     s, mem = ctx.s, ctx.mem
     pose = s.pose_xy_yaw()
     if s.laser is None or pose is None or s.laser.stamp == mem.grid_stamp_s:
