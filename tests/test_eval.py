@@ -567,9 +567,10 @@ def test_eval_passes_the_link_faults_to_the_servos_only():
 
 HONEST_SEEDS = [1, 3]
 """Seeds of the honest world (drawn rooms, boxes, noisy sensors) in which youBot_1 picks the
-cylinder up (bench sweep, README: 27.4 s and 25.0 s of sim time). Today's task layer then fails
-its partner search on most layouts (the README's baseline); these runs check what works."""
-HONEST_SIM_S = 45.0
+cylinder up (bench sweep of revision 2399ba4, README: 53.3 s and 31.5 s of sim time, after the
+survey for youBot_2 that comes before the object search). Today's task layer then fails most
+layouts later (README, "The whole task"); these runs check what works."""
+HONEST_SIM_S = 70.0
 
 
 def assert_youbot1_grasps(episodes, log_path) -> None:
