@@ -420,12 +420,12 @@ def choose_partner_side(ctx: Context) -> None:
     mem.partner_side_checked_s = ctx.now
     here = np.array(pose[:2])
     if mem.partner_side is not None:
-        why = _unreachable(ctx, mem.partner_side,
-                          mem.partner_stand_m or ctx.c.partner_front_look_m, here)
+        stand_m = mem.partner_stand_m or ctx.c.partner_front_look_m
+        why = _unreachable(ctx, mem.partner_side, stand_m, here)
         if why is None:
             return
         log.info("%.2f s: youbot2's %s side, %.2f m before its code: %s", ctx.now,
-                 mem.partner_side, mem.partner_stand_m or ctx.c.partner_front_look_m, why)
+                 mem.partner_side, stand_m, why)
 
     def distance(side: str) -> float:
         stand, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side,
