@@ -246,6 +246,8 @@ class FakeArm:
         self.force_cmd = 10.0
         self.object_width_m = object_width_m
         self.frozen = False
+        self.jostled_until_s = -1.0
+        """Before this sim time the left finger reports moving (not stalled) on the object."""
         self.t = 0.0
         self.tick = 0
         self.arm_cmds: list[m.ArmCommand] = []
@@ -278,7 +280,8 @@ class FakeArm:
         pos = max(0.0, (self.opening - CLOSED_GAP_M) / 2.0)
         return m.JointState(stamp=self.t, tick=self.tick, arm_q_rad=tuple(self.q),
                             arm_dq_radps=tuple(self.dq), finger_position_m=(pos, pos),
-                            finger_stalled=(pinched, pinched))
+                            finger_stalled=(pinched and self.t >= self.jostled_until_s,
+                                            pinched))
 
 
 def run(ex: ArmExecutor, arm: FakeArm, seconds: float, until=None) -> list[m.ArmStatus]:
@@ -450,6 +453,30 @@ def test_grasp_success_is_judged_from_stalls_and_opening(y1_poses):
     assert close.opening_m == CLOSED_GAP_M and close.max_force_n == C.grip_force_n
     # Judged the settle time after the close command.
     assert sts[-1].stamp - close.stamp == pytest.approx(C.grasp_settle_s, abs=1.5 * DT_S)
+
+
+@pytest.mark.parametrize("jostled_s, verdict", [(0.5, "done"), (5.0, "failed")])
+def test_a_finger_jostled_at_the_judgement_is_waited_for(y1_poses, jostled_s, verdict):
+    """A finger on the object that still moves at the settle time (the other robot's grip on
+    it, in the take) is judged again until the judgement window ends; only then missed."""
+    arm = FakeArm(y1_poses["approach"], object_width_m=0.03)
+    ex = ArmExecutor("youbot1", C)
+    ex.submit(goal(1, "pre_grasp", TARGET))
+    run(ex, arm, 5.0, ends(1))
+    ex.submit(goal(2, "grasp", TARGET))
+    while not arm.gripper_cmds or arm.gripper_cmds[-1].opening_m != CLOSED_GAP_M:
+        run(ex, arm, DT_S)
+    close_s = arm.gripper_cmds[-1].stamp
+    arm.jostled_until_s = close_s + C.grasp_settle_s + jostled_s
+    sts = run(ex, arm, 8.0, ends(2))
+    assert states(sts, 2)[-1] == verdict
+    if verdict == "done":
+        assert sts[-1].stamp == pytest.approx(arm.jostled_until_s, abs=1.5 * DT_S)
+        assert ex.holding
+    else:
+        assert sts[-1].reason.startswith("missed: fingers stalled no/yes")
+        assert sts[-1].stamp - close_s == pytest.approx(
+            C.grasp_settle_s + C.grasp_judge_window_s, abs=1.5 * DT_S)
 
 
 def test_a_grasp_on_nothing_is_missed(y1_poses):

@@ -215,8 +215,9 @@ def test_grasped_only_after_the_fingers_held_for_the_settling_time():
         t += DT
         assert agent.step(t, DT).words == []
     agent.senses.on_joints(joints(stalled=False))  # ... then a slip: it starts over
-    t += DT
-    assert agent.step(t, DT).words == []
+    for _ in range(int(C.grasped_break_s / DT) + 2):  # (a flicker up to grasped_break_s not)
+        t += DT
+        assert agent.step(t, DT).words == []
     agent.senses.on_joints(joints(stalled=True))
     words, start = [], t
     while not words and t < start + 3.0:

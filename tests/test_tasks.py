@@ -53,6 +53,7 @@ from services.servo.tasks.leaves import (
     TurnTo,
     WaitForWord,
     detour,
+    orbit,
     turn_rate,
 )
 
@@ -330,6 +331,40 @@ def test_servo_twist_follows_the_errors_signs_and_reports_them():
     assert w == 0.0
     assert ctx.cmd.error == {"e_x_px": 40.0, "e_y_px": -20.0}
     assert ctx.cmd.ref_px == (100.0, 50.0)
+
+
+@pytest.mark.parametrize("omega", [0.3, -0.3])
+def test_orbit_turns_about_the_target_so_it_keeps_its_bearing(omega):
+    """Integrated over a second, the target 1.2 m ahead stays straight ahead (it would drift
+    0.3 rad off with the turn alone), and the base turns as commanded."""
+    x_m = 1.2
+    v_l, v_t, w = orbit((0.0, 0.0, omega), x_m, speed_max_mps=0.5)
+    assert w == omega and v_t == pytest.approx(-omega * x_m)
+    pose, dt = np.zeros(3), 0.001
+    for _ in range(1000):  # the base's pose in the start frame
+        c, s_ = math.cos(pose[2]), math.sin(pose[2])
+        pose += dt * np.array([c * v_l - s_ * v_t, s_ * v_l + c * v_t, w])
+    rel = np.array([x_m, 0.0]) - pose[:2]
+    bearing = math.atan2(rel[1], rel[0]) - pose[2]
+    assert abs(pose[2]) == pytest.approx(0.3)
+    assert abs(bearing) < 0.01 and np.linalg.norm(rel) == pytest.approx(x_m, abs=0.01)
+
+
+def test_orbit_slows_the_turn_to_keep_the_sideways_move_in_bounds():
+    assert orbit((0.1, 0.0, 0.4), 1.0, 0.15) == pytest.approx((0.1, -0.15, 0.15))
+    assert orbit((0.1, 0.0, -0.4), 1.0, 0.15) == pytest.approx((0.1, 0.15, -0.15))
+    assert orbit((0.0, 0.0, 0.4), -0.2, 0.15) == (0.0, 0.0, 0.4)  # behind the axis: no orbit
+
+
+def test_servo_orbits_a_target_with_a_known_distance():
+    ctx = make_ctx()
+    task = ServoTask(Feature("e_x_px", "v_t", C.gains_x_partner),
+                     Feature("e_d_m", "omega", C.gains_d_partner))
+    meas = Measurement({"e_x_px": 0.0, "e_d_m": 0.05}, 0.0, orbit_x_m=1.0)
+    leaf = Servo("align", ctx, task, lambda x: meas, {"e_d_m": 0.01}, 0.3, 1.5)
+    assert tick(leaf, ctx, 0.0) == Status.RUNNING
+    _, v_t, w = ctx.cmd.twist
+    assert w == pytest.approx(C.gains_d_partner.kp * 0.05) and v_t == pytest.approx(-w * 1.0)
 
 
 def test_servo_succeeds_once_within_tolerance_for_hold_s():
@@ -694,6 +729,32 @@ def test_held_for_restarts_on_a_break():
     assert tick(leaf, ctx, 1.9) == Status.RUNNING
     assert tick(leaf, ctx, 2.0) == Status.SUCCESS
     assert ctx.cmd.twist == (0.0, 0.0, 0.0)
+
+
+def test_held_for_rides_over_a_short_break():
+    ctx = make_ctx()
+    holds = {"v": True}
+    leaf = HeldFor("held", ctx, lambda x: holds["v"], 1.0, break_s=0.2)
+    assert tick(leaf, ctx, 0.0) == Status.RUNNING
+    holds["v"] = False
+    assert tick(leaf, ctx, 0.15) == Status.RUNNING  # 0.15 s off: the count goes on
+    holds["v"] = True
+    assert tick(leaf, ctx, 0.9) == Status.RUNNING
+    holds["v"] = False
+    assert tick(leaf, ctx, 1.05) == Status.RUNNING  # never succeeds on a false tick
+    holds["v"] = True
+    assert tick(leaf, ctx, 1.1) == Status.SUCCESS
+    holds["v"] = False  # a break longer than break_s restarts it
+    leaf.initialise()
+    assert tick(leaf, ctx, 2.0) == Status.RUNNING
+    assert tick(leaf, ctx, 2.05) == Status.RUNNING
+    holds["v"] = True
+    assert tick(leaf, ctx, 2.1) == Status.RUNNING
+    holds["v"] = False
+    assert tick(leaf, ctx, 2.35) == Status.RUNNING
+    holds["v"] = True
+    assert tick(leaf, ctx, 3.2) == Status.RUNNING
+    assert tick(leaf, ctx, 4.2) == Status.SUCCESS
 
 
 def test_fail_fails_with_its_kind_and_text():

@@ -160,6 +160,9 @@ class ArmConfig(BaseModel):
     """The gripper counts as open within this of OPEN_GAP_M."""
     grasp_settle_s: float = Field(0.6, ge=0.0, le=5.0)
     """Time from the close command to the grasp judgement (a full close takes 0.46 s)."""
+    grasp_judge_window_s: float = Field(1.0, ge=0.0, le=5.0)
+    """After the settle time, how long a grip with something between the pads may go on
+    short of both stall flags (a finger moving for a moment) before it is judged missed."""
     grasp_min_opening_m: float = Field(CLOSED_GAP_M + 0.005, gt=CLOSED_GAP_M, lt=OPEN_GAP_M)
     """Held: both fingers stalled while closing (the gripper reports no force: its drives
     stopped short of the closed stop, at their force limit) and the opening at least this

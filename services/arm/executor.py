@@ -196,6 +196,10 @@ class ArmExecutor:
                     return
                 held, why = self._held(state)
                 if not held:
+                    on_something = opening_m(state) >= self.c.grasp_min_opening_m
+                    if on_something and now_s - run.close_sent_s < step.settle_s + \
+                            step.window_s:
+                        return
                     self._finish(now_s, "failed", f"missed: {why}", out)
                     return
             run.step += 1

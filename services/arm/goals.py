@@ -91,9 +91,13 @@ class WaitOpen:
 
 @dataclass(frozen=True)
 class JudgeGrasp:
-    """After ``settle_s`` from the close command, judge the grasp from forces and opening."""
+    """From ``settle_s`` after the close command, judge the grasp from the stall flags and the
+    opening: held at the first tick both hold; missed at once when the fingers closed on
+    nothing; a finger still moving on something between the pads (jostled, say, by the other
+    robot's grip on the same object) is waited for until ``window_s`` more have passed."""
 
     settle_s: float
+    window_s: float = 0.0
 
 
 Step = SetGripper | Move | WaitOpen | JudgeGrasp
@@ -200,7 +204,8 @@ def _in_and_close(path: list[np.ndarray], step_m: float, label: str, c: ArmConfi
     closing and judging the grip."""
     return [Move(_tuple(path), step_m / c.cartesian_speed_mps, label,
                  stop_on_stall=True, tolerance_rad=tolerance_rad),
-            SetGripper(CLOSED_GAP_M, c.grip_force_n), JudgeGrasp(c.grasp_settle_s)]
+            SetGripper(CLOSED_GAP_M, c.grip_force_n),
+            JudgeGrasp(c.grasp_settle_s, c.grasp_judge_window_s)]
 
 
 def _tuple(qs) -> tuple[tuple[float, ...], ...]:

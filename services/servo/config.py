@@ -32,6 +32,9 @@ class ServoConfig(BaseModel):
     gains_face_object: PdGains = PdGains(kp=0.003, kd=0.0, u_max=0.30)
     """e_x (px, the held object's blob) -> omega (rad/s): youBot_2 turning to face it."""
     limits: TwistLimits = TwistLimits()
+    orbit_speed_max_mps: float = 0.15
+    """A code alignment turns the base about the code: the sideways move that pairs with the
+    turn stays within this (m/s), the turn slowed to fit (tasks/leaves.py: orbit)."""
 
     # references and tolerances
     wall_row_frac: float = 0.30
@@ -156,7 +159,11 @@ class ServoConfig(BaseModel):
     take_back_off_m: float = 0.15
     grasped_settle_s: float = 1.0
     """youBot_2 says "grasped" once both its fingers stalled on the object (the gripper's
-    effort limit reached: it holds) for this long without a break."""
+    effort limit reached: it holds) for this long, without a break longer than
+    ``grasped_break_s``."""
+    grasped_break_s: float = 0.2
+    """A stall flag off for at most this long (a finger jostled for a moment, both robots
+    gripping the object) does not restart the count to "grasped"."""
     back_off2_m: float = 0.35
     """youBot_2 backs off this far with the object after "left"."""
     partner_base_behind_end_m: float = 0.51

@@ -132,7 +132,8 @@ def code_alignment(ctx: Context, text: str, distance_m: float, top_depths: bool
     depth difference of its top corners (TR - TL, the decoder's most precise), e_z (m) its
     depth minus ``distance_m`` (from the top corners' depths with ``top_depths``, else every
     valid corner). Without a depth, a push of ``back_off_speed_mps`` away when the code is
-    larger than ``partner_close_area_px`` (closer than the depth range), towards it else."""
+    larger than ``partner_close_area_px`` (closer than the depth range), towards it else.
+    The base turns about the code (:func:`~.leaves.orbit`) where its depth is known."""
     c, s = ctx.c, ctx.s
     mk = s.marker(text)
     ref_u = s.image_centre_u_px()
@@ -147,8 +148,10 @@ def code_alignment(ctx: Context, text: str, distance_m: float, top_depths: bool
     if e_z is None:
         push = -c.back_off_speed_mps if mk.area_px > c.partner_close_area_px else \
             c.back_off_speed_mps
+    pose = s.marker_pose(mk)
     return Measurement({"e_x_px": ref_u - mk.centroid_px[0], "e_d_m": e_d, "e_z_m": e_z},
-                       s.markers.stamp, (ref_u, None), feedforward=(push, 0.0, 0.0))
+                       s.markers.stamp, (ref_u, None), feedforward=(push, 0.0, 0.0),
+                       orbit_x_m=None if pose is None else float(pose[0][0]))
 
 
 def place_spot(ctx: Context) -> np.ndarray | None:

@@ -36,6 +36,11 @@ class Measurement:
     """A twist added to the task's (e.g. an open-loop push where a depth is missing)."""
     extra: dict[str, float | None] = field(default_factory=dict)
     """Errors reported, not servoed on."""
+    orbit_x_m: float | None = None
+    """The target's distance ahead of the base's rotation axis (m, base_link x), when known:
+    the twist's turn is then paired with a sideways move of -omega * orbit_x_m, so the base
+    turns about the target and the target keeps its bearing (in view) while the base turns;
+    the turn is slowed so that move stays within ``orbit_speed_max_mps``."""
 
 
 Feature = Callable[[Context], Measurement | None]
@@ -122,6 +127,20 @@ class Search(Leaf):
         return Status.RUNNING
 
 
+def orbit(twist: Twist, x_m: float, speed_max_mps: float) -> Twist:
+    """``twist`` with its turn made about a point ``x_m`` ahead (base_link x): a sideways
+    ``-omega * x_m`` added, the turn scaled down so that it stays within ``speed_max_mps``.
+    A point at (x, 0) seen from a base moving at (v_l, v_t, omega) moves sideways at
+    ``-v_t - omega * x``: the added move cancels the turn's share."""
+    v_l, v_t, omega = twist
+    x = max(float(x_m), 0.0)
+    if omega * x > speed_max_mps:
+        omega = speed_max_mps / x
+    elif omega * x < -speed_max_mps:
+        omega = -speed_max_mps / x
+    return v_l, v_t - omega * x, omega
+
+
 class Servo(Leaf):
     """The paper's visual servoing: the task's twist from ``feature``'s errors each tick (eq.
     4-5) until every error named in ``tolerances`` stays within it for ``hold_s`` (SUCCESS).
@@ -167,6 +186,8 @@ class Servo(Leaf):
         else:
             self._held_since = None
         v = self.task.twist(meas.errors, meas.stamp_s)
+        if meas.orbit_x_m is not None:
+            v = orbit(v, meas.orbit_x_m, ctx.c.orbit_speed_max_mps)
         twist = tuple(a + b for a, b in zip(v, meas.feedforward, strict=True))
         if self.post is not None:
             twist = self.post(ctx, twist)
@@ -476,24 +497,27 @@ class SayWord(Leaf):
 
 
 class HeldFor(Leaf):
-    """Stand still until ``condition(ctx)`` has held without a break for ``hold_s``
-    (SUCCESS)."""
+    """Stand still until ``condition(ctx)`` has held for ``hold_s`` (SUCCESS); a break of at
+    most ``break_s`` (a sensor flag flickering for a tick) does not restart the count."""
 
     def __init__(self, name: str, ctx: Context, condition: Callable[[Context], bool],
-                 hold_s: float) -> None:
+                 hold_s: float, break_s: float = 0.0) -> None:
         super().__init__(name, ctx)
-        self.condition, self.hold_s = condition, hold_s
+        self.condition, self.hold_s, self.break_s = condition, hold_s, break_s
         self._since: float | None = None
+        self._last_true_s: float | None = None
 
     def initialise(self) -> None:
-        self._since = None
+        self._since = self._last_true_s = None
 
     def update(self) -> Status:
         ctx = self.ctx
         if not self.condition(ctx):
-            self._since = None
-            self.feedback_message = "not yet"
+            if self._last_true_s is None or ctx.now - self._last_true_s > self.break_s:
+                self._since = None
+                self.feedback_message = "not yet"
             return Status.RUNNING
+        self._last_true_s = ctx.now
         self._since = ctx.now if self._since is None else self._since
         held = ctx.now - self._since
         self.feedback_message = f"held {held:.1f} s"
