@@ -1,8 +1,11 @@
 """``handover up``: an embedded router and every process of the table as children.
 
 Each child's output is prefixed with its name. Everything stops on Ctrl-C (SIGINT), SIGTERM,
-after ``--duration`` seconds, or when a child exits with an error: the children get SIGTERM,
-then SIGKILL after a grace period, and the router closes last.
+after ``--duration`` seconds, or when the sim exits: the children get SIGTERM, then SIGKILL
+after a grace period, and the router closes last. Any other child that dies (an exit code
+other than 0, or a signal) is restarted after a back-off, at most ``max_restarts`` times
+(:class:`Supervisor`, as compose's ``restart: on-failure``); each restart is logged and
+counted on the progress line. One more death of it stops everything.
 
 ``--link-loss P`` and ``--link-delay S`` (:func:`add_link_arguments`; also taken by
 ``handover eval``) make the link between the robots lossy and slow: they go to the two servo
@@ -36,6 +39,68 @@ GRACE_S = 5.0
 
 
 @dataclass(frozen=True)
+class RestartPolicy:
+    """How `up` restarts a child that died: after ``first_backoff_s``, doubling each time up
+    to ``max_backoff_s``, at most ``max_restarts`` times per child in a run."""
+
+    max_restarts: int = 5
+    first_backoff_s: float = 1.0
+    max_backoff_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.max_restarts < 0 or not 0.0 <= self.first_backoff_s <= self.max_backoff_s:
+            raise ValueError(f"invalid restart policy {self}")
+
+    def backoff_s(self, restarts_so_far: int) -> float:
+        """The wait before restart number ``restarts_so_far + 1``."""
+        return min(self.max_backoff_s, self.first_backoff_s * 2.0 ** restarts_so_far)
+
+
+ESSENTIAL = ("sim",)
+"""Children whose exit ends the run: the sim owns the episode (its death ends it)."""
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What :meth:`Supervisor.on_exit` decided for a child that exited."""
+
+    action: str
+    """"restart" (after ``delay_s``), "stop" (everything) or "done" (a clean exit: left out)."""
+    message: str
+    delay_s: float = 0.0
+
+
+class Supervisor:
+    """The restart decisions of `handover up` (pure logic; :func:`run_up` does the I/O)."""
+
+    def __init__(self, policy: RestartPolicy | None = None) -> None:
+        self.policy = policy if policy is not None else RestartPolicy()
+        self.restarts: dict[str, int] = {}
+
+    def on_exit(self, name: str, returncode: int) -> Verdict:
+        how = f"was killed by signal {-returncode}" if returncode < 0 else \
+            f"exited with code {returncode}"
+        if name in ESSENTIAL:
+            return Verdict("stop", f"{name} {how}: the episode ends; stopping everything")
+        if returncode == 0:
+            return Verdict("done", f"{name} {how}")
+        n = self.restarts.get(name, 0)
+        if n >= self.policy.max_restarts:
+            return Verdict("stop", f"{name} {how} after {n} restart(s) (at most "
+                                   f"{self.policy.max_restarts}): stopping everything")
+        self.restarts[name] = n + 1
+        delay = self.policy.backoff_s(n)
+        return Verdict("restart", f"{name} {how}: restart {n + 1}/{self.policy.max_restarts} "
+                                  f"in {delay:g} s", delay)
+
+    def summary(self) -> str:
+        """" · restarts: name n, ..." for the progress line ("" before any)."""
+        if not self.restarts:
+            return ""
+        return " · restarts: " + ", ".join(f"{k} {v}" for k, v in sorted(self.restarts.items()))
+
+
+@dataclass(frozen=True)
 class UpConfig:
     """Everything `handover up` needs, built once from the command line."""
 
@@ -62,6 +127,8 @@ class UpConfig:
     of :mod:`handover.access`; each child gets its identity's credentials."""
     record_path: str | None = None
     """Also run ``handover record <record_path>`` (every message to MCAP)."""
+    restart: RestartPolicy = field(default_factory=RestartPolicy)
+    """How a child that dies is restarted (:class:`Supervisor`)."""
 
     def __post_init__(self) -> None:
         link_fault_args(self.link_loss, self.link_delay_s, self.link_seed)  # ValueError if bad
@@ -222,6 +289,13 @@ class Children:
         """The children that have exited, with their codes."""
         return [(s, p.returncode) for s, p in self.procs if p.poll() is not None]
 
+    def reap(self) -> list[tuple[ProcessSpec, int]]:
+        """The children that have exited since the last call, with their codes; they are
+        forgotten (a restart starts them again)."""
+        gone = [(s, p) for s, p in self.procs if p.poll() is not None]
+        self.procs = [sp for sp in self.procs if sp not in gone]
+        return [(s, p.returncode) for s, p in gone]
+
     def stop(self) -> None:
         alive = [(s, p) for s, p in self.procs if p.poll() is None]
         for _, proc in alive:
@@ -243,7 +317,8 @@ class Children:
 
 
 def run_up(config: UpConfig, sink=None) -> int:
-    """Run the system until stopped; return the exit code (0 unless a child failed)."""
+    """Run the system until stopped; return the exit code (0 unless the sim failed, or a child
+    died more often than the restart policy allows)."""
     specs = selected(config)
     width = max(len(s.name) for s in [*specs, ProcessSpec("record", ())])
     stop = threading.Event()
@@ -273,9 +348,15 @@ def run_up(config: UpConfig, sink=None) -> int:
                          console=console) as children:
             acl = "with access control" if users_file else "without access control"
             children.say(f"router listening on {', '.join(config.listen)} ({acl})")
-            for spec in specs:
+
+            def start(spec: ProcessSpec) -> None:
                 children.start(spec, child_extra_args(spec, config),
                                identity_env(spec.identity) if users_file else None)
+
+            for spec in specs:
+                start(spec)
+            supervisor = Supervisor(config.restart)
+            due: list[tuple[float, ProcessSpec]] = []  # restarts waiting for their back-off
             if any(s.name == DASHBOARD for s in specs):
                 children.say(f"dashboard: {config.dashboard_url}")
             deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
@@ -283,13 +364,23 @@ def run_up(config: UpConfig, sink=None) -> int:
                 if deadline is not None and time.monotonic() >= deadline:
                     children.say(f"--duration {config.duration_s:g} s reached")
                     break
-                for spec, rc in children.exited():
-                    children.say(f"{spec.name} exited with code {rc}; stopping everything")
-                    code = rc or 1
-                    stop.set()
+                for spec, rc in children.reap():
+                    verdict = supervisor.on_exit(spec.name, rc)
+                    children.say(verdict.message)
+                    if verdict.action == "restart":
+                        due.append((time.monotonic() + verdict.delay_s, spec))
+                    elif verdict.action == "stop":
+                        code = rc if rc >= 0 else 1
+                        stop.set()
+                for when, spec in [d for d in due if d[0] <= time.monotonic()]:
+                    due.remove((when, spec))
+                    if not stop.is_set():
+                        start(spec)
                 if latest:
                     try:
-                        console.progress(*progress_line(codec.decode(m.SimStatus, latest.pop())))
+                        line, key = progress_line(codec.decode(m.SimStatus, latest.pop()))
+                        restarts = supervisor.summary()
+                        console.progress(line + restarts, key + restarts)
                     except (codec.DecodeError, IndexError):
                         pass  # a bad status is the sim's problem; the progress line waits
                 stop.wait(0.2)

@@ -479,6 +479,28 @@ def test_a_finger_jostled_at_the_judgement_is_waited_for(y1_poses, jostled_s, ve
             C.grasp_settle_s + C.grasp_judge_window_s, abs=1.5 * DT_S)
 
 
+def test_a_restarted_executor_knows_the_grip_its_gripper_still_has(y1_poses):
+    """A fresh executor (the arm service restarted) whose first joint state shows both
+    fingers stalled on something holds it: the grip is monitored, a later loss reported."""
+    arm = FakeArm(y1_poses["approach"], object_width_m=0.03)
+    ex = ArmExecutor("youbot1", C)
+    ex.submit(goal(1, "pre_grasp", TARGET))
+    run(ex, arm, 5.0, ends(1))
+    ex.submit(goal(2, "grasp", TARGET))
+    run(ex, arm, 8.0, ends(2))
+    assert ex.holding
+    fresh = ArmExecutor("youbot1", C)
+    fresh.update(arm.t, arm.state())
+    assert fresh.holding
+    arm.object_width_m = None  # it slips out: the fingers close on nothing
+    fresh.submit(goal(3, "stow"))
+    sts = run(fresh, arm, 3.0)
+    assert any(st.reason and st.reason.startswith("object lost") for st in sts), sts
+    empty = ArmExecutor("youbot1", C)  # open fingers: nothing held
+    empty.update(0.0, FakeArm(y1_poses["approach"]).state())
+    assert not empty.holding
+
+
 def test_a_grasp_on_nothing_is_missed(y1_poses):
     arm = FakeArm(y1_poses["approach"], object_width_m=None)
     ex = ArmExecutor("youbot1", C)

@@ -18,7 +18,13 @@ import zenoh
 from _support import ROOT, free_port
 
 from handover.access import PASSWORD_ENV, USER_ENV, identity_env
-from handover.launcher import UpConfig, child_command, child_extra_args
+from handover.launcher import (
+    RestartPolicy,
+    Supervisor,
+    UpConfig,
+    child_command,
+    child_extra_args,
+)
 from handover.processes import HEADLESS_TABLE, PROCESS_TABLE
 from protocol import codec
 from protocol import messages as m
@@ -309,6 +315,42 @@ def test_up_passes_the_link_faults_to_the_servos_only():
             UpConfig(listen=(), link_loss=loss, link_delay_s=delay)
 
 
+def test_supervisor_restarts_a_dead_service_with_back_off_and_a_bound():
+    sup = Supervisor(RestartPolicy(max_restarts=3, first_backoff_s=0.5, max_backoff_s=1.5))
+    verdicts = [sup.on_exit("servo-youbot1", -9) for _ in range(4)]
+    assert [v.action for v in verdicts] == ["restart", "restart", "restart", "stop"]
+    assert [v.delay_s for v in verdicts[:3]] == [0.5, 1.0, 1.5]
+    assert verdicts[0].message == "servo-youbot1 was killed by signal 9: restart 1/3 in 0.5 s"
+    assert "after 3 restart(s)" in verdicts[3].message
+    assert sup.on_exit("arm-youbot2", 1).action == "restart"  # counted per child
+    assert sup.summary() == " · restarts: arm-youbot2 1, servo-youbot1 3"
+    sim = sup.on_exit("sim", -9)  # the sim owns the episode: its death ends the run
+    assert sim.action == "stop" and "the episode ends" in sim.message
+    assert sup.on_exit("record", 0).action == "done"  # a clean exit is not restarted
+    assert Supervisor().summary() == ""
+    with pytest.raises(ValueError):
+        RestartPolicy(max_restarts=-1)
+    with pytest.raises(ValueError):
+        RestartPolicy(first_backoff_s=5.0, max_backoff_s=1.0)
+
+
+def _child_pid(parent_pid: int, *argv: str) -> int | None:
+    """The pid of ``parent_pid``'s child running ``handover ARGV...`` (from /proc)."""
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent_pid and [a.encode() for a in argv] == cmd[3:3 + len(argv)]:
+            return int(entry)
+    return None
+
+
 def test_handover_up_headless_runs_the_sim(tmp_path):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -351,7 +393,21 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
             # The embedded router applies access control: no credentials, no session.
             with pytest.raises(RouterUnreachable):
                 open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=0.5))
+            # kill -9 of a robot service: `up` restarts it, and it comes back on the bus.
+            victim = _child_pid(proc.pid, "arm", "--robot", "youbot1")
+            assert victim is not None
+            os.kill(victim, 9)
+            token, back = "coop/alive/youbot1/arm", None
+            deadline, gone = time.monotonic() + 40, False
+            while time.monotonic() < deadline:
+                now = {str(r.ok.key_expr) for r in s.liveliness().get(token, timeout=2)}
+                gone = gone or token not in now
+                back = _child_pid(proc.pid, "arm", "--robot", "youbot1")
+                if gone and token in now and back not in (None, victim):
+                    break
+                time.sleep(0.2)
         assert alive == want
+        assert gone and back not in (None, victim), "the killed arm service did not come back"
         assert len(seen["clock"]) >= 10, seen
         assert seen["clock"] == sorted(seen["clock"]) and seen["clock"][-1] > seen["clock"][0]
         assert seen["joints"] == {"youbot1", "youbot2"} and seen["odom"] == seen["joints"]
@@ -360,6 +416,8 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
         out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0, out
     assert "sim " in out and "router listening" in out and "stopping" in out
+    assert "arm-youbot1 was killed by signal 9: restart 1/5 in 1 s" in out, out[-3000:]
+    assert "restarts: arm-youbot1 1" in out, out[-3000:]
     # --record: one more child, recording as an observer; the file is finished on Ctrl-C.
     from handover.record import read_recording
 

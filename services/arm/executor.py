@@ -90,7 +90,8 @@ class ArmExecutor:
         self.reset()
 
     def reset(self) -> None:
-        """Forget every goal and the held object (new episode)."""
+        """Forget every goal and the held object (new episode); the first joint state after
+        it tells whether the fingers hold something (a restart in the middle of a grip)."""
         self._pending: list[m.ArmGoal] = []
         self._run: _Run | None = None
         self._last: m.ArmStatus | None = None  # latest status of the latest goal
@@ -99,6 +100,7 @@ class ArmExecutor:
         self._last_emit_s = -math.inf
         self.holding = False
         self._grip_bad_since: float | None = None
+        self._first_state = True
 
     # -- inputs ---------------------------------------------------------------------------
     def submit(self, goal: m.ArmGoal) -> None:
@@ -121,6 +123,9 @@ class ArmExecutor:
         out = Output()
         if state is None:
             return out  # nothing can be planned or judged without the arm's state
+        if self._first_state:  # a restarted service: a grip the gripper still has is held
+            self._first_state = False
+            self.holding = self._held(state)[0]
         self._monitor_grip(now_s, state, out)
         self._take_pending(now_s, state, out)
         run = self._run
