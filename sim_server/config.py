@@ -7,6 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from .robot import DEADMAN_S
+
 
 class SimConfig(BaseModel):
     """Settings of the simulation server. Rates in Hz of sim time, durations in sim seconds."""
@@ -32,7 +34,7 @@ class SimConfig(BaseModel):
         "noise, disparity steps and edge dropouts, RGB noise and exposure, laser range error, "
         "odometry calibration errors, finger positions in drive steps; off: exact sensors "
         "(odom_noise still applies)")
-    deadman_s: float = Field(0.5, gt=0.0, le=10.0,
+    deadman_s: float = Field(DEADMAN_S, gt=0.0, le=10.0,
                              description="a base stops when its last command is older")
     lockstep_responders: tuple[str, ...] = Field(
         (), description="'<robot>/<service>' names whose ack the sim awaits every tick")

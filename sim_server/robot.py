@@ -61,7 +61,7 @@ from protocol.robot.sensors import GRIPPER_SENSING, GripperSensingSpec
 from .noise import OdometryErrors, odometry_twist
 
 PHYSICS_DT_S = 1.0 / 240.0
-DEADMAN_S = 0.5
+DEADMAN_S = 0.3
 SOLVER_ITERATIONS = 100
 
 # Base pose tracking: time constant of the correction towards the wheel-implied pose, and the

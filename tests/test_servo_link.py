@@ -167,3 +167,39 @@ def test_a_word_the_partner_cannot_say_is_counted_invalid_and_changes_nothing(cl
             svc.on_clock(clock(tick))
         assert svc.link.state == "idle" and svc.agent.senses.words == []
         assert svc.agent.phase == "init"
+
+
+def test_the_watchdog_stops_the_base_on_old_inputs_and_lets_it_go_on_when_fresh(
+        client_settings, session):
+    """youBot_1 searching (turning): with odometry that stopped coming (a stopped or slow
+    producer), its base is commanded to stand once the latest odometry is older than
+    ``input_max_age_s``; fresh odometry, and it turns again."""
+    keys = client_settings.keys
+    cmds: list[m.BaseCommand] = []
+    session.declare_subscriber(keys.base_cmd("youbot1"),
+                               lambda s: cmds.append(codec.decode_sample(m.BaseCommand, s)))
+    with open_session(client_settings) as s1:
+        node = Node(s1, keys, "youbot1", "servo")
+        c = ServoConfig()
+        svc = ServoService(node, c, lockstep=False)
+        assert wait_matching([node.publisher(keys.base_cmd("youbot1"))], 5.0)
+        svc.on_clock(clock(1))
+        svc.agent.skip_to("search_object", 1 / 30.0)
+
+        def odom(tick: int) -> m.Odometry:
+            return m.Odometry(stamp=tick / 30.0, tick=tick,
+                              pose=m.Pose2D(x_m=0.0, y_m=0.0, yaw_rad=0.0), v_long_mps=0.0,
+                              v_trans_mps=0.0, omega_radps=0.0, wheel_speeds_radps=(0.0,) * 4)
+
+        def turning(tick: int) -> bool:
+            n = len(cmds)
+            svc.on_clock(clock(tick))
+            assert spin_until(node, lambda: len(cmds) > n, 3.0)
+            return any(abs(w) > 1e-6 for w in cmds[-1].wheel_speeds_radps)
+
+        svc.agent.senses.on_odom(odom(2))
+        assert turning(3) and svc.stale == []
+        old = 2 + int(c.input_max_age_s * 30) + 2  # the odometry of tick 2 is too old here
+        assert not turning(old) and svc.stale == ["odometry"]
+        svc.agent.senses.on_odom(odom(old))
+        assert turning(old + 1) and svc.stale == []

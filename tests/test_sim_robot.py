@@ -118,7 +118,7 @@ def test_deadman_stops_the_base(client):
     clock.run(2.0)
     v = 8.0 * WHEEL_RADIUS_M
     x, y, _ = robot.base_pose()
-    # Moved for the 0.5 s deadman time only, then stopped.
+    # Moved for the 0.3 s deadman time only, then stopped.
     assert abs(x - v * robot.deadman_s) < v * 2 * PHYSICS_DT_S + 1e-3
     np.testing.assert_array_equal(robot.applied_wheel_speeds(), np.zeros(4))
     lin, ang = p.getBaseVelocity(robot.body_id, physicsClientId=client)

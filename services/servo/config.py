@@ -32,6 +32,9 @@ class ServoConfig(BaseModel):
     gains_face_object: PdGains = PdGains(kp=0.003, kd=0.0, u_max=0.30)
     """e_x (px, the held object's blob) -> omega (rad/s): youBot_2 turning to face it."""
     limits: TwistLimits = TwistLimits()
+    input_max_age_s: float = 0.3
+    """The watchdog: the base stops while odometry, the perception results or the laser are
+    older than this (sim s), and goes on when they are fresh again."""
     orbit_speed_max_mps: float = 0.15
     """A code alignment turns the base about the code: the sideways move that pairs with the
     turn stays within this (m/s), the turn slowed to fit (tasks/leaves.py: orbit)."""

@@ -93,6 +93,18 @@ class Senses:
     def on_depth(self, depth_mm: np.ndarray, stamp: float) -> None:
         self.depth_mm, self.depth_stamp = depth_mm, stamp
 
+    def stale_inputs(self, now_s: float, max_age_s: float) -> list[str]:
+        """The streams the base's motion acts on that have come and are now older than
+        ``max_age_s`` at sim time ``now_s``: odometry, the camera's perception results (blob
+        and codes), and youBot_1's laser. (One that never came is not listed: the leaves that
+        need it wait for it.)"""
+        streams = {"odometry": self.odom, "perception object": self.obj,
+                   "perception markers": self.markers}
+        if self.robot == "youbot1":
+            streams["laser"] = self.laser
+        return [name for name, msg in streams.items()
+                if msg is not None and now_s - msg.stamp > max_age_s]
+
     # -- the camera -----------------------------------------------------------------------------
     def T_base_camera(self) -> np.ndarray | None:
         if self.joints is None:

@@ -100,6 +100,8 @@ class ServoService:
         self._refused = 0
         self._link_stamp = 0.0
         self.blocked_goals = 0
+        self.stale: list[str] = []
+        """The inputs the watchdog found too old at the latest tick (the base stopped)."""
         self._tree_sig: tuple | None = None
         self._tree_sent_s = -1.0
         r = self.robot
@@ -224,7 +226,16 @@ class ServoService:
             self.agent.senses.on_word(word)
             node.log.info("heard %r at %.2f s", word, clock.stamp)
         out = self.agent.step(clock.stamp, clock.dt_s)
-        node.publish(k.base_cmd(r), wheel_command(out.twist, clock.stamp))
+        stale = self.agent.senses.stale_inputs(clock.stamp, self.c.input_max_age_s)
+        if stale != self.stale:
+            if stale:
+                node.log.warning("%.2f s: stopping the base: %s older than %g s", clock.stamp,
+                                 ", ".join(stale), self.c.input_max_age_s)
+            else:
+                node.log.warning("%.2f s: inputs fresh again: the base goes on", clock.stamp)
+            self.stale = stale
+        twist = (0.0, 0.0, 0.0) if stale else out.twist  # the watchdog
+        node.publish(k.base_cmd(r), wheel_command(twist, clock.stamp))
         goal = out.arm_goal
         if goal is not None and goal.name == "release" and r == "youbot1" and \
                 not self.link.may_open():
