@@ -38,7 +38,7 @@ from services.arm import (
     clearance,
     plan_goal,
 )
-from services.arm.geometry import path_clearance
+from services.arm.geometry import TAKE_INSERTION_M, path_clearance
 from services.arm.goals import ArmState, JudgeGrasp, Move, SetGripper, joint_path
 from services.arm.service import ArmService
 from services.runtime import Node
@@ -548,7 +548,7 @@ def test_the_object_lost_during_lift_and_after_present(y1_poses):
     ex = ArmExecutor("youbot1", C)
     grasp_on(arm, ex)
     ex.submit(goal(4, "present"))
-    assert states(run(ex, arm, 5.0, ends(4)), 4)[-1] == "done"
+    assert states(run(ex, arm, 8.0, ends(4)), 4)[-1] == "done"
     sts = run(ex, arm, 1.1)
     assert states(sts, 4) == ["done"]  # still holding: only the periodic status
     arm.object_width_m = None
@@ -747,7 +747,8 @@ def test_grasp_lift_present_in_the_sim_holds_by_friction():
                 assert t.workpiece.position_m[2] == pytest.approx(0.045 + C.lift_height_m,
                                                                   abs=0.005)
         assert took["pre_grasp"] < 2.0 and took["grasp"] < 2.5 and took["lift"] < 1.5
-        assert took["present"] < 1.5
+        # Holding it, the joint move goes at holding_joint_speed_radps (0.5 rad/s).
+        assert took["present"] < 5.0
         for _ in range(60):  # hold it for 2 s
             out = ex.update(sim.time_s, sim.joint_state("youbot1"))
             assert not [s for s in out.statuses if s.state == "failed"]
@@ -792,7 +793,7 @@ def test_camera_pose_matches_the_sim(sim, y1_poses):
 
 
 def test_youbot2_take_and_place_plans():
-    from services.arm.geometry import TAKE_INSERTION_M, held_object_span_m
+    from services.arm.geometry import held_object_span_m
 
     q_search = np.asarray(C.search_q_youbot2_rad, float)
     take = plan("youbot2", "take", q_search, HANDOVER_END)
@@ -813,6 +814,34 @@ def test_youbot2_take_and_place_plans():
     assert low[2, 3] - held_object_span_m("youbot2")[1] == pytest.approx(C.place_gap_m, abs=1e-3)
     np.testing.assert_allclose(low[:2, 3], (0.45, 0.0), atol=1e-3)
     assert place.holding_after is False
+
+
+@pytest.mark.parametrize("end", [HANDOVER_END, (0.5, 0.0, 0.45), (0.55, -0.05, 0.47),
+                                 (0.46, 0.04, 0.43)])
+def test_youbot2s_way_to_the_take_keeps_the_fingers_off_the_held_object(end):
+    """From the search pose, the joint move's arc keeps the fingertips (1 cm beyond the tcp)
+    at least 2.5 cm short of the end face wherever they come within 7 cm of the object's axis
+    (the arc ends farther back than the pre-take point; it ended 1 cm short of the face at the
+    first of these ends before), and a straight line along the axis goes on to the pre-take
+    point."""
+    take = plan("youbot2", "take", C.search_q_youbot2_rad, end)
+    moves = [s for s in take.steps if isinstance(s, Move)]
+    assert [mv.label for mv in moves] == ["clear of the object", "to the pre-take point",
+                                          "insertion"]
+
+    def near_axis(mvs) -> np.ndarray:
+        pts = np.array([T_base_tcp(q)[:3, 3] for mv in mvs for q in mv.waypoints])
+        return pts[np.hypot(pts[:, 1] - end[1], pts[:, 2] - end[2]) < 0.07]
+
+    arc = near_axis(moves[:1])
+    assert len(arc) and float(np.max(arc[:, 0])) + 0.01 <= end[0] - 0.025
+    pre = T_base_tcp(moves[1].waypoints[-1])[:3, 3]
+    np.testing.assert_allclose(pre, np.add(end, (TAKE_INSERTION_M - C.take_standoff_m, 0, 0)),
+                               atol=1e-3)
+    line = np.array([T_base_tcp(q)[:3, 3] for q in moves[1].waypoints])
+    assert np.all(np.diff(line[:, 0]) > 0.0)  # straight along the axis towards the object
+    np.testing.assert_allclose(line[:, 1:], np.broadcast_to(pre[1:], line[:, 1:].shape),
+                               atol=1e-3)
 
 
 def test_every_goal_of_either_robot_has_a_timeout():

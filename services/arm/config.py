@@ -106,6 +106,10 @@ class ArmConfig(BaseModel):
     take_standoff_m: float = Field(0.08, ge=0.03, le=0.2)
     """take: the open gripper first stops this far short of its closing point, on the object's
     axis (base +x), then moves straight in."""
+    take_clear_m: float = Field(0.10, ge=0.0, le=0.2)
+    """take: the joint move from where the arm is ends this much farther back on the axis than
+    the pre-take point (a joint move's arc swings the fingers up to 3.5 cm past its end, into
+    the held object's end); a straight line goes on from there."""
     take_roll_rad: float = Field(math.pi / 2, ge=-math.pi, le=math.pi)
     """take: tool roll. pi/2 closes the fingers from above and below the horizontal object,
     across youbot1's fingers, which hold it from the sides: the two grippers cannot collide."""
@@ -132,6 +136,12 @@ class ArmConfig(BaseModel):
     """Straight moves send a waypoint at most every cartesian_step_m / cartesian_speed_mps."""
     joint_step_rad: float = Field(0.15, gt=0.0, le=1.0)
     """Largest joint change between two waypoints of a joint-space move."""
+    holding_joint_speed_radps: float = Field(0.5, gt=0.0, le=1.6)
+    """Holding an object, a joint-space move goes at most this fast: its waypoints
+    ``holding_joint_step_rad`` apart, one sent at most every step / speed. (At the joints' full
+    1.57 rad/s, youbot2's swing from its carry pose to above the place point turned the
+    cylinder 18 deg in its grip, and it fell over when set down.)"""
+    holding_joint_step_rad: float = Field(0.02, gt=0.0, le=0.2)
     max_joint_jump_rad: float = Field(0.35, gt=0.0, le=2.0)
     """A straight move whose IK changes a joint by more than this between two waypoints needs a
     configuration change on the way: refused as unreachable."""

@@ -181,20 +181,24 @@ def _joint_move(robot: str, q_from: np.ndarray, q_to: np.ndarray, c: ArmConfig, 
     bad = limit_violations(q_to)
     if bad:
         raise GoalRefused("unreachable: " + "; ".join(bad))
-    direct = [q_from, *joint_path(q_from, q_to, c.joint_step_rad)]
+    # Holding an object, the move is paced: waypoints holding_joint_step_rad apart at
+    # holding_joint_speed_radps (a swing at the joints' full speed turns the object in the grip).
+    step = c.holding_joint_step_rad if payload else c.joint_step_rad
+    interval = step / c.holding_joint_speed_radps if payload else 0.0
+    direct = [q_from, *joint_path(q_from, q_to, step)]
     try:
         _check_clearance(robot, direct, c, payload)
-        return [Move(_tuple(direct[1:]), 0.0, label)]
+        return [Move(_tuple(direct[1:]), interval, label)]
     except GoalRefused as first:
         t1 = np.array([q_from[0], *c.transit_q234_rad, q_from[4]])
         t2 = np.array([q_to[0], *c.transit_q234_rad, q_to[4]])
-        vias = [q_from, *joint_path(q_from, t1, c.joint_step_rad)]
-        vias += joint_path(t1, t2, c.joint_step_rad) + joint_path(t2, q_to, c.joint_step_rad)
+        vias = [q_from, *joint_path(q_from, t1, step)]
+        vias += joint_path(t1, t2, step) + joint_path(t2, q_to, step)
         try:
             _check_clearance(robot, vias, c, payload)
         except GoalRefused:
             raise first from None
-        return [Move(_tuple(vias[1:]), 0.0, f"{label} via the transit pose")]
+        return [Move(_tuple(vias[1:]), interval, f"{label} via the transit pose")]
 
 
 def _in_and_close(path: list[np.ndarray], step_m: float, label: str, c: ArmConfig,
@@ -206,6 +210,37 @@ def _in_and_close(path: list[np.ndarray], step_m: float, label: str, c: ArmConfi
                  stop_on_stall=True, tolerance_rad=tolerance_rad),
             SetGripper(CLOSED_GAP_M, c.grip_force_n),
             JudgeGrasp(c.grasp_settle_s, c.grasp_judge_window_s)]
+
+
+def _take_path(robot: str, q0: np.ndarray, tcp: np.ndarray, axis: np.ndarray,
+               c: ArmConfig) -> tuple[list[Move], list[np.ndarray]]:
+    """The take's way in: the moves of the open gripper to the pre-take point
+    (``take_standoff_m`` short of the closing point ``tcp`` on the object's ``axis``) and the
+    insertion's waypoints from there. The joint move ends up to ``take_clear_m`` farther back
+    on the axis (a joint move's arc swings the fingers past its end: 3.5 cm from youbot2's
+    search pose, into the held object's end) and a straight line goes on to the pre-take
+    point: the farthest such point from which the whole way is reachable, in 1 cm steps down
+    to the pre-take point itself."""
+    pre = tcp - c.take_standoff_m * axis
+    first: GoalRefused | None = None
+    for back_m in np.arange(c.take_clear_m, -1e-9, -0.01):
+        try:
+            q_clear = _ik(pre - back_m * axis, 0.0, q0, c.take_roll_rad)
+            moves = _joint_move(robot, q0, q_clear, c, False, "clear of the object")
+            q_pre = q_clear
+            if back_m > 1e-9:
+                to_pre = straight_line(q_clear, pre, 0.0, c.take_roll_rad, c)
+                _check_clearance(robot, [q_clear, *to_pre], c, False)
+                moves.append(Move(_tuple(to_pre), c.cartesian_step_m / c.cartesian_speed_mps,
+                                  "to the pre-take point"))
+                q_pre = to_pre[-1]
+            line = straight_line(q_pre, tcp, 0.0, c.take_roll_rad, c, c.insertion_step_m)
+            _check_clearance(robot, [q_pre, *line], c, False)
+            return moves, line
+        except GoalRefused as exc:
+            first = first or exc
+    assert first is not None
+    raise first
 
 
 def _tuple(qs) -> tuple[tuple[float, ...], ...]:
@@ -295,14 +330,10 @@ def plan_goal(robot: str, goal: m.ArmGoal, state: ArmState, c: ArmConfig) -> Pla
         end = _target(goal)
         axis = np.array([1.0, 0.0, 0.0])
         tcp = end + TAKE_INSERTION_M * axis
-        pre = tcp - c.take_standoff_m * axis
-        q_pre = _ik(pre, 0.0, q0, c.take_roll_rad)
-        steps = [open_, *_joint_move(robot, q0, q_pre, c, False, "to the pre-take point"),
-                 WaitOpen(OPEN_GAP_M)]
-        line = straight_line(q_pre, tcp, 0.0, c.take_roll_rad, c, c.insertion_step_m)
-        _check_clearance(robot, [q_pre, *line], c, False)
-        steps += _in_and_close(line, c.insertion_step_m, "insertion", c,
-                               c.insertion_tolerance_rad)
+        approach, line = _take_path(robot, q0, tcp, axis, c)
+        steps = [open_, *approach, WaitOpen(OPEN_GAP_M),
+                 *_in_and_close(line, c.insertion_step_m, "insertion", c,
+                                c.insertion_tolerance_rad)]
         q = line[-1]
         holding_after = True
         payload = False
