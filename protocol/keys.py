@@ -132,6 +132,15 @@ class Keys:
     def agent_tree(self, robot: str) -> str:
         return self._robot(robot, "agent/tree")
 
+    def streams(self, robot: str) -> frozenset[str]:
+        """``robot``'s keys whose every sample is superseded by the next (perception results,
+        the servo's error, phase and tree): a lost one costs nothing but its age, so in
+        realtime they are dropped rather than stall their publisher. Commands, goals, statuses,
+        words and acks are not streams."""
+        return frozenset({self.perception_object(robot), self.perception_markers(robot),
+                          self.servo_error(robot), self.agent_state(robot),
+                          self.agent_tree(robot)})
+
     # -- between robots and liveliness -----------------------------------------------------
     def link(self, sender: str, receiver: str) -> str:
         """The handover words from ``sender`` to ``receiver``."""

@@ -55,8 +55,12 @@ class _Sample:
 class Node:
     """One service process on one Zenoh session (see the module docstring)."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, robot: str, service: str) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, robot: str, service: str,
+                 lockstep: bool = False) -> None:
         self.session = session
+        self.lockstep = lockstep
+        """Lockstep: every sample is delivered (a full queue waits); realtime drops a stream's
+        stale sample rather than stall (:meth:`publisher`)."""
         self.keys = keys
         self.robot = robot
         self.service = service
@@ -84,11 +88,19 @@ class Node:
         self._prefix_handlers.append((prefix, model, handler))
 
     def publisher(self, key: str) -> zenoh.Publisher:
+        """The publisher of ``key`` (declared at its first use). Commands, goals, statuses,
+        words and acks must not be lost: congestion control BLOCK, interactive priority. A
+        stream (:meth:`protocol.keys.Keys.streams`: perception results, the servo's error,
+        phase and tree) in realtime drops a sample a full queue cannot take, at data
+        priority, so that a slow or stopped consumer never stalls this process; in lockstep
+        it blocks too (every sample delivered)."""
         if key not in self._publishers:
-            # Commands, results, words and acks are small and must not be lost (Zenoh's
-            # default drops a sample when the queue is full).
+            drop = key in self.keys.streams(self.robot) and not self.lockstep
             self._publishers[key] = self.session.declare_publisher(
-                key, encoding=codec.JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+                key, encoding=codec.JSON,
+                congestion_control=zenoh.CongestionControl.DROP if drop else
+                zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.DATA if drop else zenoh.Priority.INTERACTIVE_HIGH)
         return self._publishers[key]
 
     def publish(self, key: str, msg: BaseModel) -> None:
@@ -196,7 +208,8 @@ def run_node(args: argparse.Namespace, service: str,
     settings: ZenohSettings = settings_from_args(args)
     stop = stop_on_signals()
     with open_session(settings) as session:
-        node = Node(session, settings.keys, args.robot, service)
+        node = Node(session, settings.keys, args.robot, service,
+                    lockstep=bool(getattr(args, "lockstep", False)))
         idle = build(node, args)
         node.declare()
         with declare_alive(session, settings.keys, args.robot, service):

@@ -7,6 +7,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 from protocol import codec
 from protocol import messages as m
@@ -203,3 +204,27 @@ def test_the_watchdog_stops_the_base_on_old_inputs_and_lets_it_go_on_when_fresh(
         assert not turning(old) and svc.stale == ["odometry"]
         svc.agent.senses.on_odom(odom(old))
         assert turning(old + 1) and svc.stale == []
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_streams_drop_in_realtime_and_commands_never(client_settings, lockstep):
+    """A stream (perception results, the servo's error, phase and tree) in realtime drops a
+    sample a full queue cannot take, at data priority, so a slow or stopped consumer cannot
+    stall its publisher; commands, goals, statuses, words and acks block at interactive
+    priority; in lockstep every key blocks (every sample delivered, in order)."""
+    keys = client_settings.keys
+    with open_session(client_settings) as s1:
+        node = Node(s1, keys, "youbot1", "servo", lockstep=lockstep)
+        streams = [keys.perception_object("youbot1"), keys.perception_markers("youbot1"),
+                   keys.servo_error("youbot1"), keys.agent_state("youbot1"),
+                   keys.agent_tree("youbot1")]
+        assert keys.streams("youbot1") == frozenset(streams)
+        must = [keys.base_cmd("youbot1"), keys.arm_goal("youbot1"), keys.arm_status("youbot1"),
+                keys.link("youbot1", "youbot2"), keys.ack("youbot1", "servo")]
+        for key in streams + must:
+            pub = node.publisher(key)
+            drop = key in streams and not lockstep
+            assert pub.congestion_control == (zenoh.CongestionControl.DROP if drop else
+                                              zenoh.CongestionControl.BLOCK), key
+            assert pub.priority == (zenoh.Priority.DATA if drop else
+                                    zenoh.Priority.INTERACTIVE_HIGH), key
