@@ -44,12 +44,25 @@ IMAGE = "image"
 """Pass as the model of a raw image key: the handler gets a :class:`protocol.codec.Image`."""
 
 
+MAX_INBOX = 512
+"""Samples a node queues for its main thread at most; in realtime one more is dropped (and
+counted in ``Node.dropped``), in lockstep the Zenoh thread waits for room."""
+MAX_INBOX_BYTES = 64 * 1024 * 1024
+"""... and bytes: in realtime a sample that would take the queued payloads past this is
+dropped (a few full-size frames; a stopped main thread cannot make the process grow)."""
+MAX_IMAGE_BYTES = m.MAX_IMAGE_SIDE_PX ** 2 * 3
+"""The largest image payload the protocol allows; a larger one is refused before it is
+copied."""
+
+
 @dataclass(frozen=True)
 class _Sample:
     key: str
     payload: bytes
     encoding: str
     attachment: bytes | None
+    refused: str | None = None
+    """Why the sample was refused on arrival (too large: its payload was not copied)."""
 
 
 class Node:
@@ -67,7 +80,11 @@ class Node:
         self.log = logging.getLogger(f"{robot}.{service}")
         self._handlers: dict[str, tuple[Any, Callable[[Any], None]]] = {}
         self._prefix_handlers: list[tuple[str, Any, Callable[[str, Any], None]]] = []
-        self._inbox: queue.Queue[_Sample] = queue.Queue()
+        self._inbox: queue.Queue[_Sample] = queue.Queue(maxsize=MAX_INBOX)
+        self._inbox_lock = threading.Lock()
+        self._inbox_bytes = 0
+        self.dropped: dict[str, int] = {}
+        """Per key, samples dropped in realtime because the inbox was full."""
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.invalid: dict[str, int] = {}
         self.failed: dict[str, int] = {}
@@ -120,12 +137,42 @@ class Node:
         return key in self._handlers or any(key.startswith(p) for p, _, _ in self._prefix_handlers)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Zenoh thread: size checks before any copy, then queue; no decoding here.
         key = str(sample.key_expr)
         if not self._wanted(key):
             return
         att = sample.attachment
-        self._inbox.put(_Sample(key, sample.payload.to_bytes(), str(sample.encoding),
-                                att.to_bytes() if att is not None else None))
+        image = self._model(key) == IMAGE
+        limit = MAX_IMAGE_BYTES if image else codec.MAX_JSON_BYTES
+        n, n_att = len(sample.payload), 0 if att is None else len(att)
+        if n > limit or n_att > codec.MAX_JSON_BYTES:
+            item = _Sample(key, b"", str(sample.encoding), None,
+                           f"payload of {n} bytes (limit {limit}), attachment of {n_att} "
+                           f"(limit {codec.MAX_JSON_BYTES}): refused before it was copied")
+        else:
+            item = _Sample(key, sample.payload.to_bytes(), str(sample.encoding),
+                           att.to_bytes() if att is not None else None)
+        size = len(item.payload) + (len(item.attachment) if item.attachment else 0)
+        if self.lockstep:
+            self._inbox.put(item)  # every sample delivered: wait for room
+            with self._inbox_lock:
+                self._inbox_bytes += size
+            return
+        with self._inbox_lock:
+            room = self._inbox_bytes + size <= MAX_INBOX_BYTES
+            if room:
+                try:
+                    self._inbox.put_nowait(item)
+                    self._inbox_bytes += size
+                except queue.Full:
+                    room = False
+            if not room:
+                self.dropped[key] = self.dropped.get(key, 0) + 1
+
+    def _model(self, key: str):
+        if key in self._handlers:
+            return self._handlers[key][0]
+        return next((model for p, model, _ in self._prefix_handlers if key.startswith(p)), None)
 
     def declare(self) -> None:
         """Declare the one ordered subscriber (after registering every handler)."""
@@ -140,6 +187,9 @@ class Node:
             self.log.warning("invalid message #%d on %s: %s", n, key, reason)
 
     def _dispatch(self, s: _Sample) -> None:
+        if s.refused is not None:
+            self.count_invalid(s.key, s.refused)
+            return
         if s.key in self._handlers:
             model, handler = self._handlers[s.key]
             args: tuple = ()
@@ -175,6 +225,8 @@ class Node:
         except queue.Empty:
             return False
         while True:
+            with self._inbox_lock:
+                self._inbox_bytes -= len(s.payload) + (len(s.attachment) if s.attachment else 0)
             self._dispatch(s)
             try:
                 s = self._inbox.get_nowait()

@@ -148,6 +148,45 @@ def test_invalid_messages_are_counted_and_never_handled(session, client_settings
     assert node.invalid == {"coop/youbot1/joints/state": 2}
 
 
+def test_a_node_refuses_oversized_payloads_uncopied_and_bounds_its_inbox(session,
+                                                                         client_settings):
+    """A payload over the protocol's limit is counted invalid without being copied; while the
+    main thread does not poll (a stopped or slow process) the inbox takes at most
+    ``MAX_INBOX`` samples, and the rest are dropped and counted, not queued."""
+    import time
+
+    from protocol import messages as m
+    from protocol.session import open_session
+    from services import runtime
+
+    node = Node(session, Keys(), "youbot1", "test")
+    got = []
+    node.on("coop/youbot1/joints/state", m.JointState, got.append)
+    node.declare()
+    good = m.JointState(stamp=1.0, tick=30, arm_q_rad=(0.0,) * 5, arm_dq_radps=(0.0,) * 5,
+                        finger_position_m=(0.0, 0.0), finger_stalled=(False, False))
+    n = runtime.MAX_INBOX + 100
+    with open_session(client_settings) as other:
+        time.sleep(0.3)
+        import zenoh
+
+        pub = other.declare_publisher("coop/youbot1/joints/state", encoding=codec.JSON,
+                                      congestion_control=zenoh.CongestionControl.BLOCK)
+        pub.put(b" " * (codec.MAX_JSON_BYTES + 1))
+        for _ in range(n):
+            codec.put_json(pub, None, good)
+        deadline = time.monotonic() + 10
+        while sum(node.dropped.values()) + node._inbox.qsize() < n + 1 and \
+                time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert node._inbox.qsize() == runtime.MAX_INBOX
+    assert node.dropped == {"coop/youbot1/joints/state": n + 1 - runtime.MAX_INBOX}
+    while node.poll(0.1):
+        pass
+    assert node.invalid == {"coop/youbot1/joints/state": 1}
+    assert len(got) == runtime.MAX_INBOX - 1 and node._inbox_bytes == 0
+
+
 def test_a_handler_that_fails_is_counted_and_the_node_goes_on(session, client_settings):
     """A valid message its handler fails on (a bug, or a case it did not foresee) no longer
     kills the service: the failure is logged and counted per key, and the next message is
