@@ -44,50 +44,80 @@ def sim_only_keys(keys: Keys) -> list[str]:
             *(f"{k.root}/*/{s}" for s in ("camera/**", "laser/**", "joints/**", "base/odom"))]
 
 
-def _robot_denied(keys: Keys, robot: str) -> list[str]:
-    """What ``robot``'s services may not publish: the other robot's keys and words, its
-    acks, the sim's control."""
-    k, others = keys, [r for r in ROBOTS if r != robot]
-    out = [k.control]
-    for o in others:
-        out += [f"{k.root}/{o}/**", f"{k.root}/link/{o}/**", f"{k.root}/sim/ack/{o}/**"]
-    return out
+ROBOT_OWN_KEYS = ("base/cmd", "arm/cmd", "gripper/cmd", "arm/goal", "arm/status",
+                  "perception/object", "perception/markers", "servo/error", "agent/state",
+                  "agent/tree")
+"""What a robot's services publish under ``<root>/<robot>/`` (its sensors there are the
+sim's)."""
 
 
-def _reader_denied(keys: Keys) -> list[str]:
-    """What the dashboard and tools may not publish: every robot and link key, the acks."""
-    k = keys
-    return [f"{k.root}/{r}/**" for r in ROBOTS] + [f"{k.root}/link/**", k.ack_all]
+def _allow(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict:
+    return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages,
+            "key_exprs": key_exprs}
+
+
+def allowed(keys: Keys, identity: str) -> dict[str, list[str]]:
+    """What ``identity`` may do, by operation: ``put`` (publish), ``receive`` (samples the
+    router delivers to it), ``queryable`` (declare), ``query`` (ask), ``token`` (liveliness
+    tokens it may declare). Everything else is denied."""
+    k, r = keys, keys.root
+    if identity == "sim":
+        return {"put": sim_only_keys(k),
+                "receive": [k.base_cmd(x) for x in ROBOTS] + [k.arm_cmd(x) for x in ROBOTS]
+                + [k.gripper_cmd(x) for x in ROBOTS] + [k.agent_state(x) for x in ROBOTS]
+                + [k.control, k.ack_all],
+                "queryable": [], "query": [], "token": [f"{r}/alive/sim/**"]}
+    if identity in ROBOTS:
+        other = next(x for x in ROBOTS if x != identity)
+        return {"put": [f"{r}/{identity}/{leaf}" for leaf in ROBOT_OWN_KEYS]
+                + [k.link(identity, other), f"{r}/sim/ack/{identity}/*"],
+                "receive": [k.clock, f"{r}/{identity}/**", k.link(other, identity),
+                            f"{r}/sim/ack/{identity}/**"],
+                "queryable": [k.link(identity, other)], "query": [k.link(other, identity)],
+                "token": [f"{r}/alive/{identity}/**"]}
+    if identity in ("dashboard", "observer"):
+        return {"put": [k.control], "receive": [k.everything], "queryable": [], "query": [],
+                "token": [f"{r}/alive/{identity}/**"]}
+    raise ValueError(f"unknown identity {identity!r}: expected one of {', '.join(IDENTITIES)}")
 
 
 def access_control(keys: Keys | None = None) -> dict:
-    """The router's ``access_control`` section for the key root of ``keys``."""
+    """The router's ``access_control`` section for the key root of ``keys``: default deny, and
+    per identity an allow-list (:func:`allowed`). A put, queryable, query or token is allowed
+    only on a key expression inside the identity's list, so a put on a wildcard (``coop/**``,
+    ``coop/*/base/cmd``) is refused; a sample reaches a session only on the keys its identity
+    may receive (egress), whatever it subscribed to: no robot receives ground truth. Every
+    identity may declare subscribers on the whole root (one ordered subscriber per process:
+    docs/architecture.md) and watch the liveliness tokens."""
     k = keys or Keys()
-    sim_only = sim_only_keys(k)
+    alive = f"{k.root}/alive/**"
     rules = [
-        {"id": "sim-only-writes", "permission": "deny", "flows": ["ingress"],
-         "messages": _WRITES, "key_exprs": sim_only},
-        {"id": "no-truth-for-services", "permission": "deny", "flows": ["ingress", "egress"],
-         "messages": ["declare_subscriber"], "key_exprs": [k.truth_all]},
-        {"id": "readers-write-control-only", "permission": "deny", "flows": ["ingress"],
-         "messages": _WRITES, "key_exprs": _reader_denied(k)},
+        _allow("subscribe-anything", ["ingress", "egress"], ["declare_subscriber"],
+               [k.everything]),
+        _allow("watch-liveliness", ["ingress", "egress"],
+               ["declare_liveliness_subscriber", "liveliness_query"], [alive]),
+        _allow("see-tokens", ["egress"], ["liveliness_token", "reply"], [alive]),
     ]
-    for r in ROBOTS:
-        rules.append({"id": f"{r}-own-keys-only", "permission": "deny", "flows": ["ingress"],
-                      "messages": [*_WRITES, "declare_queryable"],
-                      "key_exprs": _robot_denied(k, r)})
+    policies = [{"id": "everyone", "rules": ["subscribe-anything", "watch-liveliness",
+                                             "see-tokens"], "subjects": list(IDENTITIES)}]
+    for who in IDENTITIES:
+        a = allowed(k, who)
+        mine = [_allow(f"{who}-put", ["ingress"], ["put"], a["put"]),
+                _allow(f"{who}-receive", ["egress"], ["put"], a["receive"]),
+                _allow(f"{who}-token", ["ingress"], ["liveliness_token"], a["token"])]
+        if a["queryable"]:
+            mine += [_allow(f"{who}-queryable", ["ingress"], ["declare_queryable", "reply"],
+                            a["queryable"]),
+                     _allow(f"{who}-answers", ["egress"], ["query"], a["queryable"])]
+        if a["query"]:
+            mine += [_allow(f"{who}-query", ["ingress"], ["query"], a["query"]),
+                     _allow(f"{who}-replies", ["egress"], ["reply", "declare_queryable"],
+                            a["query"])]
+        rules += mine
+        policies.append({"id": f"{who}-own", "rules": [r["id"] for r in mine],
+                         "subjects": [who]})
     subjects = [{"id": name, "usernames": [name]} for name in IDENTITIES]
-    not_sim = [n for n in IDENTITIES if n != "sim"]
-    policies = [
-        {"id": "only-the-sim-writes-sensors", "rules": ["sim-only-writes"], "subjects": not_sim},
-        {"id": "services-see-no-truth", "rules": ["no-truth-for-services"],
-         "subjects": list(ROBOTS)},
-        {"id": "readers", "rules": ["readers-write-control-only"],
-         "subjects": ["dashboard", "observer"]},
-        *({"id": f"{r}-services", "rules": [f"{r}-own-keys-only"], "subjects": [r]}
-          for r in ROBOTS),
-    ]
-    return {"enabled": True, "default_permission": "allow", "rules": rules,
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
 
@@ -144,5 +174,5 @@ def identity_env(identity: str) -> dict[str, str]:
 
 
 __all__ = ["IDENTITIES", "DEMO_CREDENTIALS", "USER_ENV", "PASSWORD_ENV", "access_control",
-           "users_text", "router_settings", "router_json5", "identity_env", "credentials",
-           "sim_only_keys"]
+           "allowed", "users_text", "router_settings", "router_json5", "identity_env",
+           "credentials", "sim_only_keys"]

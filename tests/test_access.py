@@ -45,7 +45,7 @@ def test_a_session_without_valid_credentials_is_refused(router):
                                        password=password))
 
 
-def deliveries(endpoint: str, writes: list[tuple[str, str]], listen_as: str = "sim",
+def deliveries(endpoint: str, writes: list[tuple[str, str]], listen_as: str = "observer",
                listen_on: str = "coop/**") -> set[tuple[str, str]]:
     """Each (identity, key) of ``writes`` put once; which arrived at a subscriber of
     ``listen_as`` on ``listen_on``."""
@@ -93,6 +93,89 @@ def test_services_may_not_subscribe_to_ground_truth(router, who, sees):
     if not sees:
         assert deliveries(router, [("sim", K.joints_state(who))], listen_as=who,
                           listen_on=K.joints_state(who))
+
+
+def test_puts_on_wildcards_reach_no_one(router):
+    """A put on a wildcard key expression is inside no identity's allow-list: refused, even
+    where it would match keys the writer may publish (the deny rules of before let these
+    through to youbot2's subscribers)."""
+    writes = [(who, key) for who in ("observer", "youbot1", "dashboard")
+              for key in ("coop/*/base/cmd", "coop/**", "coop/link/*/youbot2",
+                          "coop/youbot2/**", "coop/link/youbot1/*")]
+    assert deliveries(router, writes, listen_as="youbot2") == set()
+    assert deliveries(router, writes, listen_as="observer") == set()
+
+
+@pytest.mark.parametrize("listen_on", ["coop/**", "coop/sim/**", "**", K.truth_all])
+def test_no_robot_receives_ground_truth_whatever_it_subscribes_to(router, listen_on):
+    for robot in ("youbot1", "youbot2"):
+        got = deliveries(router, [("sim", K.truth_world), ("sim", K.joints_state(robot)),
+                                  ("sim", K.clock)], listen_as=robot, listen_on=listen_on)
+        assert ("sim", K.truth_world) not in got, (robot, listen_on)
+        if listen_on == "coop/**":
+            assert ("sim", K.joints_state(robot)) in got  # its own sensors still come
+
+
+def test_robots_receive_only_what_they_consume(router):
+    """Each robot's sessions get the clock, their own robot's keys and the words and acks
+    addressed to them, not the other robot's sensors or commands."""
+    writes = [("sim", K.camera_info("youbot2")), ("sim", K.joints_state("youbot1")),
+              ("youbot2", K.base_cmd("youbot2")), ("youbot2", K.link("youbot2", "youbot1")),
+              ("youbot1", K.ack("youbot1", "servo")), ("sim", K.status)]
+    got = deliveries(router, writes, listen_as="youbot1")
+    assert got == {("sim", K.joints_state("youbot1")), ("youbot2", K.link("youbot2", "youbot1")),
+                   ("youbot1", K.ack("youbot1", "servo"))}
+
+
+def _answers(endpoint: str, answerer: str, key: str, asker: str) -> list[bytes]:
+    """Replies that ``asker`` gets to a query on ``key`` answered by ``answerer``."""
+    import threading
+
+    stop = threading.Event()
+    with open_session(settings(endpoint, answerer)) as a, \
+            open_session(settings(endpoint, asker)) as q:
+        queryable = a.declare_queryable(key)
+
+        def serve():
+            while not stop.is_set():
+                query = queryable.try_recv()
+                if query is None:
+                    time.sleep(0.01)
+                    continue
+                query.reply(key, answerer.encode())
+
+        t = threading.Thread(target=serve)
+        t.start()
+        time.sleep(0.5)
+        try:
+            return [r.ok.payload.to_bytes() for r in q.get(key, timeout=1.5) if r.ok is not None]
+        finally:
+            stop.set()
+            t.join()
+
+
+def test_only_a_robot_answers_for_its_own_link_log(router):
+    link = K.link("youbot1", "youbot2")
+    assert _answers(router, "youbot1", link, "youbot2") == [b"youbot1"]  # a restarted partner
+    assert _answers(router, "observer", link, "youbot2") == []  # a forged log reaches no one
+    assert _answers(router, "youbot1", link, "observer") == []  # nor do tools ask it
+
+
+def test_liveliness_tokens_only_under_ones_own_identity(router):
+    def tokens(who: str, key: str) -> set[str]:
+        with open_session(settings(router, who)) as s, \
+                open_session(settings(router, "dashboard")) as watcher:
+            token = s.liveliness().declare_token(key)  # kept: a dropped token is undeclared
+            time.sleep(0.5)
+            seen = {str(r.ok.key_expr) for r in watcher.liveliness().get("coop/alive/**",
+                                                                          timeout=1.5)
+                    if r.ok is not None}
+            token.undeclare()
+            return seen
+
+    assert "coop/alive/youbot1/servo" in tokens("youbot1", "coop/alive/youbot1/servo")
+    assert "coop/alive/youbot1/servo" not in tokens("observer", "coop/alive/youbot1/servo")
+    assert "coop/alive/observer/record" in tokens("observer", "coop/alive/observer/record")
 
 
 def test_a_router_without_access_control_takes_anyone():
