@@ -7,15 +7,16 @@ access-control list by user name. The identities:
 - ``sim``: the only one that publishes the clock, the status, ground truth and every sensor
   key (cameras, laser, joint states, odometry);
 - ``youbot1``, ``youbot2``: a robot's three services. They publish under their own robot's
-  keys only (commands, arm goal and status, perception, servo error, phase), the words from
-  their own robot (``link/<robot>/*``) and their own lockstep acks; they may not subscribe to
-  ``<root>/sim/truth/**``;
+  keys only (commands, arm goal and status, perception, servo error, phase, tree), the words
+  from their own robot (``link/<robot>/<partner>``) and their own lockstep acks, and receive
+  only the clock, their own robot's keys, the partner's words to them and their acks: never
+  ground truth, whatever they subscribe to;
 - ``dashboard`` and ``observer`` (tools: ``zenoh`` CLI, ``handover record``, tests): of the
   system's keys they may publish only ``<root>/sim/control`` (no robot, link, ack, sensor or
   truth key), and may read everything.
 
-The default permission is "allow"; the list denies what the rules above forbid (Zenoh applies a
-matching deny before the default). Liveliness tokens and queries are left to the default.
+The default permission is "deny": each identity has an allow-list (:func:`allowed`) for puts,
+what it receives, queryables, queries and liveliness tokens (its own ``alive/<identity>/**``).
 
 The credentials are demonstration ones (:data:`DEMO_CREDENTIALS`), the same in ``up`` and in
 compose (``deploy/zenoh-users.txt``): replace them for anything but a lab machine.
