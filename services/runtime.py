@@ -218,16 +218,22 @@ class Node:
             if n <= 5 or n % 100 == 0:
                 self.log.exception("the handler of %s failed (#%d); going on", s.key, n)
 
-    def poll(self, timeout_s: float) -> bool:
-        """Handle every queued sample, waiting up to ``timeout_s`` for the first."""
+    def poll(self, timeout_s: float, max_samples: int = MAX_INBOX) -> bool:
+        """Handle the queued samples, at most ``max_samples`` (so that the caller's loop, and
+        its stop flag, come round even under a flood), waiting up to ``timeout_s`` for the
+        first."""
         try:
             s = self._inbox.get(timeout=timeout_s)
         except queue.Empty:
             return False
+        handled = 0
         while True:
             with self._inbox_lock:
                 self._inbox_bytes -= len(s.payload) + (len(s.attachment) if s.attachment else 0)
             self._dispatch(s)
+            handled += 1
+            if handled >= max_samples:
+                return True  # the rest stay queued, in order, for the next poll
             try:
                 s = self._inbox.get_nowait()
             except queue.Empty:

@@ -58,12 +58,20 @@ class Inbound:
 
 
 class InvalidLog:
-    """Counts invalid messages per key and logs them (first few, then every 100th)."""
+    """Counts invalid messages per key and logs them (first few, then every 100th). At most
+    ``MAX_KEYS`` keys are counted on their own; invalid messages on further keys (a flood of
+    distinct ack keys, say) are counted together under ``OTHER_KEYS``, so the status stays
+    small."""
+
+    MAX_KEYS = 64
+    OTHER_KEYS = "(other keys)"
 
     def __init__(self) -> None:
         self.counts: dict[str, tuple[int, str]] = {}
 
     def add(self, key: str, reason: str) -> None:
+        if key not in self.counts and len(self.counts) >= self.MAX_KEYS - 1:
+            reason, key = f"{key}: {reason}", self.OTHER_KEYS
         n = self.counts.get(key, (0, ""))[0] + 1
         self.counts[key] = (n, reason)
         if n <= 5 or n % 100 == 0:

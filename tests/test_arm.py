@@ -501,6 +501,30 @@ def test_a_restarted_executor_knows_the_grip_its_gripper_still_has(y1_poses):
     assert not empty.holding
 
 
+def test_a_flood_of_goals_costs_one_plan_per_interval(y1_poses, monkeypatch):
+    """50 goals at once: only the latest is planned, the others are answered "superseded";
+    one that comes sooner than min_goal_interval_s after a start waits for it."""
+    from services.arm import executor
+
+    plans = []
+    real = executor.plan_goal
+    monkeypatch.setattr(executor, "plan_goal",
+                        lambda *a, **k: plans.append(a[1].goal_id) or real(*a, **k))
+    arm = FakeArm(y1_poses["search"])
+    ex = ArmExecutor("youbot1", C)
+    for i in range(1, 51):
+        ex.submit(goal(i, "approach" if i % 2 else "search"))
+    sts = ex.update(0.0, arm.state()).statuses
+    assert plans == [50]
+    assert [st.goal_id for st in sts if st.state == "failed"] == list(range(1, 50))
+    assert all(st.reason == "superseded by goal 50 (search) before it started"
+               for st in sts if st.state == "failed")
+    ex.submit(goal(51, "approach"))
+    assert ex.update(C.min_goal_interval_s / 2, arm.state()).statuses == [] and plans == [50]
+    sts = ex.update(C.min_goal_interval_s, arm.state()).statuses
+    assert plans == [50, 51] and states(sts, 51)[0] == "accepted"
+
+
 def test_a_grasp_on_nothing_is_missed(y1_poses):
     arm = FakeArm(y1_poses["approach"], object_width_m=None)
     ex = ArmExecutor("youbot1", C)

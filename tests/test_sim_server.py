@@ -315,6 +315,23 @@ def test_up_passes_the_link_faults_to_the_servos_only():
             UpConfig(listen=(), link_loss=loss, link_delay_s=delay)
 
 
+def test_the_sims_invalid_counters_stay_bounded_whatever_keys_arrive():
+    """300 invalid messages on distinct ack keys (they grew coop/sim/status past its 256 KiB
+    limit before): at most MAX_KEYS counters, every message still counted."""
+    from sim_server.server import InvalidLog
+
+    inv = InvalidLog()
+    inv.add("coop/youbot1/base/cmd", "not JSON")
+    for i in range(300):
+        inv.add(f"coop/sim/ack/x{i}/servo", "bad ack")
+    report = inv.report()
+    assert len(report) == InvalidLog.MAX_KEYS and inv.total == 301
+    other = next(c for c in report if c.key == InvalidLog.OTHER_KEYS)
+    assert other.count == 301 - (InvalidLog.MAX_KEYS - 1)
+    assert other.last_reason == "coop/sim/ack/x299/servo: bad ack"
+    assert sum(len(c.model_dump_json()) for c in report) < 16 * 1024
+
+
 def test_supervisor_restarts_a_dead_service_with_back_off_and_a_bound():
     sup = Supervisor(RestartPolicy(max_restarts=3, first_backoff_s=0.5, max_backoff_s=1.5))
     verdicts = [sup.on_exit("servo-youbot1", -9) for _ in range(4)]

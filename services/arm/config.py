@@ -182,6 +182,11 @@ class ArmConfig(BaseModel):
     lost_after_s: float = Field(0.2, ge=0.0, le=5.0)
     """The grip counts as lost when the held test fails for this long."""
 
+    min_goal_interval_s: float = Field(0.1, ge=0.0, le=2.0)
+    """At most one new goal is planned per this much sim time (a plan costs up to 0.2 s of
+    CPU); goals that come faster wait, and of those waiting only the latest is planned (the
+    others are answered "superseded"), so a flood of goals cannot starve the service."""
+
     # -- timeouts (sim s, from acceptance) ------------------------------------------------------
     search_timeout_s: float = Field(8.0, gt=0.0)
     survey_timeout_s: float = Field(8.0, gt=0.0)

@@ -101,6 +101,7 @@ class ArmExecutor:
         self.holding = False
         self._grip_bad_since: float | None = None
         self._first_state = True
+        self._started_s = -math.inf
 
     # -- inputs ---------------------------------------------------------------------------
     def submit(self, goal: m.ArmGoal) -> None:
@@ -144,16 +145,26 @@ class ArmExecutor:
 
     # -- goals ----------------------------------------------------------------------------
     def _take_pending(self, now_s: float, state: m.JointState, out: Output) -> None:
+        if not self._pending or now_s - self._started_s < self.c.min_goal_interval_s - 1e-9:
+            return  # a goal planned this recently: the next waits (a flood costs no more)
         pending, self._pending = self._pending, []
-        for goal in pending:
+        fresh = [g for g in pending
+                 if self._last_goal is None or not _same_goal(self._last_goal, g)]
+        if len(fresh) < len(pending):
+            self._answer_repeat = True  # a repeat: answered with the latest status
+        # Only the latest new goal is planned: the ones before it in the same update are
+        # superseded before they start (a flood of goals costs one plan per update).
+        for goal in fresh[:-1]:
+            self._status(now_s, goal, "failed",
+                         f"superseded by goal {fresh[-1].goal_id} ({fresh[-1].name}) before it "
+                         "started", out)
+        for goal in fresh[-1:]:
             run = self._run
-            if self._last_goal is not None and _same_goal(self._last_goal, goal):
-                self._answer_repeat = True  # a repeat: answered with the latest status
-                continue
             self._last_goal = goal
             if run is not None:
                 self._finish(now_s, "failed", f"preempted by goal {goal.goal_id} ({goal.name})",
                              out)
+            self._started_s = now_s
             self._start(now_s, goal, state, out)
 
     def _start(self, now_s: float, goal: m.ArmGoal, state: m.JointState, out: Output) -> None:
