@@ -106,18 +106,23 @@ class Node:
 
     def publisher(self, key: str) -> zenoh.Publisher:
         """The publisher of ``key`` (declared at its first use). Commands, goals, statuses,
-        words and acks must not be lost: congestion control BLOCK, interactive priority. A
-        stream (:meth:`protocol.keys.Keys.streams`: perception results, the servo's error,
-        phase and tree) in realtime drops a sample a full queue cannot take, at data
-        priority, so that a slow or stopped consumer never stalls this process; in lockstep
-        it blocks too (every sample delivered)."""
+        words and acks must not be lost: congestion control BLOCK, in realtime at interactive
+        priority. A stream (:meth:`protocol.keys.Keys.streams`: perception results, the
+        servo's error, phase and tree) in realtime drops a sample a full queue cannot take, at
+        data priority, so that a slow or stopped consumer never stalls this process. In
+        lockstep every key blocks, at data priority (every sample delivered, in order)."""
         if key not in self._publishers:
             drop = key in self.keys.streams(self.robot) and not self.lockstep
+            # Lockstep: one priority for every process (the sim's, Zenoh's default), or a
+            # servo's ack could overtake the sim's joint state of the same tick on its way to
+            # the arm (a router sends the higher priority first), and the run would depend on
+            # timing.
+            high = not drop and not self.lockstep
             self._publishers[key] = self.session.declare_publisher(
                 key, encoding=codec.JSON,
                 congestion_control=zenoh.CongestionControl.DROP if drop else
                 zenoh.CongestionControl.BLOCK,
-                priority=zenoh.Priority.DATA if drop else zenoh.Priority.INTERACTIVE_HIGH)
+                priority=zenoh.Priority.INTERACTIVE_HIGH if high else zenoh.Priority.DATA)
         return self._publishers[key]
 
     def publish(self, key: str, msg: BaseModel) -> None:

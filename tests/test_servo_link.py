@@ -211,7 +211,8 @@ def test_streams_drop_in_realtime_and_commands_never(client_settings, lockstep):
     """A stream (perception results, the servo's error, phase and tree) in realtime drops a
     sample a full queue cannot take, at data priority, so a slow or stopped consumer cannot
     stall its publisher; commands, goals, statuses, words and acks block at interactive
-    priority; in lockstep every key blocks (every sample delivered, in order)."""
+    priority; in lockstep every key blocks at the sim's priority (every sample delivered, in
+    order: an ack at a higher priority overtook the sim's joint state of its tick)."""
     keys = client_settings.keys
     with open_session(client_settings) as s1:
         node = Node(s1, keys, "youbot1", "servo", lockstep=lockstep)
@@ -226,5 +227,6 @@ def test_streams_drop_in_realtime_and_commands_never(client_settings, lockstep):
             drop = key in streams and not lockstep
             assert pub.congestion_control == (zenoh.CongestionControl.DROP if drop else
                                               zenoh.CongestionControl.BLOCK), key
-            assert pub.priority == (zenoh.Priority.DATA if drop else
-                                    zenoh.Priority.INTERACTIVE_HIGH), key
+            high = key in must and not lockstep  # lockstep: one priority (the order kept)
+            assert pub.priority == (zenoh.Priority.INTERACTIVE_HIGH if high else
+                                    zenoh.Priority.DATA), key
