@@ -520,9 +520,10 @@ def test_a_flood_of_goals_costs_one_plan_per_interval(y1_poses, monkeypatch):
     assert all(st.reason == "superseded by goal 50 (search) before it started"
                for st in sts if st.state == "failed")
     ex.submit(goal(51, "approach"))
+    ex.submit(goal(51, "approach"))  # the same goal twice: it runs once, never "superseded"
     assert ex.update(C.min_goal_interval_s / 2, arm.state()).statuses == [] and plans == [50]
     sts = ex.update(C.min_goal_interval_s, arm.state()).statuses
-    assert plans == [50, 51] and states(sts, 51)[0] == "accepted"
+    assert plans == [50, 51] and states(sts, 51)[:2] == ["accepted", "moving"]
 
 
 def test_a_grasp_on_nothing_is_missed(y1_poses):

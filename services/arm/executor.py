@@ -155,6 +155,8 @@ class ArmExecutor:
         # Only the latest new goal is planned: the ones before it in the same update are
         # superseded before they start (a flood of goals costs one plan per update).
         for goal in fresh[:-1]:
+            if _same_goal(goal, fresh[-1]):
+                continue  # the same goal twice: it runs once
             self._status(now_s, goal, "failed",
                          f"superseded by goal {fresh[-1].goal_id} ({fresh[-1].name}) before it "
                          "started", out)
