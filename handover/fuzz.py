@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 
 from protocol import codec
 from protocol import messages as m
@@ -153,9 +153,7 @@ def is_valid(model: type[BaseModel] | None, payload: bytes) -> bool:
     try:
         codec.decode_json(model, payload, str(codec.JSON))
         return True
-    except codec.DecodeError:
-        return False
-    except ValidationError:  # pragma: no cover - decode_json wraps it
+    except codec.DecodeError:  # malformed, or refused by the model's validators
         return False
 
 
@@ -191,7 +189,7 @@ class FuzzReport:
                 f"wall time {self.wall_s:.1f} s"]
 
 
-def _sessions(endpoint: str):
+def _session(endpoint: str):
     from protocol.session import ZenohSettings, open_session
 
     return open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=30))
@@ -237,7 +235,7 @@ def run_fuzz(messages: int, endpoint: str | None = None, rate_hz: float = 400.0,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
-        with _sessions(endpoint) as s:
+        with _session(endpoint) as s:
             _wait_up(s, keys, 120.0)
             latest: dict[str, bytes] = {}  # the newest sample per watched key (no queue
             # that fills while nobody reads it: a full one would block this session)

@@ -64,6 +64,11 @@ class _Sample:
     refused: str | None = None
     """Why the sample was refused on arrival (too large: its payload was not copied)."""
 
+    @property
+    def size(self) -> int:
+        """Bytes it holds (payload and attachment), as the inbox counts them."""
+        return len(self.payload) + (len(self.attachment) if self.attachment else 0)
+
 
 class Node:
     """One service process on one Zenoh session (see the module docstring)."""
@@ -138,17 +143,20 @@ class Node:
         return wait_matching([self.publisher(k) for k in keys], timeout_s)
 
     # -- receiving ------------------------------------------------------------------------
-    def _wanted(self, key: str) -> bool:
-        return key in self._handlers or any(key.startswith(p) for p, _, _ in self._prefix_handlers)
+    def _model(self, key: str):
+        """The model registered for ``key`` (exact, else by prefix); None: not wanted."""
+        if key in self._handlers:
+            return self._handlers[key][0]
+        return next((model for p, model, _ in self._prefix_handlers if key.startswith(p)), None)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         # Zenoh thread: size checks before any copy, then queue; no decoding here.
         key = str(sample.key_expr)
-        if not self._wanted(key):
+        model = self._model(key)
+        if model is None:
             return
         att = sample.attachment
-        image = self._model(key) == IMAGE
-        limit = MAX_IMAGE_BYTES if image else codec.MAX_JSON_BYTES
+        limit = MAX_IMAGE_BYTES if model == IMAGE else codec.MAX_JSON_BYTES
         n, n_att = len(sample.payload), 0 if att is None else len(att)
         if n > limit or n_att > codec.MAX_JSON_BYTES:
             item = _Sample(key, b"", str(sample.encoding), None,
@@ -157,7 +165,7 @@ class Node:
         else:
             item = _Sample(key, sample.payload.to_bytes(), str(sample.encoding),
                            att.to_bytes() if att is not None else None)
-        size = len(item.payload) + (len(item.attachment) if item.attachment else 0)
+        size = item.size
         if self.lockstep:
             self._inbox.put(item)  # every sample delivered: wait for room
             with self._inbox_lock:
@@ -173,11 +181,6 @@ class Node:
                     room = False
             if not room:
                 self.dropped[key] = self.dropped.get(key, 0) + 1
-
-    def _model(self, key: str):
-        if key in self._handlers:
-            return self._handlers[key][0]
-        return next((model for p, model, _ in self._prefix_handlers if key.startswith(p)), None)
 
     def declare(self) -> None:
         """Declare the one ordered subscriber (after registering every handler)."""
@@ -234,7 +237,7 @@ class Node:
         handled = 0
         while True:
             with self._inbox_lock:
-                self._inbox_bytes -= len(s.payload) + (len(s.attachment) if s.attachment else 0)
+                self._inbox_bytes -= s.size
             self._dispatch(s)
             handled += 1
             if handled >= max_samples:

@@ -160,14 +160,14 @@ class ArmExecutor:
             self._status(now_s, goal, "failed",
                          f"superseded by goal {fresh[-1].goal_id} ({fresh[-1].name}) before it "
                          "started", out)
-        for goal in fresh[-1:]:
-            run = self._run
-            self._last_goal = goal
-            if run is not None:
-                self._finish(now_s, "failed", f"preempted by goal {goal.goal_id} ({goal.name})",
-                             out)
-            self._started_s = now_s
-            self._start(now_s, goal, state, out)
+        if not fresh:
+            return
+        goal = fresh[-1]
+        self._last_goal = goal
+        if self._run is not None:
+            self._finish(now_s, "failed", f"preempted by goal {goal.goal_id} ({goal.name})", out)
+        self._started_s = now_s
+        self._start(now_s, goal, state, out)
 
     def _start(self, now_s: float, goal: m.ArmGoal, state: m.JointState, out: Output) -> None:
         arm = ArmState(np.asarray(state.arm_q_rad, float), self.holding)
