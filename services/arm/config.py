@@ -114,9 +114,13 @@ class ArmConfig(BaseModel):
     """take: tool roll. pi/2 closes the fingers from above and below the horizontal object,
     across youbot1's fingers, which hold it from the sides: the two grippers cannot collide."""
     carry_q_youbot2_rad: Q5 = (
-        math.radians(120.0), math.radians(6.0), math.radians(-70.0), math.radians(90.0),
-        math.pi / 2)
-    """youbot2's carry pose: the search pose with the take's roll, out of its camera's view."""
+        math.radians(115.0), math.radians(45.0), math.radians(-36.0), math.radians(-99.0), 0.0)
+    """youbot2's carry pose: the tool pointing straight down at (0.05, 0.25, 0.20) m in
+    base_link, beside the chassis's left side and out of its camera's view, the object hanging
+    under the grip. Hanging, gravity has no lever about the line through the two pads; held out
+    sideways (pointing 26 deg up, as the search pose with the take's roll did), its torque about
+    that line turned the object 18 deg in the grip during the base's turns to the place (the
+    physics rig measured it), and it fell over when set down. The place's roll (0)."""
     insertion_step_m: float = Field(0.002, gt=0.0, le=0.02)
     """take: waypoint spacing of the straight insertion ..."""
     insertion_tolerance_rad: float = Field(0.008, gt=0.0, le=0.1)
@@ -136,12 +140,6 @@ class ArmConfig(BaseModel):
     """Straight moves send a waypoint at most every cartesian_step_m / cartesian_speed_mps."""
     joint_step_rad: float = Field(0.15, gt=0.0, le=1.0)
     """Largest joint change between two waypoints of a joint-space move."""
-    holding_joint_speed_radps: float = Field(0.5, gt=0.0, le=1.6)
-    """Holding an object, a joint-space move goes at most this fast: its waypoints
-    ``holding_joint_step_rad`` apart, one sent at most every step / speed. (At the joints' full
-    1.57 rad/s, youbot2's swing from its carry pose to above the place point turned the
-    cylinder 18 deg in its grip, and it fell over when set down.)"""
-    holding_joint_step_rad: float = Field(0.02, gt=0.0, le=0.2)
     max_joint_jump_rad: float = Field(0.35, gt=0.0, le=2.0)
     """A straight move whose IK changes a joint by more than this between two waypoints needs a
     configuration change on the way: refused as unreachable."""

@@ -181,10 +181,7 @@ def _joint_move(robot: str, q_from: np.ndarray, q_to: np.ndarray, c: ArmConfig, 
     bad = limit_violations(q_to)
     if bad:
         raise GoalRefused("unreachable: " + "; ".join(bad))
-    # Holding an object, the move is paced: waypoints holding_joint_step_rad apart at
-    # holding_joint_speed_radps (a swing at the joints' full speed turns the object in the grip).
-    step = c.holding_joint_step_rad if payload else c.joint_step_rad
-    interval = step / c.holding_joint_speed_radps if payload else 0.0
+    step, interval = c.joint_step_rad, 0.0
     direct = [q_from, *joint_path(q_from, q_to, step)]
     try:
         _check_clearance(robot, direct, c, payload)
