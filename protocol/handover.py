@@ -71,13 +71,13 @@ import random
 from dataclasses import dataclass, field
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .keys import ROBOTS, check_robot
 from .messages import LinkLog, LinkWord, SaidWord, Word
 
 __all__ = ["LinkConfig", "LinkEnd", "LinkState", "ProtocolError", "StepResult",
-           "add_link_arguments", "link_fault_args"]
+           "add_link_arguments", "link_fault_args", "parse_outage"]
 
 WORDS: tuple[Word, ...] = ("view", "grasped", "left")
 """Every handover word, in the order of the handover."""
@@ -118,6 +118,17 @@ class LinkConfig(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**31 - 1, strict=True)
     """Seeds the impairment's draws (with the robot: each end draws its own), so that a run
     with the same seed loses and delays the same messages."""
+    outages: tuple[tuple[float, float], ...] = ()
+    """Sim-time windows (start_s, end_s) in which every arriving message is lost: the link
+    down (``--link-outage T+D``, eval's ``--fault drop-link@T+D``)."""
+
+    @field_validator("outages")
+    @classmethod
+    def _windows(cls, v: tuple[tuple[float, float], ...]) -> tuple[tuple[float, float], ...]:
+        for a, b in v:
+            if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a < b):
+                raise ValueError(f"a link outage must be 0 <= start < end (s), got ({a}, {b})")
+        return v
 
 
 @dataclass(frozen=True)
@@ -226,7 +237,7 @@ class LinkEnd:
             raise ProtocolError(f"an ack of {msg.word!r}, which {self._me} never says")
         u_loss, u_jitter = self._rng.random(), self._rng.random()  # always two: a fixed stream
         self._arrivals += 1
-        if u_loss < self._config.loss:
+        if u_loss < self._config.loss or any(a <= now_s < b for a, b in self._config.outages):
             return
         delay_s = self._config.delay_s * (1.0 + JITTER_FRACTION * u_jitter)
         due_s = max(msg.stamp + delay_s, now_s)
@@ -427,6 +438,18 @@ def link_fault_args(loss: float, delay_s: float, seed: int = 0) -> tuple[str, ..
             "--link-seed", str(seed))
 
 
+def parse_outage(text: str) -> tuple[float, float]:
+    """``T+D`` (s of sim time) -> the window (T, T + D); ValueError unless T >= 0, D > 0."""
+    start, plus, length = text.partition("+")
+    try:
+        a, d = float(start), float(length) if plus else math.nan
+    except ValueError:
+        a = d = math.nan
+    if not (math.isfinite(a) and math.isfinite(d) and a >= 0.0 and d > 0.0):
+        raise ValueError(f"--link-outage must be T+D with T >= 0 and D > 0 s, got {text!r}")
+    return a, a + d
+
+
 def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True,
                        seed_flag: bool = True) -> None:
     """``--link-loss P`` and ``--link-delay S`` on parser or group ``p``: passed on to the
@@ -442,3 +465,7 @@ def add_link_arguments(p: argparse._ActionsContainer, *, to_servos: bool = True,
         p.add_argument("--link-seed", type=int, default=0, metavar="N",
                        help="seeds which messages the impaired link loses and how long each "
                             f"is delayed{on} (default %(default)s)")
+    if not to_servos:  # (eval's --fault drop-link@T+D gives it to both servos)
+        p.add_argument("--link-outage", action="append", default=[], metavar="T+D",
+                       help="the link is down from sim time T for D s: every message arriving "
+                            "then is lost (repeatable)")

@@ -142,13 +142,17 @@ class SimStatus(Message):
 
 
 class SimControl(BaseModel):
-    """A command to the sim: ``reset`` (to ``seed``), ``pause`` or ``resume``."""
+    """A command to the sim: ``reset`` (to ``seed``), ``pause`` or ``resume`` (optionally until
+    ``pause_at_tick``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     command: Literal["reset", "pause", "resume"]
     seed: Annotated[int, Field(ge=0, le=2**31 - 1, strict=True)] | None = None
     """(strictly an integer: ``true`` is not seed 1)"""
+    pause_at_tick: Annotated[int, Field(ge=0, le=2**62, strict=True)] | None = None
+    """resume only: run until this tick, then pause there (in lockstep once every responder
+    has acknowledged it): eval's faults happen at an exact tick."""
 
     @model_validator(mode="after")
     def _seed_only_with_reset(self) -> SimControl:
@@ -156,6 +160,8 @@ class SimControl(BaseModel):
             raise ValueError("reset needs a seed")
         if self.command != "reset" and self.seed is not None:
             raise ValueError(f"{self.command} takes no seed")
+        if self.command != "resume" and self.pause_at_tick is not None:
+            raise ValueError(f"{self.command} takes no pause_at_tick")
         return self
 
 

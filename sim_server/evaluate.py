@@ -91,7 +91,7 @@ from dataclasses import asdict, dataclass, field
 import zenoh
 
 from handover.access import credentials, identity_env, write_users_file
-from handover.launcher import Children, child_env
+from handover.launcher import Children, RestartPolicy, Supervisor, child_env
 from handover.processes import HEADLESS_TABLE, ProcessSpec
 from handover.router import RouterError, free_loopback_endpoint, open_router
 from protocol import codec
@@ -102,6 +102,7 @@ from protocol.robot import OPEN_GAP_M, finger_positions_to_opening_m
 from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
 from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
+from .faults import Fault, link_outage_args, parse_fault, process_faults
 from .results import FORMAT
 from .results import phase_durations as results_phase_durations
 
@@ -261,6 +262,10 @@ class Episode:
     world: dict | None = None
     """What the seed drew (room, place board, boxes, light, start poses), as the sim reported
     it in coop/sim/status."""
+    faults: list[str] = field(default_factory=list)
+    """With ``--fault``: each kill or stop done, "<fault> at tick <n> (<t> s)", in order."""
+    restarts: dict[str, int] = field(default_factory=dict)
+    """Per process, how often the eval's supervisor restarted it."""
 
 
 class Judge:
@@ -502,6 +507,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="children's output (default: a temporary file, named at the start)")
     p.add_argument("--root", default="coop")
     add_link_arguments(p, seed_flag=False)  # each episode's link is seeded by its seed
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, reproducibly (repeatable): kill:ROBOT/SERVICE@T "
+                        "(SIGKILL at sim time T s; restarted as `up` does), "
+                        "stop:ROBOT/SERVICE@T+D (SIGSTOP for D s of wall time), "
+                        "drop-link@T+D (the robots' link down for D s of sim time)")
 
 
 CORES_PER_EPISODE = 1.5
@@ -524,6 +534,7 @@ def run(args: argparse.Namespace) -> int:
         link_fault_args(args.link_loss, args.link_delay)
         jobs = parse_jobs(args.jobs)
         parse_camera_size(args.camera_size)
+        faults = tuple(parse_fault(f) for f in args.fault)
     except ValueError as exc:
         raise SystemExit(f"handover eval: {exc}") from None
     if not args.max_sim_time > 0:
@@ -535,7 +546,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"handover eval: --html {args.html}: is a file, not a directory")
     config = EvalConfig(max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
                         root=args.root, link_loss=args.link_loss, link_delay_s=args.link_delay,
-                        trace=args.trace is not None or args.html is not None)
+                        trace=args.trace is not None or args.html is not None, faults=faults)
     stop = threading.Event()
 
     def interrupted(signum, _frame):  # stop every episode; the finished ones are still written
@@ -623,7 +634,8 @@ def effective_configs(config: EvalConfig) -> dict[str, dict]:
     for spec in HEADLESS_TABLE:
         argv = [*spec.argv, *child_args(spec, seed=0, camera_size=config.camera_size,
                                         responders=responders, link_loss=config.link_loss,
-                                        link_delay_s=config.link_delay_s)]
+                                        link_delay_s=config.link_delay_s,
+                                        faults=config.faults)]
         args = build_parser(argv).parse_args(argv)
         if spec.name == "sim":
             from .config import config_from_args
@@ -678,6 +690,7 @@ def provenance(config: EvalConfig, *, jobs: int | None = 1, ray: str | None = No
                     "python": platform.python_version()},
         "packages": packages,
         "link": {"loss": config.link_loss, "delay_s": config.link_delay_s},
+        "faults": [str(f) for f in config.faults],
         "max_sim_time_s": config.max_sim_time_s,
         "camera_size": config.camera_size,
         "jobs": jobs,
@@ -705,6 +718,10 @@ class EvalConfig:
     link_delay_s: float = 0.0
     trace: bool = False
     """Keep every tick's ground truth and the phases (``EpisodeRun.trace``)."""
+    faults: tuple[Fault, ...] = ()
+    """Faults to inject in every episode (:mod:`.faults`)."""
+    restart: RestartPolicy = field(default_factory=RestartPolicy)
+    """How a robot service that dies is restarted (as in ``handover up``)."""
 
     def __post_init__(self) -> None:
         link_fault_args(self.link_loss, self.link_delay_s)  # ValueError when out of range
@@ -736,10 +753,11 @@ class Interrupted(Exception):
 
 
 def child_args(spec: ProcessSpec, *, seed: int, camera_size: str, responders: Sequence[str],
-               link_loss: float = 0.0, link_delay_s: float = 0.0) -> list[str]:
+               link_loss: float = 0.0, link_delay_s: float = 0.0,
+               faults: Sequence[Fault] = ()) -> list[str]:
     """The arguments after ``spec.argv`` that eval gives the child ``spec``: the sim in
     lockstep, paused, awaiting ``responders``; every service in lockstep; the servos also the
-    link faults."""
+    link's impairment and outages."""
     if spec.name == "sim":
         extra = ["--mode", "lockstep", "--start-paused", "--seed", str(seed),
                  "--camera-size", camera_size]
@@ -749,6 +767,7 @@ def child_args(spec: ProcessSpec, *, seed: int, camera_size: str, responders: Se
     extra = ["--lockstep"]
     if spec.service == "servo":
         extra += link_fault_args(link_loss, link_delay_s, seed)  # the seed also seeds the link
+        extra += link_outage_args(faults)
     return extra
 
 
@@ -774,17 +793,20 @@ def run_episode(seed: int, config: EvalConfig, *, progress: Progress | None = No
         router, endpoint = _open_private_router(users_file, keys)
         try:
             with router, Children(child_env([endpoint], config.root), sink=log) as children:
-                for spec in HEADLESS_TABLE:
+                def start(spec: ProcessSpec) -> None:
                     children.start(spec, child_args(
                         spec, seed=seed, camera_size=config.camera_size, responders=responders,
-                        link_loss=config.link_loss, link_delay_s=config.link_delay_s),
-                        identity_env(spec.identity))
+                        link_loss=config.link_loss, link_delay_s=config.link_delay_s,
+                        faults=config.faults), identity_env(spec.identity))
+
+                for spec in HEADLESS_TABLE:
+                    start(spec)
                 settings = ZenohSettings(connect=(endpoint,), root=config.root,
                                          connect_timeout_s=30, **credentials("observer"))
                 try:
                     with open_session(settings) as session:
                         episode, trace = _judge_episode(session, keys, seed, config,
-                                                        children, progress, stop)
+                                                        children, start, progress, stop)
                 except (RuntimeError, RouterUnreachable) as exc:
                     episode, trace = Episode(seed, failure=f"eval: {exc}"), ""
         finally:
@@ -807,8 +829,74 @@ def _open_private_router(users_file: str, keys: Keys, tries: int = 5):
     raise AssertionError("unreachable")
 
 
+class _Faults:
+    """The kills and stops of an episode, each done with the sim paused at its tick, and the
+    supervisor that restarts what dies (pure bookkeeping; the eval loop does the I/O)."""
+
+    def __init__(self, config: EvalConfig, children: Children,
+                 start: Callable[[ProcessSpec], None]) -> None:
+        from .config import SimConfig
+
+        tick_s = SimConfig().dt_tick_s  # eval runs the sim at its default tick rate
+        self.pending = [(math.ceil(f.at_s / tick_s - 1e-9), f)
+                        for f in process_faults(config.faults)]
+        self.children, self.start = children, start
+        self.supervisor = Supervisor(config.restart)
+        self.due: list[tuple[float, ProcessSpec]] = []  # restarts waiting for their back-off
+        self.resume_at: list[tuple[float, int]] = []  # (wall time, pid) of SIGCONTs to send
+        self.done: list[str] = []
+
+    def resume(self) -> m.SimControl:
+        """The resume that runs the sim to the next fault's tick (or on)."""
+        return m.SimControl(command="resume",
+                            pause_at_tick=self.pending[0][0] if self.pending else None)
+
+    def at_pause(self, status: m.SimStatus) -> bool:
+        """The sim paused at the next fault's tick: do every fault of that tick; True if so
+        (then resume)."""
+        if not (self.pending and status.paused and status.episode == 0
+                and status.tick >= self.pending[0][0] and not status.waiting_for):
+            return False
+        while self.pending and self.pending[0][0] <= status.tick:
+            _, f = self.pending.pop(0)
+            proc = next((p for s, p in self.children.procs if s.name == f.process), None)
+            if proc is None or proc.poll() is not None:
+                self.done.append(f"{f}: {f.process} not running at tick {status.tick}")
+                continue
+            if f.kind == "kill":
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+            else:
+                proc.send_signal(signal.SIGSTOP)
+                self.resume_at.append((time.monotonic() + f.duration_s, proc.pid))
+            self.done.append(f"{f} at tick {status.tick} ({status.stamp:.2f} s)")
+            self.children.say(f"fault {self.done[-1]}")
+        return True
+
+    def poll(self) -> None:
+        """SIGCONT what has been stopped long enough; restart what died (RuntimeError when
+        the policy says stop: the sim died, or a service more often than allowed)."""
+        now = time.monotonic()
+        for when, pid in [r for r in self.resume_at if r[0] <= now]:
+            self.resume_at.remove((when, pid))
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        for spec, rc in self.children.reap():
+            verdict = self.supervisor.on_exit(spec.name, rc)
+            self.children.say(verdict.message)
+            if verdict.action != "restart":
+                raise RuntimeError(f"a child exited: {verdict.message}")
+            self.due.append((now + verdict.delay_s, spec))
+        for when, spec in [d for d in self.due if d[0] <= now]:
+            self.due.remove((when, spec))
+            self.start(spec)
+
+
 def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children: Children,
-                   progress: Progress | None, stop: threading.Event) -> tuple[Episode, str]:
+                   start: Callable[[ProcessSpec], None], progress: Progress | None,
+                   stop: threading.Event) -> tuple[Episode, str]:
     # One subscriber, so that the judge gets truths and words in the order the router
     # delivers them (it judges a word at its arrival, against the newest truth before it);
     # zenoh-python runs each subscriber's callback on its own thread, so two would reorder.
@@ -826,8 +914,9 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
     _wait_alive(session, keys, children, stop, seed, progress)
     if not wait_matching([control], 30):
         raise RuntimeError("the sim does not subscribe to the control key")
-    # The sim starts paused in episode 0 with this seed; resume it.
-    codec.put_json(control, None, m.SimControl(command="resume"))
+    # The sim starts paused in episode 0 with this seed; resume it (up to the first fault).
+    faults = _Faults(config, children, start)
+    codec.put_json(control, None, faults.resume())
     t0 = time.monotonic()
     judge = Judge(seed, 0, config.max_sim_time_s)
     trace: list[str] = []
@@ -841,11 +930,10 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
         elif time.monotonic() - moved_wall > STALL_WALL_S:
             judge.stalled(time.monotonic() - moved_wall)
             break
+        faults.poll()
         try:
-            s = inbox.get(timeout=1.0)
+            s = inbox.get(timeout=0.2)
         except queue.Empty:
-            if children.exited():
-                raise RuntimeError(f"a child exited: {children.exited()}") from None
             continue
         key = str(s.key_expr)
         try:
@@ -860,10 +948,13 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
                               receiver=receiver)
             elif key in agents:
                 judge.on_agent(codec.decode_sample(m.AgentState, s), 0)
-            elif key == keys.status and judge.result.world is None:
+            elif key == keys.status:
                 status = codec.decode_sample(m.SimStatus, s)
-                if status.world is not None and status.episode == 0:
+                if judge.result.world is None and status.world is not None and \
+                        status.episode == 0:
                     judge.result.world = status.world.model_dump(mode="json")
+                if faults.at_pause(status):
+                    codec.put_json(control, None, faults.resume())
         except codec.DecodeError:
             continue
         now = time.monotonic()
@@ -872,7 +963,14 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
             phases = " ".join(f"{k}:{v}" for k, v in sorted(judge.phase.items()))
             progress(seed, f"sim {judge.result.sim_time_s:5.1f} s {phases}")
     codec.put_json(control, None, m.SimControl(command="pause"))
+    for _, pid in faults.resume_at:  # a stop still in force: let it go, to be stopped
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
     judge.result.wall_time_s = time.monotonic() - t0
+    judge.result.faults = list(faults.done)
+    judge.result.restarts = dict(faults.supervisor.restarts)
     for sub in subs:
         sub.undeclare()
     return judge.result, "".join(trace)

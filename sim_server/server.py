@@ -97,6 +97,7 @@ class SimServer:
         self.inbox: queue.Queue[Inbound] = queue.Queue()
         self.invalid = InvalidLog()
         self.paused = config.start_paused
+        self.pause_at_tick: int | None = None  # resume(pause_at_tick=N): pause again there
         self.acked: dict[str, tuple[int, int]] = {}  # responder -> (episode, tick)
         self._cmd_routes: dict[str, tuple[str, str]] = {}
         for robot in ROBOTS:
@@ -183,6 +184,7 @@ class SimServer:
                 for _, a in sorted(self.agents.items())]
 
     def _control(self, ctl: m.SimControl) -> None:
+        self.pause_at_tick = ctl.pause_at_tick
         if ctl.command == "pause":
             self.paused = True
         elif ctl.command == "resume":
@@ -322,6 +324,11 @@ class SimServer:
                     continue
                 next_wall = max(next_wall + c.dt_tick_s / c.realtime_factor,
                                 time.monotonic() - 0.5)
+            if self.pause_at_tick is not None and self.sim.tick >= self.pause_at_tick:
+                log.info("paused at tick %d, as the resume asked", self.sim.tick)
+                self.paused, self.pause_at_tick = True, None
+                self.publish_status(force=True)
+                continue
             self.sim.step_tick()
             self._wall_window.append((time.monotonic(), self.sim.time_s))
             self.publish_tick()

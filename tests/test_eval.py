@@ -537,7 +537,9 @@ def test_eval_flags_are_validated():
                       (("--link-loss", "nan"), "--link-loss"),
                       (("--link-delay", "-1"), "--link-delay must be a finite number"),
                       (("--link-delay", "inf"), "--link-delay"),
-                      (("--max-sim-time", "0"), "--max-sim-time must be > 0")]:
+                      (("--max-sim-time", "0"), "--max-sim-time must be > 0"),
+                      (("--fault", "kill:youbot1/servo"), "--fault 'kill:youbot1/servo': "
+                                                          "expected kill:ROBOT/SERVICE@T")]:
         with pytest.raises(SystemExit, match=re.escape(f"handover eval: {msg}")):
             run(eval_args(*argv))  # refused before anything starts
     with pytest.raises(ValueError, match="--link-loss"):

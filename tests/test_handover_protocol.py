@@ -494,6 +494,20 @@ def test_random_impairment_completes_safely_over_many_seeds():
     assert resends > 100, "the impairment did drop messages"
 
 
+def test_link_outage_loses_everything_in_its_window_then_the_handover_completes():
+    # "view" at 1 s falls into the outage (0.9 to 6 s): every transmission of it, and every
+    # other message arriving then, is lost; the resends after the outage get through.
+    h = Handover(config=LinkConfig(outages=((0.9, 6.0),))).run()
+    assert_complete(h)
+    assert_safe(h)
+    assert_heard_once(h)
+    assert h.heard_at(Y2, "view") and min(h.heard_at(Y2, "view")) >= 6.0
+    assert len(h.channel.words(Y1, word="view")) >= 5  # resent every resend_s meanwhile
+    for bad in (((5.0, 5.0),), ((-1.0, 2.0),), ((1.0, math.inf),)):
+        with pytest.raises(ValidationError):
+            LinkConfig(outages=bad)
+
+
 # -- restart by query -------------------------------------------------------------------------
 STATES = [(Y1, s) for s in ("idle", "view_said", "grasped_heard", "left_said")] + [
     (Y2, s) for s in ("idle", "view_heard", "grasped_said", "left_heard")]

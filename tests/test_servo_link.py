@@ -12,6 +12,7 @@ import zenoh
 from protocol import codec
 from protocol import messages as m
 from protocol.handover import LinkConfig, LinkEnd
+from protocol.robot import CLOSED_GAP_M
 from protocol.session import open_session, wait_matching
 from services.runtime import Node
 from services.servo.config import ServoConfig
@@ -138,16 +139,45 @@ def test_youbot1s_servo_never_sends_a_release_before_grasped(client_settings, se
         assert svc.blocked_goals == 1 and not [g for g in goals if g.name == "release"]
 
 
+def joints(opening_m: float, stalled: bool, tick: int = 0) -> m.JointState:
+    travel = (opening_m - CLOSED_GAP_M) / 2
+    return m.JointState(stamp=tick / 30.0, tick=tick, arm_q_rad=(0.0,) * 5,
+                        arm_dq_radps=(0.0,) * 5, finger_position_m=(travel, travel),
+                        finger_stalled=(stalled, stalled))
+
+
+@pytest.mark.parametrize(("opening_m", "stalled", "phase"), [
+    (0.030, True, "present"),   # closed on the object: hold it out again, find youbot2
+    (0.020, True, "init"),      # closed on nothing
+    (0.043, False, "init"),     # open
+])
+def test_a_restarted_youbot1_servo_goes_on_from_its_own_grip(client_settings, opening_m,
+                                                             stalled, phase):
+    with open_session(client_settings) as s1:  # no partner answers: the link learns nothing
+        node = Node(s1, client_settings.keys, "youbot1", "servo")
+        svc = ServoService(node, ServoConfig(), lockstep=False)
+        svc.agent.senses.on_joints(joints(opening_m, stalled, 1500))
+        svc.on_clock(clock(1500))  # its first clock, in the middle of the episode
+        assert svc.link.state == "idle" and not svc.joined
+        assert svc.agent.phase == phase
+
+
 def test_bad_link_flags_exit_with_the_reason():
     import argparse
 
+    def ns(loss=0.0, delay=0.0, outage=()):
+        return argparse.Namespace(link_loss=loss, link_delay=delay, link_seed=0,
+                                  link_outage=list(outage))
+
     for loss, delay in ((1.0, 0.0), (-0.1, 0.0), (0.1, -1.0)):
-        with pytest.raises(SystemExit, match="bad --link-loss/--link-delay"):
-            link_config_from_args(argparse.Namespace(link_loss=loss, link_delay=delay,
-                                                     link_seed=0))
-    assert link_config_from_args(argparse.Namespace(link_loss=0.3, link_delay=0.2,
-                                                    link_seed=5)) == \
-        LinkConfig(loss=0.3, delay_s=0.2, seed=5)
+        with pytest.raises(SystemExit, match="bad link flags: --link-(loss|delay)"):
+            link_config_from_args(ns(loss, delay))
+    for outage in ("50", "50+0", "-1+5", "x+5", "50+inf"):
+        with pytest.raises(SystemExit, match="bad link flags: --link-outage"):
+            link_config_from_args(ns(outage=[outage]))
+    ok = link_config_from_args(argparse.Namespace(link_loss=0.3, link_delay=0.2, link_seed=5,
+                                                  link_outage=["40+5", "90.5+2"]))
+    assert ok == LinkConfig(loss=0.3, delay_s=0.2, seed=5, outages=((40.0, 45.0), (90.5, 92.5)))
 
 
 def test_a_word_the_partner_cannot_say_is_counted_invalid_and_changes_nothing(client_settings,

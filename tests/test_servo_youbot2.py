@@ -23,7 +23,7 @@ from py_trees.common import Status
 from protocol import messages as m
 from protocol.robot import T_base_camera, ik_closest
 from protocol.task import PLACE_SPOT_FROM_BOARD_M
-from services.servo.agent import RESUME_PHASES, Agent
+from services.servo.agent import RESUME_HOLDING_YOUBOT1, RESUME_PHASES, Agent
 from services.servo.config import ServoConfig
 from services.servo.tasks.core import phases
 
@@ -604,6 +604,21 @@ def test_a_restarted_servo_resumes_from_the_link_state(state, phase):
     out = agent.step(80.0, DT)  # it goes on there: nothing before it again, no word again
     assert agent.phase == phase and agent.phase_since == 80.0 and out.words == []
     assert (out.arm_goal and out.arm_goal.name) == ("release" if phase == "release" else None)
+
+
+def test_a_restarted_youbot1_holding_the_object_holds_it_out_and_finds_youbot2():
+    agent = Agent("youbot1", C)
+    agent.resume("idle", 60.0, holding=True)  # no word yet, the gripper closed on it
+    assert agent.phase == RESUME_HOLDING_YOUBOT1 == "present"
+    out = agent.step(60.0, DT)
+    assert out.arm_goal.name == "present" and out.words == []  # never the opening search pose
+    for robot in ("youbot1", "youbot2"):  # not holding (or youBot_2 before any word): start
+        fresh = Agent(robot, C)
+        fresh.resume("idle", 60.0, holding=robot == "youbot2")
+        assert fresh.phase == "init"
+    late = Agent("youbot1", C)  # a word decides over the grip: "view" said -> wait for grasped
+    late.resume("view_said", 60.0, holding=True)
+    assert late.phase == "wait_grasped"
 
 
 def test_an_unknown_phase_cannot_be_skipped_to():

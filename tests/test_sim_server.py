@@ -235,6 +235,36 @@ def test_control_pause_resume_reset(client_settings):
             assert st.seed == 99 and not st.paused
 
 
+def test_resume_until_a_tick_pauses_exactly_there_once_it_is_acked(client_settings):
+    keys = client_settings.keys
+    with open_session(client_settings) as s:
+        d = Driver(s, keys)
+        time.sleep(0.3)
+        with SimThread(client_settings, lockstep_config(seed=1, start_paused=True)):
+            d.ready()
+            d.send(keys.control, m.SimControl(command="resume", pause_at_tick=12))
+            t = d.next_truth()
+            while t.tick < 12:
+                d.ack(t)
+                t = d.next_truth()
+            assert t.tick == 12
+            time.sleep(0.5)
+            assert d.status_where(lambda st: st.tick == 12).paused is False  # awaits the ack
+            d.ack(t)
+            assert d.status_where(lambda st: st.paused).tick == 12
+            time.sleep(0.5)
+            assert d.truth.empty() or all(x.tick == 12 for x in list(d.truth.queue)), \
+                "the sim stepped past the tick it was to pause at"
+            d.send(keys.control, m.SimControl(command="resume"))
+            while t.tick <= 12:
+                t = d.next_truth()
+            assert t.tick == 13
+    for bad in ({"command": "pause", "pause_at_tick": 3}, {"command": "resume",
+                                                            "pause_at_tick": True}):
+        with pytest.raises(ValueError):
+            m.SimControl(**bad)
+
+
 def test_status_reports_the_robots_phases_and_failures(client_settings, caplog):
     caplog.set_level(logging.WARNING, logger="sim")
     keys = client_settings.keys

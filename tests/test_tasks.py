@@ -93,8 +93,8 @@ def joints(q=(0.0,) * 5, stalled=(False, False)) -> m.JointState:
 
 
 def arm_status(goal_id: int, state: str, reason: str | None = None,
-               name: str = "search") -> m.ArmStatus:
-    return m.ArmStatus(stamp=0.0, goal_id=goal_id, name=name, state=state, reason=reason)
+               name: str = "search", stamp: float = 0.0) -> m.ArmStatus:
+    return m.ArmStatus(stamp=stamp, goal_id=goal_id, name=name, state=state, reason=reason)
 
 
 def scan(returns: dict[float, float] | None = None, fill: float = 0.0,
@@ -207,6 +207,27 @@ def test_arm_goal_sends_one_goal_and_succeeds_on_done():
     ctx.s.on_arm_status(arm_status(goal.goal_id, "done"))
     assert tick(leaf, ctx, 0.5) == Status.SUCCESS
     assert ctx.cmd.arm_goal is None and ctx.failure is None
+
+
+def test_arm_goal_unanswered_is_sent_again_with_the_same_id():
+    ctx = make_ctx()
+    resend_s = ctx.c.arm_goal_resend_s
+    leaf = ArmGoal("stow", ctx, "stow")
+    tick(leaf, ctx, 0.0)
+    goal = ctx.cmd.arm_goal
+    assert tick(leaf, ctx, resend_s) == Status.RUNNING and ctx.cmd.arm_goal is None
+    tick(leaf, ctx, resend_s + 0.1)  # nothing heard of it: a restarted arm never had it
+    again = ctx.cmd.arm_goal
+    assert again is not None and (again.goal_id, again.name) == (goal.goal_id, goal.name)
+    assert again.stamp == pytest.approx(resend_s + 0.1)
+    assert tick(leaf, ctx, resend_s + 0.2) == Status.RUNNING and ctx.cmd.arm_goal is None
+    # The arm's status (repeated every second while it works on it): no resend.
+    for k in range(1, 8):
+        t = resend_s + 0.1 + k
+        ctx.s.on_arm_status(arm_status(goal.goal_id, "moving", stamp=t))
+        assert tick(leaf, ctx, t + 0.5) == Status.RUNNING and ctx.cmd.arm_goal is None
+    ctx.s.on_arm_status(arm_status(goal.goal_id, "done", stamp=20.0))
+    assert tick(leaf, ctx, 20.0) == Status.SUCCESS
 
 
 def test_arm_goal_without_target_sends_none_and_a_rerun_sends_a_new_goal():

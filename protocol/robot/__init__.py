@@ -45,8 +45,10 @@ from .gripper import (
     FINGER_JOINT_NAMES,
     FINGER_TRAVEL_M,
     GRIP_FORCE_MAX_N,
+    HELD_MIN_OPENING_M,
     OPEN_GAP_M,
     finger_positions_to_opening_m,
+    grips_something,
     opening_m_to_finger_positions,
 )
 from .sensors import (
@@ -69,6 +71,8 @@ __all__ = [
     "BASE_MAX_SPEED_MPS",
     "CHASSIS_SIZE_M",
     "CLOSED_GAP_M",
+    "HELD_MIN_OPENING_M",
+    "grips_something",
     "EFFORT_MAX_NM",
     "FINGER_JOINT_NAMES",
     "FINGER_TRAVEL_M",

@@ -65,3 +65,16 @@ def opening_m_to_finger_positions(opening_m: float) -> tuple[float, float]:
 def finger_positions_to_opening_m(pos_l_m: float, pos_r_m: float) -> float:
     """Gap between the pads [m] for finger positions (travel from the closed stop) [m]."""
     return CLOSED_GAP_M + pos_l_m + pos_r_m
+
+
+HELD_MIN_OPENING_M = CLOSED_GAP_M + 0.005
+"""Fingers closed on something stand at least this far apart (m); closed on nothing, they
+meet at ``CLOSED_GAP_M``."""
+
+
+def grips_something(finger_position_m: tuple[float, float],
+                    finger_stalled: tuple[bool, bool]) -> bool:
+    """What a joint state tells of the grip: both fingers stalled closing (on something) and
+    the pads at least ``HELD_MIN_OPENING_M`` apart."""
+    return all(finger_stalled) and \
+        finger_positions_to_opening_m(*finger_position_m) >= HELD_MIN_OPENING_M

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from protocol.robot import (
     CLOSED_GAP_M,
     GRIP_FORCE_MAX_N,
+    HELD_MIN_OPENING_M,
     OPEN_GAP_M,
     Q_TUCKED,
     limit_violations,
@@ -171,7 +172,7 @@ class ArmConfig(BaseModel):
     grasp_judge_window_s: float = Field(1.0, ge=0.0, le=5.0)
     """After the settle time, how long a grip with something between the pads may go on
     short of both stall flags (a finger moving for a moment) before it is judged missed."""
-    grasp_min_opening_m: float = Field(CLOSED_GAP_M + 0.005, gt=CLOSED_GAP_M, lt=OPEN_GAP_M)
+    grasp_min_opening_m: float = Field(HELD_MIN_OPENING_M, gt=CLOSED_GAP_M, lt=OPEN_GAP_M)
     """Held: both fingers stalled while closing (the gripper reports no force: its drives
     stopped short of the closed stop, at their force limit) and the opening at least this
     (something between the pads, not the fingers on each other; the 0.03 m cylinder holds

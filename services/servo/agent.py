@@ -27,6 +27,8 @@ RESUME_PHASES = {"view_said": "wait_grasped", "grasped_heard": "release",
                  "left_said": "retreat", "view_heard": "face_object",
                  "grasped_said": "wait_left", "left_heard": "back_away"}
 """Where a restarted servo goes on, from the handover state its link learnt."""
+RESUME_HOLDING_YOUBOT1 = "present"
+"""Where a restarted youBot_1 goes on before any word when its gripper holds the object."""
 
 
 @dataclass
@@ -66,11 +68,16 @@ class Agent:
         """The tree's phases in the task's order."""
         return list(dict.fromkeys(p.name for p in self._phase_nodes))
 
-    def resume(self, link_state: str, now: float) -> None:
+    def resume(self, link_state: str, now: float, holding: bool = False) -> None:
         """Go on at sim time ``now`` from the handover state a restarted servo's link learnt
         from the partner (the arm service keeps its grip meanwhile): e.g. "grasped_heard" ->
-        youBot_1's release (:data:`RESUME_PHASES`)."""
+        youBot_1's release (:data:`RESUME_PHASES`). Before any word, youBot_1 whose gripper
+        ``holding`` the object (its own joint states: :func:`protocol.robot.grips_something`)
+        had picked it up: it holds it out again and goes on to find youBot_2 (the arm's
+        present, from wherever the arm is); from the start it would open the gripper."""
         target = RESUME_PHASES.get(link_state)
+        if target is None and holding and self.robot == "youbot1":
+            target = RESUME_HOLDING_YOUBOT1
         if target is not None:
             self.skip_to(target, now)
 

@@ -221,6 +221,10 @@ class ServoConfig(BaseModel):
 
     # timeouts (sim s)
     arm_timeout_s: float = 20.0
+    arm_goal_resend_s: float = 3.0
+    """An arm goal whose status has not been heard for this long (the arm repeats its latest
+    goal's status every second) is sent again, with the same id: a restarted arm service never
+    got it, and the arm answers a repeat of a goal it knows with that goal's status."""
     align_wall_timeout_s: float = 25.0
     survey_timeout_s: float = 40.0
     """survey: youBot_1 looks round once for youBot_2's codes before the object search (and at

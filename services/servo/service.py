@@ -26,8 +26,9 @@ from protocol.handover import (
     ProtocolError,
     add_link_arguments,
     link_fault_args,
+    parse_outage,
 )
-from protocol.robot import WHEEL_MAX_SPEED_RADPS, wheels_from_twist
+from protocol.robot import WHEEL_MAX_SPEED_RADPS, grips_something, wheels_from_twist
 from services.runtime import IMAGE, Node, add_service_arguments, run_node
 from services.settings import add_config_arguments, config_from_args
 
@@ -189,10 +190,15 @@ class ServoService:
             self.node.count_invalid(self.k.link(self.partner, self.robot), str(exc))
 
     def on_clock(self, clock: m.Clock) -> None:
-        if self.episode is None and self.joined:
-            self.episode = clock.episode  # joined a running handover: keep what it learnt
-            self.last_tick = (clock.episode, -1)
-            self.agent.resume(self.link.state, clock.stamp)
+        if self.episode is None:  # the first clock of this process: a restart?
+            j = self.agent.senses.joints  # this tick's: the sim sends them before the clock
+            holding = j is not None and grips_something(j.finger_position_m, j.finger_stalled)
+            if self.joined or holding:  # joined a running handover: keep what it learnt
+                self.episode = clock.episode
+                self.last_tick = (clock.episode, -1)
+                if holding:
+                    self.node.log.info("joined holding the object (both fingers closed on it)")
+                self.agent.resume(self.link.state, clock.stamp, holding)
         if clock.episode != self.episode:
             self.episode = clock.episode
             self.agent = Agent(self.robot, self.c)
@@ -303,9 +309,11 @@ def link_config_from_args(args: argparse.Namespace) -> LinkConfig:
     try:
         # the range checks, with their words
         link_fault_args(args.link_loss, args.link_delay, args.link_seed)
-        return LinkConfig(loss=args.link_loss, delay_s=args.link_delay, seed=args.link_seed)
+        outages = tuple(parse_outage(t) for t in args.link_outage)
+        return LinkConfig(loss=args.link_loss, delay_s=args.link_delay, seed=args.link_seed,
+                          outages=outages)
     except ValueError as exc:
-        raise SystemExit(f"handover servo: bad --link-loss/--link-delay: {exc}") from None
+        raise SystemExit(f"handover servo: bad link flags: {exc}") from None
 
 
 def build(node: Node, args: argparse.Namespace):

@@ -124,6 +124,7 @@ class Context:
         self.held_back: tuple[float, str] | None = None
         """(sim s, why) the latest tick a guard held the robot back from where it drove."""
         self._goal_id = 0
+        self._goal: m.ArmGoal | None = None
 
     def begin_tick(self, now: float, dt_s: float) -> None:
         self.now, self.dt_s = now, dt_s
@@ -135,11 +136,22 @@ class Context:
     def send_goal(self, name: str, target_m=None) -> int:
         """Queue the arm goal ``name`` (with its base_link target, m); its goal id."""
         self._goal_id += 1
-        self.cmd.arm_goal = m.ArmGoal(
+        self.cmd.arm_goal = self._goal = m.ArmGoal(
             stamp=self.now, goal_id=self._goal_id, name=name,
             target_base_m=None if target_m is None else tuple(float(v) for v in target_m[:3]))
         self.mem.arm_pose, self.mem.last_goal_id = name, self._goal_id
         return self._goal_id
+
+    def resend_goal(self, goal_id: int) -> None:
+        """Queue goal ``goal_id`` again if it is the latest, with the same id (an arm that
+        knows it answers with its status; a restarted one runs it)."""
+        if self._goal is not None and self._goal.goal_id == goal_id:
+            self.cmd.arm_goal = self._goal.model_copy(update={"stamp": self.now})
+
+    def goal_heard_s(self, goal_id: int) -> float | None:
+        """The stamp of the latest status of ``goal_id`` (None: none heard)."""
+        st = self.s.arm_status.get(goal_id)
+        return None if st is None else st.stamp
 
     def goal_state(self, goal_id: int) -> tuple[str | None, str | None]:
         st = self.s.arm_status.get(goal_id)

@@ -52,7 +52,8 @@ TwistFilter = Callable[[Context, Twist], Twist]
 class ArmGoal(Leaf):
     """Send the arm goal ``goal`` (with the base_link target ``target(ctx)`` when given) and
     wait for the arm's verdict: SUCCESS when done, FAILURE (``kind``) when the arm fails it or
-    when the target is not known (``no_target`` says why)."""
+    when the target is not known (``no_target`` says why). Without a status of it for
+    ``arm_goal_resend_s`` the goal is sent again, same id (a restarted arm never had it)."""
 
     def __init__(self, name: str, ctx: Context, goal: str,
                  target: Callable[[Context], np.ndarray | None] | None = None,
@@ -60,6 +61,7 @@ class ArmGoal(Leaf):
         super().__init__(name, ctx)
         self.goal, self.target, self.no_target, self.kind = goal, target, no_target, kind
         self.goal_id: int | None = None
+        self.sent_s = 0.0
 
     def initialise(self) -> None:
         self.goal_id = None
@@ -75,8 +77,13 @@ class ArmGoal(Leaf):
                     self.feedback_message = self.no_target
                     return ctx.fail("unseen", self.no_target)
             self.goal_id = ctx.send_goal(self.goal, target)
+            self.sent_s = ctx.now
             self.feedback_message = f"goal {self.goal_id} sent"
             return Status.RUNNING
+        heard = max(self.sent_s, ctx.goal_heard_s(self.goal_id) or -math.inf)
+        if ctx.now - heard > ctx.c.arm_goal_resend_s:
+            ctx.resend_goal(self.goal_id)
+            self.sent_s = ctx.now
         state, reason = ctx.goal_state(self.goal_id)
         if state == "done":
             return Status.SUCCESS
