@@ -95,6 +95,9 @@ class DashboardState:
         self.episode: int | None = None
         self.seed: int | None = None
         self.alive: dict[str, bool] = {}
+        self.returns: dict[str, int] = {}
+        """Per process, how often its liveliness came back after it was gone: a restart
+        (by ``handover up``'s supervisor, compose's restart policy or a person)."""
         self._new_episode(None)
 
     def _new_episode(self, episode: int | None) -> None:
@@ -183,6 +186,8 @@ class DashboardState:
                                        msg.said_s))
 
     def on_liveliness(self, process: str, alive: bool) -> None:
+        if alive and self.alive.get(process) is False:
+            self.returns[process] = self.returns.get(process, 0) + 1
         self.alive[process] = alive
 
     # -- views ----------------------------------------------------------------------------

@@ -98,14 +98,16 @@ def timeline(s: DashboardState) -> str:
 
 
 def health(s: DashboardState, expected: list[str]) -> str:
-    """Every expected process (and any other seen) with its liveliness."""
+    """Every expected process (and any other seen) with its liveliness and how often it came
+    back after it was gone (restarts)."""
     alive = dict(s.processes())
     names = list(expected) + sorted(set(alive) - set(expected))
-    rows = ["| process | alive |", "|---|---|"]
+    rows = ["| process | alive | restarts |", "|---|---|---|"]
     for n in names:
         state = alive.get(n)
         mark = "🟢 alive" if state else ("🔴 **gone**" if state is False else "⚪ not seen")
-        rows.append(f"| {n} | {mark} |")
+        back = s.returns.get(n, 0)
+        rows.append(f"| {n} | {mark} | {f'**{back}**' if back else 0} |")
     return "\n".join(rows)
 
 

@@ -87,8 +87,14 @@ def test_panel_text_and_plot_data():
     s.on_liveliness("youbot1/servo", True)
     s.on_liveliness("youbot2/arm", False)
     h = text.health(s, ["router/router", "youbot1/servo", "youbot2/arm"])
-    assert "| router/router | ⚪ not seen |" in h and "| youbot1/servo | 🟢 alive |" in h
-    assert "| youbot2/arm | 🔴 **gone** |" in h
+    assert "| router/router | ⚪ not seen | 0 |" in h and "| youbot1/servo | 🟢 alive | 0 |" in h
+    assert "| youbot2/arm | 🔴 **gone** | 0 |" in h
+    s.on_liveliness("youbot2/arm", True)  # back: restarted
+    s.on_liveliness("youbot2/arm", True)  # (a repeat is no restart)
+    s.on_liveliness("youbot2/arm", False)
+    s.on_liveliness("youbot2/arm", True)
+    h = text.health(s, ["router/router", "youbot1/servo", "youbot2/arm"])
+    assert "| youbot2/arm | 🟢 alive | **2** |" in h and s.returns == {"youbot2/arm": 2}
 
 
 def test_banner_says_when_no_system_runs():

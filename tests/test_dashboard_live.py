@@ -88,7 +88,17 @@ def test_the_bus_feeds_the_page_over_zenoh():
 
                 wait_until(gone, 5, "the token's end")
                 dash.render(now=time.monotonic())
-                assert "| youbot2/arm | 🔴 **gone** |" in dash.md_health.content
+                assert "| youbot2/arm | 🔴 **gone** | 0 |" in dash.md_health.content
+                token = s.liveliness().declare_token(k.alive("youbot2", "arm"))  # restarted
+
+                def back() -> bool:
+                    dash.drain()
+                    return dash.state.alive.get("youbot2/arm") is True
+
+                wait_until(back, 5, "the token's return")
+                dash.render(now=time.monotonic())
+                assert "| youbot2/arm | 🟢 alive | **1** |" in dash.md_health.content
+                token.undeclare()
         finally:
             stop.set()
             thread.join(10)
