@@ -8,6 +8,7 @@ import math
 import os
 import queue
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -404,7 +405,7 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, "-m", "handover", "up", "--headless", "--listen", endpoint,
-         "--duration", "60", "--record", str(tmp_path / "run.mcap")], cwd=ROOT, env=env,
+         "--duration", "90", "--record", str(tmp_path / "run.mcap")], cwd=ROOT, env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     try:
@@ -453,7 +454,25 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                 if gone and token in now and back not in (None, victim):
                     break
                 time.sleep(0.2)
+            # SIGSTOP of a consumer (youBot_1's perception, which takes both image streams):
+            # the producer goes on, and the clock still reaches the observer.
+            stopped = _child_pid(proc.pid, "perception", "--robot", "youbot1")
+            assert stopped is not None
+            while subs[0].try_recv() is not None:
+                pass
+            os.kill(stopped, signal.SIGSTOP)
+            try:
+                during, t_stop = [], time.monotonic()
+                while time.monotonic() - t_stop < 6.0:
+                    if (c := subs[0].try_recv()) is not None:
+                        during.append(time.monotonic())
+                    else:
+                        time.sleep(0.005)
+            finally:
+                os.kill(stopped, signal.SIGCONT)
+            gaps = [b - a for a, b in zip([t_stop, *during], [*during, time.monotonic()])]
         assert alive == want
+        assert len(during) >= 30 and max(gaps) < 2.0, (len(during), max(gaps))
         assert gone and back not in (None, victim), "the killed arm service did not come back"
         assert len(seen["clock"]) >= 10, seen
         assert seen["clock"] == sorted(seen["clock"]) and seen["clock"][-1] > seen["clock"][0]
