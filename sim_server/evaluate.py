@@ -1012,7 +1012,9 @@ def _trace_line(seed: int, t: m.TruthWorld, phases: dict[str, str]) -> str:
                        "workpiece_xyzw": t.workpiece.orientation_xyzw,
                        "contacts": t.workpiece_contacts,
                        "bases": {r: (b.base.x_m, b.base.y_m, b.base.yaw_rad)
-                                 for r, b in t.robots.items()}}) + "\n"
+                                 for r, b in t.robots.items()},
+                       "arms_q_rad": {r: b.arm_q_rad for r, b in t.robots.items()},
+                       "fingers_m": {r: b.finger_position_m for r, b in t.robots.items()}}) + "\n"
 
 
 class ProgressLine:
