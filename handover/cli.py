@@ -18,7 +18,8 @@ from collections.abc import Sequence
 from protocol.session import DEFAULT_ENDPOINT, ENV, RouterUnreachable
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("handover.cli", "a Zenoh router (compose runs the eclipse/zenoh image instead)"),
+    "router": ("handover.cli", "a Zenoh router (compose runs the eclipse/zenoh image, "
+                               "docker-compose.local-router.yml this one)"),
     "sim": ("sim_server.server", "the simulation server: physics, world, clock, sensors, truth"),
     "perception": ("services.perception.service",
                    "a robot's perception: blue blob and QR markers with corner depths"),
@@ -35,6 +36,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
                "write every message on <root>/** to an MCAP file (Foxglove opens it)"),
     "report": ("dashboard.report",
                "the paper's Figures 7-16 from an MCAP recording, as PNG files and an index page"),
+    "health": ("handover.health",
+               "exit 0 if the router holds this container's process's liveliness token "
+               "(the image's HEALTHCHECK)"),
     "up": ("handover.cli", "embedded router + every process of the table, until Ctrl-C"),
     "schema": ("handover.cli", "print the JSON Schema of every message with its key"),
     "compose": ("handover.cli", "print docker-compose.yml generated from the process table "
@@ -59,19 +63,25 @@ def _router_only_args(p: argparse.ArgumentParser) -> None:
 
 
 def _router_run(args: argparse.Namespace) -> int:
+    import zenoh
+
     from protocol.keys import Keys
     from protocol.session import stop_on_signals
 
     from .router import open_router
 
     stop = stop_on_signals()
-    listen = tuple(args.listen or (DEFAULT_ENDPOINT,))
+    # A config file's own listen endpoints stand unless --listen is given (compose's local
+    # router runs deploy/zenoh-router.json5 as zenohd would).
+    listen = tuple(args.listen) if args.listen else None if args.config else (DEFAULT_ENDPOINT,)
     if args.users is not None and not os.path.isfile(args.users):
         raise SystemExit(f"handover router: --users {args.users}: no such file")
     with open_router(listen, config_file=args.config, users_file=args.users,
                      keys=Keys(args.root)) as router, \
             router.liveliness().declare_token(Keys(args.root).alive("router", "router")):
-        logging.getLogger("router").info("listening on %s", ", ".join(listen))
+        logging.getLogger("router").info(
+            "listening on %s", ", ".join(listen) if listen else
+            f"{zenoh.Config.from_file(args.config).get_json('listen/endpoints')} ({args.config})")
         stop.wait()
     return 0
 

@@ -20,14 +20,16 @@ class RouterError(RuntimeError):
     """The router could not start (port in use, bad config)."""
 
 
-def router_config(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
+def router_config(listen: list[str] | tuple[str, ...] | None = (DEFAULT_ENDPOINT,), *,
                   config_file: str | None = None, users_file: str | None = None,
                   keys: Keys | None = None) -> zenoh.Config:
-    """Router config: the file first, then the listen endpoints, multicast scouting off, and,
-    with ``users_file``, access control (:mod:`handover.access`) for the root of ``keys``."""
+    """Router config: the file first, then the listen endpoints (None: the file's), multicast
+    scouting off, and, with ``users_file``, access control (:mod:`handover.access`) for the
+    root of ``keys``."""
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if users_file is not None:
         for path, value in router_settings(users_file, keys).items():
@@ -35,16 +37,18 @@ def router_config(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
     return conf
 
 
-def open_router(listen: list[str] | tuple[str, ...] = (DEFAULT_ENDPOINT,), *,
+def open_router(listen: list[str] | tuple[str, ...] | None = (DEFAULT_ENDPOINT,), *,
                 config_file: str | None = None, users_file: str | None = None,
                 keys: Keys | None = None) -> zenoh.Session:
-    """Start a router session listening on ``listen``; close it to stop the router. With
-    ``users_file`` (``user:password`` lines) it applies the project's access control."""
+    """Start a router session listening on ``listen`` (None: the endpoints of
+    ``config_file``); close it to stop the router. With ``users_file`` (``user:password``
+    lines) it applies the project's access control."""
     try:
         return zenoh.open(router_config(listen, config_file=config_file,
                                         users_file=users_file, keys=keys))
     except zenoh.ZError as exc:
-        raise RouterError(f"cannot start the Zenoh router on {', '.join(listen)}: {exc}") from None
+        where = ", ".join(listen) if listen is not None else f"the endpoints of {config_file}"
+        raise RouterError(f"cannot start the Zenoh router on {where}: {exc}") from None
 
 
 def free_loopback_endpoint() -> str:
