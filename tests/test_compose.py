@@ -51,32 +51,62 @@ def test_compose_declares_exactly_the_process_table():
     dash = services["dashboard"]
     assert dash["ports"] == ["127.0.0.1:8080:8080"]
     assert dash["environment"]["HANDOVER_DASHBOARD_HOST"] == "0.0.0.0"
+    # So is the router (the committed credentials are demonstration ones).
+    assert services["router"]["ports"] == ["127.0.0.1:7447:7447"]
+    # Debian's docker-compose (1.29) refuses a top-level `name`; services only.
+    assert set(load_compose()) == {"services"}
+
+
+def dockerfile_lines() -> list[str]:
+    """The Dockerfile's instructions, continuation lines joined."""
+    text = (ROOT / "Dockerfile").read_text().replace("\\\n", " ")
+    return [" ".join(ln.split()) for ln in text.splitlines()
+            if ln.strip() and not ln.lstrip().startswith("#")]
 
 
 def test_dockerfile_installs_what_pyproject_lists():
-    """Docker cannot run here: the Dockerfile is checked by parsing it against pyproject.toml
-    (its packages, its readme) and setup.sh (the EGL libraries)."""
+    """The Dockerfile parsed against pyproject.toml (its packages, its readme), setup.sh (the
+    EGL libraries) and .dockerignore (what the build context holds); tests/test_docker.py
+    builds it and runs it."""
     import re
 
     import tomllib
 
     text = (ROOT / "Dockerfile").read_text()
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
-    assert lines[0] == "FROM python:3.11-slim"
+    lines = dockerfile_lines()
+    # The base is a build argument; users get python:3.11-slim.
+    assert lines[:2] == ["ARG BASE=python:3.11-slim", "FROM ${BASE}"]
     copied = {part for ln in lines if ln.startswith("COPY ") for part in ln.split()[1:-1]}
     packages = {p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]}
     assert packages <= copied, f"not copied into the image: {packages - copied}"
     assert {"pyproject.toml", project["project"]["readme"], "constraints.txt"} <= copied
+    # The build context is only what is copied (no .venv, no .git): .dockerignore lets
+    # exactly those in.
+    ignore = (ROOT / ".dockerignore").read_text().split()
+    assert "*" in ignore and {f"!{c}" for c in copied} <= set(ignore)
     # `pip install .` installs the project with every dependency pyproject.toml lists, at the
-    # versions of the lock (the same file setup.sh and CI install with).
-    assert any(re.fullmatch(r"RUN pip install --no-cache-dir -c constraints\.txt \.", ln)
-               for ln in lines)
+    # versions of the lock (the same file setup.sh and CI install with), from the index or
+    # from a base's wheelhouse (PIP_WHEELS), and pip check finds them consistent.
+    install = [ln for ln in lines if ln.startswith("RUN pip install")]
+    assert install == ['RUN pip install --no-cache-dir ${PIP_WHEELS:+--no-index --find-links '
+                       '"$PIP_WHEELS"} -c constraints.txt . && pip check'], install
     assert "-c constraints.txt" in (ROOT / "scripts" / "setup.sh").read_text()
     setup = (ROOT / "scripts" / "setup.sh").read_text()
     egl = re.search(r"SYSTEM_PACKAGES=\(([^)]*)\)", setup).group(1).split()
     wanted = [p for p in egl if p.startswith(("libegl", "libgl"))]
     assert wanted and all(p in text for p in wanted), wanted
+
+
+def test_the_image_runs_as_a_user_with_a_health_check():
+    lines = dockerfile_lines()
+    users = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0"), users
+    # The install happens as root, before the switch; the processes run as the user.
+    last_user = max(i for i, ln in enumerate(lines) if ln.startswith("USER "))
+    assert max(i for i, ln in enumerate(lines) if ln.startswith("RUN pip install")) < last_user
+    checks = [ln for ln in lines if ln.startswith("HEALTHCHECK ")]
+    assert len(checks) == 1 and checks[0].endswith('CMD ["handover", "health"]'), checks
 
 
 def test_compose_router_uses_the_repository_config_and_every_process_its_identity():
@@ -95,6 +125,89 @@ def test_compose_router_uses_the_repository_config_and_every_process_its_identit
         assert env["HANDOVER_ZENOH_CONNECT_TIMEOUT_S"] == "60"  # retries while the router starts
         assert services[spec.name]["restart"] == "on-failure"
     assert {p.name: p.identity for p in PROCESS_TABLE}["servo-youbot2"] == "youbot2"
+
+
+def test_the_local_router_override_runs_handover_router_on_the_same_config():
+    """docker-compose.local-router.yml swaps eclipse/zenoh for the project image's `handover
+    router` and changes nothing else: the same mounted config, port and restart policy."""
+    from handover.compose import LOCAL_ROUTER_FILE, PROJECT_IMAGE, local_router_yaml
+
+    text = (ROOT / LOCAL_ROUTER_FILE).read_text()
+    assert text == local_router_yaml(), (
+        f"{LOCAL_ROUTER_FILE} is stale: run `handover compose --write .`")
+    override = yaml.safe_load(text)
+    assert set(override["services"]) == {"router"}
+    router = override["services"]["router"]
+    assert set(router) == {"image", "command", "environment"}
+    assert router["image"] == PROJECT_IMAGE
+    base = load_compose()["services"]["router"]
+    config = base["command"][-1]
+    assert router["command"] == ["handover", "router", "--config", config]
+    mount, target = base["volumes"][0].split(":")[:2]
+    assert config.startswith(target + "/") and (ROOT / mount / config.rsplit("/", 1)[1]).exists()
+    # Its health check asks for the router's own token as an observer.
+    assert router["environment"]["HANDOVER_ZENOH_USER"] == "observer"
+    schema = json.loads(SPEC.read_text())
+    jsonschema.Draft7Validator(schema).validate(override)
+
+
+def test_handover_router_keeps_a_config_files_listen_endpoints(tmp_path):
+    """`handover router --config FILE` listens where FILE says (the override runs it with
+    deploy/zenoh-router.json5: tcp/0.0.0.0:7447), unless --listen is given."""
+    from _support import free_port
+
+    from handover.router import router_config
+
+    port = free_port()
+    conf = tmp_path / "router.json5"
+    conf.write_text(json.dumps({"mode": "router",
+                                "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}}))
+    assert json.loads(router_config(None, config_file=str(conf)).get_json(
+        "listen/endpoints")) == [f"tcp/127.0.0.1:{port}"]
+    assert json.loads(router_config(["tcp/127.0.0.1:1"], config_file=str(conf)).get_json(
+        "listen/endpoints")) == ["tcp/127.0.0.1:1"]
+
+
+def test_health_finds_the_token_of_each_process_from_its_command_line():
+    from handover.health import token_of
+
+    for spec in PROCESS_TABLE:  # as /proc/1/cmdline has them in the image
+        argv = ["/opt/venv/bin/python3", "/opt/venv/bin/handover", *spec.argv]
+        assert token_of(argv) == (spec.robot, spec.service), argv
+    assert token_of(["python", "-m", "handover", "-v", "servo", "--robot=youbot2"]) == (
+        "youbot2", "servo")
+    assert token_of(["/opt/venv/bin/handover", "router", "--config", "x"]) == ("router", "router")
+    assert token_of(["/opt/venv/bin/handover", "eval"]) is None
+    assert token_of(["/usr/bin/sleep", "100"]) is None
+    assert token_of(["/opt/venv/bin/handover", "servo", "--robot", "youbot3"]) is None
+
+
+def test_health_says_whether_the_router_holds_the_token(router_endpoint):
+    """`handover health --alive WHO/SERVICE`: 0 while the token is declared, 1 after."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from protocol.keys import Keys
+    from protocol.session import ZenohSettings, open_session
+
+    def health(who: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "handover", "health", "--alive", who, "--connect",
+             router_endpoint, "--timeout", "5"], cwd=ROOT, capture_output=True, text=True,
+            env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=60)
+
+    with open_session(ZenohSettings(connect=(router_endpoint,))) as s:
+        token = s.liveliness().declare_token(Keys().alive("youbot1", "servo"))
+        up = health("youbot1/servo")
+        other = health("youbot2/servo")
+        token.undeclare()
+        time.sleep(0.5)
+        gone = health("youbot1/servo")
+    assert up.returncode == 0 and "coop/alive/youbot1/servo is alive" in up.stdout, up
+    assert other.returncode == 1 and "holds no coop/alive/youbot2/servo" in other.stderr, other
+    assert gone.returncode == 1, gone
 
 
 def test_the_lock_pins_every_dependency_pyproject_lists():
