@@ -2,11 +2,16 @@
 # Set up everything the project needs on a fresh Debian/Ubuntu machine:
 # the EGL/Mesa libraries for pybullet's headless renderer, zbar (compared with zxing-cpp),
 # Chromium (the dashboard's browser tests drive it with playwright; never `playwright install`),
+# debootstrap (tests/test_docker.py builds its registry-free base image with it,
+# scripts/docker_base.sh; with Docker present, also Debian's docker-compose if no Compose runs),
 # and a virtual environment in .venv with the project installed (editable) and its test extra.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-SYSTEM_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libzbar0 chromium)
+SYSTEM_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libzbar0 chromium debootstrap)
+if command -v docker >/dev/null && ! docker compose version >/dev/null 2>&1; then
+  SYSTEM_PACKAGES+=(docker-compose)
+fi
 if command -v apt-get >/dev/null; then
   missing=()
   for p in "${SYSTEM_PACKAGES[@]}"; do
