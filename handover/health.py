@@ -82,8 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the token to look for, e.g. youbot1/servo (default: the one of this "
                         "container's handover process, found in /proc)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="seconds to reach the router and to wait for its answer "
-                        "(default %(default)s)")
+                   help="seconds to reach the router and to wait for its answer; it "
+                        "stands for --connect-timeout, which a process's environment sets "
+                        "for its own start (default %(default)s)")
     add_zenoh_args(p)
 
 

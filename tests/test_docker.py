@@ -271,7 +271,11 @@ def check_the_running_stack(compose: list[str], tmp_path: Path,
     victim = "servo-youbot1"
     before = containers()[victim]
     assert logs_of(victim).count("servo up for youbot1") == 1
-    os.kill(before["State"]["Pid"], signal.SIGKILL)  # as the kernel's OOM killer would
+    try:
+        os.kill(before["State"]["Pid"], signal.SIGKILL)  # as the kernel's OOM killer would
+    except PermissionError:
+        raise AssertionError("killing the container's process (uid 10001) from the host "
+                             "needs root: run the Docker test as root, as CI does") from None
     crashed = time.monotonic()
 
     def restarted() -> bool:
