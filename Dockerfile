@@ -35,8 +35,9 @@ RUN pip install --no-cache-dir ${PIP_WHEELS:+--no-index --find-links "$PIP_WHEEL
 RUN useradd --uid 10001 --create-home --home-dir /home/handover handover
 USER handover
 # Healthy while the router holds the liveliness token of the container's handover process
-# (handover/health.py), with the Zenoh settings and identity the process has.
-HEALTHCHECK --interval=20s --timeout=15s --start-period=60s --retries=3 \
+# (handover/health.py), with the Zenoh settings and identity the process has. A check takes
+# about a second; the timeout is for a machine loaded far beyond its cores.
+HEALTHCHECK --interval=20s --timeout=60s --start-period=120s --retries=3 \
   CMD ["handover", "health"]
 ENTRYPOINT []
 CMD ["handover", "--help"]

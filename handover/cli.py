@@ -199,7 +199,8 @@ def _chosen_command(argv: Sequence[str]) -> str | None:
 
 
 def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
-    """The parser; only the chosen command's module is imported to add its arguments."""
+    """The parser; only the chosen command gets its arguments (its module imported for them),
+    so a short command (`handover health`, every 20 s in each container) starts fast."""
     chosen = _chosen_command(argv)
     parser = argparse.ArgumentParser(
         prog="handover",
@@ -209,9 +210,11 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
+        if name != chosen:
+            continue
         if name in _LOCAL:
             _LOCAL[name][0](p)
-        elif name == chosen:
+        else:
             importlib.import_module(module).add_arguments(p)
     return parser
 

@@ -102,8 +102,12 @@ def health(c: dict) -> str:
 
 
 def summary(cs: dict[str, dict]) -> str:
+    def last_check(c: dict) -> str:
+        log = (c["State"].get("Health") or {}).get("Log") or [{}]
+        return "" if health(c) == "healthy" else f" ({log[-1].get('Output', '').strip()[:300]})"
+
     return ", ".join(f"{name}: {c['State']['Status']}/{health(c)}/restarts {c['RestartCount']}"
-                     for name, c in sorted(cs.items()))
+                     f"{last_check(c)}" for name, c in sorted(cs.items()))
 
 
 def port_free(port: int) -> bool:
@@ -203,7 +207,7 @@ def check_the_running_stack(compose: list[str], tmp_path: Path,
                                  + "\n".join(logs_of(n)[-2000:] for n in bad))
         return set(cs) == SERVICES and all(health(c) == "healthy" for c in cs.values())
 
-    wait_until(all_healthy, 240, "every service to be healthy", states, step_s=2)
+    wait_until(all_healthy, 420, "every service to be healthy", states, step_s=2)
     cs = containers()
     assert cs["router"]["Config"]["Cmd"][:2] == ["handover", "router"]
     for c in cs.values():
