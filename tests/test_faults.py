@@ -61,11 +61,11 @@ def test_eval_kills_stops_and_restarts_at_exact_ticks_and_the_episode_goes_on(tm
         "kill:youbot1/perception@6",
         "stop:youbot2/servo@8+2",      # the sim waits for it: no sim time passes
         "kill:youbot1/servo@12"))      # not holding anything yet: it starts over
-    config = EvalConfig(max_sim_time_s=25.0, faults=faults)
+    config = EvalConfig(max_sim_time_s=16.0, faults=faults)
     (run,) = run_episodes([1], config, log_path=str(tmp_path / "children.log"))
     e = run.episode
     log = (tmp_path / "children.log").read_text()[-3000:]
-    assert e.failure.startswith("timeout: 25 s of sim time"), (e.failure, log)
+    assert e.failure.startswith("timeout: 16 s of sim time"), (e.failure, log)
     assert e.faults == ["kill:youbot2/arm@2 at tick 60 (2.00 s)",
                         "kill:youbot1/perception@6 at tick 180 (6.00 s)",
                         "stop:youbot2/servo@8+2 at tick 240 (8.00 s)",
