@@ -470,7 +470,8 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                         time.sleep(0.005)
             finally:
                 os.kill(stopped, signal.SIGCONT)
-            gaps = [b - a for a, b in zip([t_stop, *during], [*during, time.monotonic()])]
+            ends = [*during, time.monotonic()]
+            gaps = [b - a for a, b in zip([t_stop, *during], ends, strict=True)]
         assert alive == want
         assert len(during) >= 30 and max(gaps) < 2.0, (len(during), max(gaps))
         assert gone and back not in (None, victim), "the killed arm service did not come back"
