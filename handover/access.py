@@ -82,14 +82,28 @@ def allowed(keys: Keys, identity: str) -> dict[str, list[str]]:
     raise ValueError(f"unknown identity {identity!r}: expected one of {', '.join(IDENTITIES)}")
 
 
-def access_control(keys: Keys | None = None) -> dict:
+UPLINK_SUBJECT = "site-router"
+"""The ACL subject, in a robot's router, of its link to the site router
+(``handover up --topology per-robot``)."""
+
+
+def access_control(keys: Keys | None = None, *, uplink_robot: str | None = None,
+                   site_zid: str | None = None) -> dict:
     """The router's ``access_control`` section for the key root of ``keys``: default deny, and
     per identity an allow-list (:func:`allowed`). A put, queryable, query or token is allowed
     only on a key expression inside the identity's list, so a put on a wildcard (``coop/**``,
     ``coop/*/base/cmd``) is refused; a sample reaches a session only on the keys its identity
     may receive (egress), whatever it subscribed to: no robot receives ground truth. Every
     identity may declare subscribers on the whole root (one ordered subscriber per process:
-    docs/architecture.md) and watch the liveliness tokens."""
+    docs/architecture.md) and watch the liveliness tokens.
+
+    With ``uplink_robot`` and ``site_zid`` it is the ACL of that robot's own router, which
+    connects to the site router (the one whose Zenoh id is ``site_zid``) and authenticates
+    there as ``uplink_robot``: the site router applies that robot's allow-list to the whole
+    link. Authentication is one-way (the site router presents no credentials), so here that
+    link is known by the site router's id (subject ``site-router``) and may carry down only
+    what the robot may receive (plus everyone's tokens, the queries its queryable answers
+    and the replies to its queries), and up only what the robot may publish."""
     k = keys or Keys()
     alive = f"{k.root}/alive/**"
     rules = [
@@ -118,6 +132,28 @@ def access_control(keys: Keys | None = None) -> dict:
         policies.append({"id": f"{who}-own", "rules": [r["id"] for r in mine],
                          "subjects": [who]})
     subjects = [{"id": name, "usernames": [name]} for name in IDENTITIES]
+    if (uplink_robot is None) != (site_zid is None):
+        raise ValueError("a robot router's ACL needs both uplink_robot and site_zid")
+    if uplink_robot is not None:
+        if uplink_robot not in ROBOTS:
+            raise ValueError(f"uplink_robot must be one of {', '.join(ROBOTS)}, "
+                             f"got {uplink_robot!r}")
+        a = allowed(k, uplink_robot)
+        down, up = ["ingress"], ["egress"]
+        mine = [_allow("uplink-down", down, ["put"], a["receive"]),
+                _allow("uplink-up", up, ["put"], a["put"]),
+                _allow("uplink-tokens-down", down, ["liveliness_token"], [alive]),
+                _allow("uplink-tokens-up", up, ["liveliness_token"], a["token"]),
+                _allow("uplink-answers-down", down, ["query"], a["queryable"]),
+                _allow("uplink-answers-up", up, ["declare_queryable", "reply"],
+                       a["queryable"]),
+                _allow("uplink-asks-up", up, ["query"], a["query"]),
+                _allow("uplink-asks-down", down, ["declare_queryable", "reply"], a["query"])]
+        rules += mine
+        policies[0]["subjects"].append(UPLINK_SUBJECT)
+        policies.append({"id": "uplink", "rules": [r["id"] for r in mine],
+                         "subjects": [UPLINK_SUBJECT]})
+        subjects.append({"id": UPLINK_SUBJECT, "zids": [site_zid]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -137,11 +173,15 @@ def write_users_file(directory: str) -> str:
     return path
 
 
-def router_settings(users_file: str, keys: Keys | None = None) -> dict[str, object]:
+def router_settings(users_file: str, keys: Keys | None = None, *,
+                    uplink_robot: str | None = None,
+                    site_zid: str | None = None) -> dict[str, object]:
     """Config entries (path -> value) that turn access control on in a router:
-    authentication against ``users_file`` and the access-control list."""
+    authentication against ``users_file`` and the access-control list (a robot router's,
+    with ``uplink_robot`` and ``site_zid``: :func:`access_control`)."""
     return {"transport/auth/usrpwd/dictionary_file": users_file,
-            "access_control": access_control(keys)}
+            "access_control": access_control(keys, uplink_robot=uplink_robot,
+                                             site_zid=site_zid)}
 
 
 def router_json5(users_file: str, listen: str = "tcp/0.0.0.0:7447",
