@@ -11,6 +11,7 @@ import argparse
 import importlib
 import json
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -103,9 +104,27 @@ def _up_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-access-control", dest="access_control", action="store_false",
                    help="let any session in and do anything (default: the router authenticates "
                         "every process and applies handover/access.py's rules)")
+    p.add_argument("--topology", choices=["single", "per-robot"], default="single",
+                   help="single: every process is a client of the one router; per-robot: each "
+                        "robot's three services use a router of the robot's own, linked to the "
+                        "site router (sim, dashboard, record) (default %(default)s)")
+    p.add_argument("--cut-uplink", type=_cut_uplink, default=None, metavar="ROBOT=SECONDS",
+                   help="with --topology per-robot: on SIGUSR1, cut ROBOT's router off the site "
+                        "router for SECONDS (e.g. youbot1=5)")
     from protocol.handover import add_link_arguments
 
     add_link_arguments(p)
+
+
+def _cut_uplink(text: str) -> tuple[str, float]:
+    robot, sep, seconds = text.partition("=")
+    try:
+        value = float(seconds)
+    except ValueError:
+        value = math.nan
+    if not sep or not value > 0:
+        raise argparse.ArgumentTypeError(f"expected ROBOT=SECONDS (SECONDS > 0), got {text!r}")
+    return robot, value
 
 
 def _up_run(args: argparse.Namespace) -> int:
@@ -133,7 +152,8 @@ def _up_run(args: argparse.Namespace) -> int:
                        link_loss=args.link_loss, link_delay_s=args.link_delay,
                        link_seed=args.link_seed,
                        dashboard_port=args.dashboard_port,
-                       access_control=args.access_control, record_path=args.record)
+                       access_control=args.access_control, record_path=args.record,
+                       topology=args.topology, cut_uplink=args.cut_uplink)
     except ValueError as exc:
         raise SystemExit(f"handover up: {exc}") from None
     return run_up(cfg)

@@ -14,6 +14,7 @@ processes only, as ``--link-loss P --link-delay S``, and only when one of them i
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -33,7 +34,8 @@ from protocol.session import ENV
 
 from .access import identity_env, write_users_file
 from .processes import PROCESS_TABLE, ProcessSpec
-from .router import open_router
+from .relay import LinkRelay
+from .router import Uplink, free_loopback_endpoint, open_router
 
 GRACE_S = 5.0
 
@@ -129,8 +131,26 @@ class UpConfig:
     """Also run ``handover record <record_path>`` (every message to MCAP)."""
     restart: RestartPolicy = field(default_factory=RestartPolicy)
     """How a child that dies is restarted (:class:`Supervisor`)."""
+    topology: str = "single"
+    """"single": every process is a client of the one router. "per-robot": each robot's
+    services are clients of a router of the robot's own, which links to the site router (the
+    sim's, the dashboard's) as a router, through a loopback relay (:class:`LinkRelay`)."""
+    cut_uplink: tuple[str, float] | None = None
+    """(robot, seconds): on SIGUSR1, cut that robot's router's link to the site router for
+    that long (per-robot topology only)."""
 
     def __post_init__(self) -> None:
+        if self.topology not in TOPOLOGIES:
+            raise ValueError(f"--topology must be one of {', '.join(TOPOLOGIES)}, "
+                             f"got {self.topology!r}")
+        if self.cut_uplink is not None:
+            robot, seconds = self.cut_uplink
+            if self.topology != "per-robot":
+                raise ValueError("--cut-uplink needs --topology per-robot")
+            if robot not in ROBOTS or not seconds > 0:
+                raise ValueError(f"--cut-uplink must be ROBOT=SECONDS with ROBOT one of "
+                                 f"{', '.join(ROBOTS)} and SECONDS > 0, got "
+                                 f"{robot}={seconds}")
         link_fault_args(self.link_loss, self.link_delay_s, self.link_seed)  # ValueError if bad
         if self.sim_mode not in ("realtime", "lockstep"):
             raise ValueError(f"--sim-mode must be realtime or lockstep, got {self.sim_mode!r}")
@@ -141,6 +161,9 @@ class UpConfig:
     def dashboard_url(self) -> str:
         return f"http://127.0.0.1:{self.dashboard_port}"
 
+
+TOPOLOGIES = ("single", "per-robot")
+"""What `handover up --topology` takes (:attr:`UpConfig.topology`)."""
 
 DASHBOARD = "dashboard"
 """The dashboard's process name: `up` gives it ``--allow-control --port <dashboard_port>``."""
@@ -339,19 +362,42 @@ def run_up(config: UpConfig, sink=None) -> int:
     users_file = write_users_file(tmp.name) if config.access_control else None
     if config.record_path is not None:
         specs = [*specs, ProcessSpec("record", ("record", config.record_path))]
+    cut_requests: list[int] = []  # SIGUSR1s not yet acted on (the loop cuts the uplink)
+    if config.cut_uplink is not None:
+        previous[signal.SIGUSR1] = signal.signal(
+            signal.SIGUSR1, lambda _s, _f: cut_requests.append(1))
     try:
         with tmp, open_router(config.listen, config_file=config.config_file,
                               users_file=users_file, keys=keys) as router, \
                 router.liveliness().declare_token(keys.alive("router", "router")), \
                 router.declare_subscriber(keys.status, on_status), \
+                contextlib.ExitStack() as robot_routers, \
                 Children(child_env(config.listen, config.root), width=width,
                          console=console) as children:
             acl = "with access control" if users_file else "without access control"
             children.say(f"router listening on {', '.join(config.listen)} ({acl})")
+            connect: dict[str, str] = {}  # robot -> its router's endpoint (per-robot)
+            relays: dict[str, LinkRelay] = {}
+            if config.topology == "per-robot":
+                site_zid = str(router.info.zid())
+                for robot in ROBOTS:
+                    relay = robot_routers.enter_context(LinkRelay.to_endpoint(config.listen[0]))
+                    endpoint = free_loopback_endpoint()
+                    r = robot_routers.enter_context(open_router(
+                        [endpoint], users_file=users_file, keys=keys,
+                        uplink=Uplink(robot, relay.endpoint, site_zid)))
+                    robot_routers.enter_context(
+                        r.liveliness().declare_token(keys.alive(robot, "router")))
+                    connect[robot], relays[robot] = endpoint, relay
+                    children.say(f"{robot}'s router listening on {endpoint} ({acl}), linked to "
+                                 f"the site router through {relay.endpoint}")
+            cuts_until: dict[str, float] = {}
 
             def start(spec: ProcessSpec) -> None:
-                children.start(spec, child_extra_args(spec, config),
-                               identity_env(spec.identity) if users_file else None)
+                env = identity_env(spec.identity) if users_file else {}
+                if spec.robot in connect:
+                    env = {**env, ENV["connect"]: connect[spec.robot]}
+                children.start(spec, child_extra_args(spec, config), env)
 
             for spec in specs:
                 start(spec)
@@ -376,6 +422,17 @@ def run_up(config: UpConfig, sink=None) -> int:
                     due.remove((when, spec))
                     if not stop.is_set():
                         start(spec)
+                while cut_requests and config.cut_uplink is not None:
+                    cut_requests.pop()
+                    robot, seconds = config.cut_uplink
+                    relays[robot].cut(seconds)
+                    cuts_until[robot] = time.monotonic() + seconds
+                    children.say(f"SIGUSR1: {robot}'s router cut off from the site router "
+                                 f"for {seconds:g} s")
+                for robot, until in list(cuts_until.items()):
+                    if time.monotonic() >= until:
+                        del cuts_until[robot]
+                        children.say(f"{robot}'s link to the site router is back")
                 if latest:
                     try:
                         line, key = progress_line(codec.decode(m.SimStatus, latest.pop()))
