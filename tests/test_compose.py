@@ -233,3 +233,91 @@ def test_the_lock_pins_every_dependency_pyproject_lists():
     for req in wanted:
         name = norm(re.match(r"[A-Za-z0-9_.\-]+", req).group(0))
         assert name in pins, f"{req} is not pinned in constraints.txt"
+
+
+def test_the_per_robot_override_gives_each_robot_a_router_linked_to_the_site():
+    """docker-compose.per-robot.yml: a zenohd per robot on its own deploy/ config, each robot
+    service connected to its robot's router; valid Compose, alone and over the base file."""
+    from handover.compose import PER_ROBOT_FILE, ZENOH_IMAGE, per_robot_yaml, robot_router
+    from protocol.keys import ROBOTS
+
+    text = (ROOT / PER_ROBOT_FILE).read_text()
+    assert text == per_robot_yaml(), f"{PER_ROBOT_FILE} is stale: run `handover compose --write .`"
+    override = yaml.safe_load(text)["services"]
+    base = load_compose()["services"]
+    routers = {robot_router(r) for r in ROBOTS}
+    robot_services = {p.name: p.robot for p in PROCESS_TABLE if p.robot in ROBOTS}
+    assert set(override) == routers | set(robot_services)
+    for robot in ROBOTS:
+        svc = override[robot_router(robot)]
+        assert svc["image"] == ZENOH_IMAGE and svc["depends_on"] == ["router"]
+        assert svc["volumes"] == base["router"]["volumes"]
+        config = svc["command"][-1].rsplit("/", 1)[1]
+        assert json.loads(_strip_comments((ROOT / "deploy" / config).read_text()))[
+            "connect"]["endpoints"] == [base[next(iter(robot_services))]["environment"][
+                "HANDOVER_ZENOH_CONNECT"]]  # the site router, as the base file names it
+    for name, robot in robot_services.items():
+        assert override[name] == {
+            "environment": {"HANDOVER_ZENOH_CONNECT": f"tcp/{robot_router(robot)}:7447"},
+            "depends_on": [robot_router(robot)]}
+    merged = {k: {**base.get(k, {}), **v} for k, v in override.items()}
+    schema = json.loads(SPEC.read_text())
+    for doc in ({"services": override}, {"services": {**base, **merged}}):
+        jsonschema.Draft7Validator(schema).validate(doc)
+
+
+def _strip_comments(text: str) -> str:
+    return "\n".join(line for line in text.splitlines() if not line.startswith("//"))
+
+
+def test_the_committed_per_robot_router_configs_work_on_loopback(tmp_path):
+    """deploy/zenoh-router.json5 and deploy/router-youbot1.json5 as zenohd would load them,
+    only their endpoints and the users file's path moved to this machine: youBot_1's router
+    links to the site router as youbot1, the clock goes down and youBot_1's keys go up, the
+    other robot's keys do not, and a session without credentials is refused there."""
+    import time
+
+    import pytest
+    import zenoh
+    from _support import free_port
+
+    from handover.access import credentials, users_text
+    from protocol.session import RouterUnreachable, ZenohSettings, open_session
+
+    users = tmp_path / "users.txt"
+    users.write_text(users_text())
+    site, robot = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+
+    def load(name: str, listen: str, connect: str | None = None) -> zenoh.Config:
+        conf = zenoh.Config.from_file(str(ROOT / "deploy" / name))
+        conf.insert_json5("listen/endpoints", json.dumps([listen]))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps([connect]))
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(users)))
+        return conf
+
+    def client(endpoint: str, who: str):
+        return open_session(ZenohSettings(connect=(endpoint,), connect_timeout_s=5,
+                                          **credentials(who)))
+
+    with zenoh.open(load("zenoh-router.json5", site)), \
+            zenoh.open(load("router-youbot1.json5", robot, site)):
+        time.sleep(1.0)  # the robot router links to the site
+        got_site, got_robot = [], []
+        with client(site, "observer") as obs, client(site, "sim") as sim, \
+                client(robot, "youbot1") as y1:
+            obs.declare_subscriber("coop/**", lambda s: got_site.append(str(s.key_expr)))
+            y1.declare_subscriber("coop/**", lambda s: got_robot.append(str(s.key_expr)))
+            time.sleep(1.0)
+            for _ in range(3):
+                sim.put("coop/sim/clock", b"c")
+                sim.put("coop/sim/truth/object", b"t")
+                y1.put("coop/youbot1/agent/tree", b"x")
+                y1.put("coop/youbot2/agent/tree", b"x")
+                time.sleep(0.1)
+            time.sleep(0.5)
+        with pytest.raises(RouterUnreachable):
+            open_session(ZenohSettings(connect=(robot,), connect_timeout_s=0.5))
+    assert "coop/sim/clock" in got_robot and "coop/sim/truth/object" not in got_robot
+    assert "coop/youbot1/agent/tree" in got_site
+    assert "coop/youbot2/agent/tree" not in got_site
