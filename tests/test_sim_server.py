@@ -429,6 +429,8 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
                     codec.decode_sample(m.Odometry, o)
                     seen["odom"].add(str(o.key_expr).split("/")[1])
                 time.sleep(0.005)
+            for sub in subs:  # read no more: a full, unread FIFO would hold the session up
+                sub.undeclare()
             want = {"coop/alive/router/router", "coop/alive/observer/record"} | {
                 f"coop/alive/{p.robot}/{p.service}" for p in HEADLESS_TABLE}
             deadline = time.monotonic() + 30
@@ -458,18 +460,18 @@ def test_handover_up_headless_runs_the_sim(tmp_path):
             # the producer goes on, and the clock still reaches the observer.
             stopped = _child_pid(proc.pid, "perception", "--robot", "youbot1")
             assert stopped is not None
-            while subs[0].try_recv() is not None:
-                pass
+            clock = s.declare_subscriber("coop/sim/clock")
             os.kill(stopped, signal.SIGSTOP)
             try:
                 during, t_stop = [], time.monotonic()
                 while time.monotonic() - t_stop < 6.0:
-                    if (c := subs[0].try_recv()) is not None:
+                    if (c := clock.try_recv()) is not None:
                         during.append(time.monotonic())
                     else:
                         time.sleep(0.005)
             finally:
                 os.kill(stopped, signal.SIGCONT)
+            clock.undeclare()
             ends = [*during, time.monotonic()]
             gaps = [b - a for a, b in zip([t_stop, *during], ends, strict=True)]
         assert alive == want
