@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import socket
 import sys
@@ -13,6 +14,25 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+
+def handover_children(parent_pid: int) -> list[tuple[list[str], int]]:
+    """(the arguments after ``python -m handover``, pid) of each child of ``parent_pid``
+    (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = [a.decode() for a in f.read().split(b"\0")[3:]]
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent_pid:
+            out.append(([a for a in cmd if a], int(entry)))
+    return out
 
 
 def free_port() -> int:

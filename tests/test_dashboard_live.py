@@ -82,21 +82,18 @@ def test_the_bus_feeds_the_page_over_zenoh():
                 assert "Live" in dash.md_banner.content
                 token.undeclare()  # a process that goes away is shown at once
 
-                def gone() -> bool:
-                    dash.drain()
-                    return dash.state.alive.get("youbot2/arm") is False
+                def arm_alive_is(alive: bool, what: str) -> None:
+                    def seen() -> bool:
+                        dash.drain()
+                        return dash.state.alive.get("youbot2/arm") is alive
 
-                wait_until(gone, 5, "the token's end")
-                dash.render(now=time.monotonic())
+                    wait_until(seen, 5, what)
+                    dash.render(now=time.monotonic())
+
+                arm_alive_is(False, "the token's end")
                 assert "| youbot2/arm | 🔴 **gone** | 0 |" in dash.md_health.content
                 token = s.liveliness().declare_token(k.alive("youbot2", "arm"))  # restarted
-
-                def back() -> bool:
-                    dash.drain()
-                    return dash.state.alive.get("youbot2/arm") is True
-
-                wait_until(back, 5, "the token's return")
-                dash.render(now=time.monotonic())
+                arm_alive_is(True, "the token's return")
                 assert "| youbot2/arm | 🟢 alive | **1** |" in dash.md_health.content
                 token.undeclare()
         finally:

@@ -16,7 +16,7 @@ import time
 
 import pytest
 import zenoh
-from _support import ROOT, free_port
+from _support import ROOT, free_port, handover_children
 
 from handover.access import PASSWORD_ENV, USER_ENV, identity_env
 from handover.launcher import (
@@ -383,20 +383,9 @@ def test_supervisor_restarts_a_dead_service_with_back_off_and_a_bound():
 
 
 def _child_pid(parent_pid: int, *argv: str) -> int | None:
-    """The pid of ``parent_pid``'s child running ``handover ARGV...`` (from /proc)."""
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                cmd = f.read().split(b"\0")
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == parent_pid and [a.encode() for a in argv] == cmd[3:3 + len(argv)]:
-            return int(entry)
-    return None
+    """The pid of ``parent_pid``'s child running ``handover ARGV...``."""
+    return next((pid for args, pid in handover_children(parent_pid)
+                 if args[:len(argv)] == list(argv)), None)
 
 
 def test_handover_up_headless_runs_the_sim(tmp_path):

@@ -13,7 +13,7 @@ import threading
 import time
 
 import pytest
-from _support import ROOT, free_port
+from _support import ROOT, free_port, handover_children
 
 from handover.access import credentials
 from handover.processes import HEADLESS_TABLE
@@ -194,21 +194,8 @@ def test_cutting_a_robot_router_off_for_5_s_stops_its_base_and_the_system_goes_o
 
 
 def _children(parent_pid: int) -> dict[str, int]:
-    """``handover`` command line -> pid of each child of ``parent_pid`` (from /proc)."""
-    out = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                cmd = b" ".join(f.read().split(b"\0")[3:]).decode()
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == parent_pid:
-            out[cmd] = int(entry)
-    return out
+    """``handover`` command line -> pid of each child of ``parent_pid``."""
+    return {" ".join(args): pid for args, pid in handover_children(parent_pid)}
 
 
 def test_bad_topology_arguments_are_refused():
