@@ -80,7 +80,8 @@ class ArmGoal(Leaf):
             self.sent_s = ctx.now
             self.feedback_message = f"goal {self.goal_id} sent"
             return Status.RUNNING
-        heard = max(self.sent_s, ctx.goal_heard_s(self.goal_id) or -math.inf)
+        status_s = ctx.goal_heard_s(self.goal_id)
+        heard = self.sent_s if status_s is None else max(self.sent_s, status_s)
         if ctx.now - heard > ctx.c.arm_goal_resend_s:
             ctx.resend_goal(self.goal_id)
             self.sent_s = ctx.now
