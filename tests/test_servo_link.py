@@ -23,6 +23,13 @@ def clock(tick: int, episode: int = 1) -> m.Clock:
     return m.Clock(stamp=tick / 30.0, tick=tick, dt_s=1 / 30.0, episode=episode)
 
 
+def joints(opening_m: float, stalled: bool, tick: int = 0) -> m.JointState:
+    travel = (opening_m - CLOSED_GAP_M) / 2
+    return m.JointState(stamp=tick / 30.0, tick=tick, arm_q_rad=(0.0,) * 5,
+                        arm_dq_radps=(0.0,) * 5, finger_position_m=(travel, travel),
+                        finger_stalled=(stalled, stalled))
+
+
 def spin_until(node: Node, cond, timeout_s: float = 5.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -61,6 +68,7 @@ def test_a_restarted_youbot2_servo_learns_the_handover_from_youbot1s_queryable(
             assert svc.agent.senses.words == ["view"]  # what the link learnt, heard
             # Its first clock resumes the agent (not back to wait_view) and does not reset
             # what the link learnt, though no episode was known before it.
+            svc.agent.senses.on_joints(joints(0.043, False, 2200))  # open
             svc.on_clock(clock(2200))
             assert svc.link.state == "view_heard" and svc.agent.phase == "face_object"
             assert svc.agent.phase_since == pytest.approx(2200 / 30.0)
@@ -80,6 +88,7 @@ def test_the_servo_resends_until_acked_and_answers_queries(client_settings, sess
         svc.declare_link(s1)  # no partner up: nothing learnt, still idle
         assert svc.link.state == "idle" and not svc.joined
         node.declare()
+        svc.agent.senses.on_joints(joints(0.043, False, 1))  # open
         svc.on_clock(clock(1))
         svc.link.say("view", 1 / 30.0)  # as the agent's output would make it say
         for tick in range(2, 70):  # 2.3 s: the first transmission and two resends
@@ -129,6 +138,7 @@ def test_youbot1s_servo_never_sends_a_release_before_grasped(client_settings, se
     with open_session(client_settings) as s1:
         node = Node(s1, keys, "youbot1", "servo")
         svc = ServoService(node, ServoConfig(), lockstep=False)
+        svc.agent.senses.on_joints(joints(0.043, False, 1))  # open
         svc.on_clock(clock(1))
         # An agent that would open now (its tree cannot before "grasped", but): started at
         # the release, as if "grasped" had been heard, which the link has not.
@@ -137,13 +147,6 @@ def test_youbot1s_servo_never_sends_a_release_before_grasped(client_settings, se
         time.sleep(0.3)
         assert svc.agent.phase == "release" and svc.agent.ctx.mem.arm_pose == "release"
         assert svc.blocked_goals == 1 and not [g for g in goals if g.name == "release"]
-
-
-def joints(opening_m: float, stalled: bool, tick: int = 0) -> m.JointState:
-    travel = (opening_m - CLOSED_GAP_M) / 2
-    return m.JointState(stamp=tick / 30.0, tick=tick, arm_q_rad=(0.0,) * 5,
-                        arm_dq_radps=(0.0,) * 5, finger_position_m=(travel, travel),
-                        finger_stalled=(stalled, stalled))
 
 
 @pytest.mark.parametrize(("opening_m", "stalled", "phase"), [
@@ -156,8 +159,10 @@ def test_a_restarted_youbot1_servo_goes_on_from_its_own_grip(client_settings, op
     with open_session(client_settings) as s1:  # no partner answers: the link learns nothing
         node = Node(s1, client_settings.keys, "youbot1", "servo")
         svc = ServoService(node, ServoConfig(), lockstep=False)
+        svc.on_clock(clock(1499))  # a clock before any joint state: the grip is not known
+        assert svc.episode is None and svc.last_tick == (-1, -1)  # not acted on, not acked
         svc.agent.senses.on_joints(joints(opening_m, stalled, 1500))
-        svc.on_clock(clock(1500))  # its first clock, in the middle of the episode
+        svc.on_clock(clock(1500))  # its first clock with one, in the middle of the episode
         assert svc.link.state == "idle" and not svc.joined
         assert svc.agent.phase == phase
 
@@ -187,6 +192,7 @@ def test_a_word_the_partner_cannot_say_is_counted_invalid_and_changes_nothing(cl
         node = Node(s2, keys, "youbot2", "servo")
         svc = ServoService(node, ServoConfig(), lockstep=False)
         node.declare()
+        svc.agent.senses.on_joints(joints(0.043, False, 1))  # open
         svc.on_clock(clock(1))
         bogus = m.LinkWord(stamp=0.0, kind="word", seq=1, word="grasped", said_s=0.0)
         key = keys.link("youbot1", "youbot2")
@@ -214,6 +220,7 @@ def test_the_watchdog_stops_the_base_on_old_inputs_and_lets_it_go_on_when_fresh(
         c = ServoConfig()
         svc = ServoService(node, c, lockstep=False)
         assert wait_matching([node.publisher(keys.base_cmd("youbot1"))], 5.0)
+        svc.agent.senses.on_joints(joints(0.043, False, 1))  # open
         svc.on_clock(clock(1))
         svc.agent.skip_to("search_object", 1 / 30.0)
 

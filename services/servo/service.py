@@ -192,7 +192,9 @@ class ServoService:
     def on_clock(self, clock: m.Clock) -> None:
         if self.episode is None:  # the first clock of this process: a restart?
             j = self.agent.senses.joints  # this tick's: the sim sends them before the clock
-            holding = j is not None and grips_something(j.finger_position_m, j.finger_stalled)
+            if j is None:  # (a subscription begun between them): the grip is not known, and
+                return  # a restart holding the object must not start over: the next clock
+            holding = grips_something(j.finger_position_m, j.finger_stalled)
             if self.joined or holding:  # joined a running handover: keep what it learnt
                 self.episode = clock.episode
                 self.last_tick = (clock.episode, -1)
