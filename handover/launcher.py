@@ -78,6 +78,21 @@ class Supervisor:
     def __init__(self, policy: RestartPolicy | None = None) -> None:
         self.policy = policy if policy is not None else RestartPolicy()
         self.restarts: dict[str, int] = {}
+        self._due: list[tuple[float, ProcessSpec]] = []  # restarts waiting for their back-off
+
+    def exited(self, spec: ProcessSpec, returncode: int, now_s: float) -> Verdict:
+        """:meth:`on_exit` for ``spec``, its restart (if any) due at monotonic ``now_s`` plus
+        the back-off (:meth:`due`)."""
+        verdict = self.on_exit(spec.name, returncode)
+        if verdict.action == "restart":
+            self._due.append((now_s + verdict.delay_s, spec))
+        return verdict
+
+    def due(self, now_s: float) -> list[ProcessSpec]:
+        """The children whose back-off has run out by ``now_s``, to start again (each once)."""
+        ready = [d for d in self._due if d[0] <= now_s]
+        self._due = [d for d in self._due if d[0] > now_s]
+        return [spec for _, spec in ready]
 
     def on_exit(self, name: str, returncode: int) -> Verdict:
         how = f"was killed by signal {-returncode}" if returncode < 0 else \
@@ -402,7 +417,6 @@ def run_up(config: UpConfig, sink=None) -> int:
             for spec in specs:
                 start(spec)
             supervisor = Supervisor(config.restart)
-            due: list[tuple[float, ProcessSpec]] = []  # restarts waiting for their back-off
             if any(s.name == DASHBOARD for s in specs):
                 children.say(f"dashboard: {config.dashboard_url}")
             deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
@@ -411,15 +425,12 @@ def run_up(config: UpConfig, sink=None) -> int:
                     children.say(f"--duration {config.duration_s:g} s reached")
                     break
                 for spec, rc in children.reap():
-                    verdict = supervisor.on_exit(spec.name, rc)
+                    verdict = supervisor.exited(spec, rc, time.monotonic())
                     children.say(verdict.message)
-                    if verdict.action == "restart":
-                        due.append((time.monotonic() + verdict.delay_s, spec))
-                    elif verdict.action == "stop":
+                    if verdict.action == "stop":
                         code = rc if rc >= 0 else 1
                         stop.set()
-                for when, spec in [d for d in due if d[0] <= time.monotonic()]:
-                    due.remove((when, spec))
+                for spec in supervisor.due(time.monotonic()):
                     if not stop.is_set():
                         start(spec)
                 while cut_requests and config.cut_uplink is not None:

@@ -842,7 +842,6 @@ class _Faults:
                         for f in process_faults(config.faults)]
         self.children, self.start = children, start
         self.supervisor = Supervisor(config.restart)
-        self.due: list[tuple[float, ProcessSpec]] = []  # restarts waiting for their back-off
         self.resume_at: list[tuple[float, int]] = []  # (wall time, pid) of SIGCONTs to send
         self.done: list[str] = []
 
@@ -877,21 +876,23 @@ class _Faults:
         """SIGCONT what has been stopped long enough; restart what died (RuntimeError when
         the policy says stop: the sim died, or a service more often than allowed)."""
         now = time.monotonic()
-        for when, pid in [r for r in self.resume_at if r[0] <= now]:
-            self.resume_at.remove((when, pid))
+        self.release([pid for when, pid in self.resume_at if when <= now])
+        for spec, rc in self.children.reap():
+            verdict = self.supervisor.exited(spec, rc, now)
+            self.children.say(verdict.message)
+            if verdict.action != "restart":
+                raise RuntimeError(f"a child exited: {verdict.message}")
+        for spec in self.supervisor.due(now):
+            self.start(spec)
+
+    def release(self, pids: list[int]) -> None:
+        """SIGCONT to the stopped ``pids`` (one that is gone meanwhile is left)."""
+        self.resume_at = [r for r in self.resume_at if r[1] not in pids]
+        for pid in pids:
             try:
                 os.kill(pid, signal.SIGCONT)
             except ProcessLookupError:
                 pass
-        for spec, rc in self.children.reap():
-            verdict = self.supervisor.on_exit(spec.name, rc)
-            self.children.say(verdict.message)
-            if verdict.action != "restart":
-                raise RuntimeError(f"a child exited: {verdict.message}")
-            self.due.append((now + verdict.delay_s, spec))
-        for when, spec in [d for d in self.due if d[0] <= now]:
-            self.due.remove((when, spec))
-            self.start(spec)
 
 
 def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children: Children,
@@ -963,11 +964,7 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
             phases = " ".join(f"{k}:{v}" for k, v in sorted(judge.phase.items()))
             progress(seed, f"sim {judge.result.sim_time_s:5.1f} s {phases}")
     codec.put_json(control, None, m.SimControl(command="pause"))
-    for _, pid in faults.resume_at:  # a stop still in force: let it go, to be stopped
-        try:
-            os.kill(pid, signal.SIGCONT)
-        except ProcessLookupError:
-            pass
+    faults.release([pid for _, pid in faults.resume_at])  # a stop still in force: to end
     judge.result.wall_time_s = time.monotonic() - t0
     judge.result.faults = list(faults.done)
     judge.result.restarts = dict(faults.supervisor.restarts)

@@ -376,6 +376,10 @@ def test_supervisor_restarts_a_dead_service_with_back_off_and_a_bound():
     assert sim.action == "stop" and "the episode ends" in sim.message
     assert sup.on_exit("record", 0).action == "done"  # a clean exit is not restarted
     assert Supervisor().summary() == ""
+    timed = Supervisor(RestartPolicy(first_backoff_s=1.0))  # restarts due after the back-off
+    spec = next(p for p in HEADLESS_TABLE if p.name == "arm-youbot1")
+    assert timed.exited(spec, -9, now_s=10.0).action == "restart"
+    assert timed.due(10.5) == [] and timed.due(11.0) == [spec] and timed.due(12.0) == []
     with pytest.raises(ValueError):
         RestartPolicy(max_restarts=-1)
     with pytest.raises(ValueError):
