@@ -904,7 +904,8 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
     # The callback keeps the judge's keys only (the cameras' samples are dropped at once).
     inbox: queue.Queue[zenoh.Sample] = queue.Queue()
     links, agents = _links(keys), _agent_keys(keys)
-    wanted = {keys.truth_world, keys.status, *links, *agents}
+    trees = {keys.agent_tree(r): r for r in ROBOTS} if config.trace else {}
+    wanted = {keys.truth_world, keys.status, *links, *agents, *trees}
 
     def keep(sample: zenoh.Sample) -> None:
         if str(sample.key_expr) in wanted:
@@ -921,6 +922,7 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
     t0 = time.monotonic()
     judge = Judge(seed, 0, config.max_sim_time_s)
     trace: list[str] = []
+    running: dict[str, list[str]] = {}
     last_print = 0.0
     last_sim_s, moved_wall = -1.0, time.monotonic()
     while not judge.done:
@@ -942,13 +944,15 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
                 truth = codec.decode_sample(m.TruthWorld, s)
                 judge.on_truth(truth)
                 if config.trace:
-                    trace.append(_trace_line(seed, truth, judge.phase))
+                    trace.append(_trace_line(seed, truth, judge.phase, running))
             elif key in links:
                 sender, receiver = links[key]
                 judge.on_word(codec.decode_sample(m.LinkWord, s), 0, sender=sender,
                               receiver=receiver)
             elif key in agents:
                 judge.on_agent(codec.decode_sample(m.AgentState, s), 0)
+            elif key in trees:
+                running[trees[key]] = running_leaves(codec.decode_sample(m.AgentTree, s))
             elif key == keys.status:
                 status = codec.decode_sample(m.SimStatus, s)
                 if judge.result.world is None and status.world is not None and \
@@ -1003,8 +1007,18 @@ def _wait_alive(session, keys: Keys, children: Children, stop: threading.Event, 
         time.sleep(0.5)
 
 
-def _trace_line(seed: int, t: m.TruthWorld, phases: dict[str, str]) -> str:
+def running_leaves(tree: m.AgentTree) -> list[str]:
+    """The tree's running leaves (RUNNING nodes without a RUNNING child), each as "name: note"
+    (the note left out when empty)."""
+    parents = {n.parent for n in tree.nodes if n.status == "running"}
+    return [f"{n.name}: {n.note}" if n.note else n.name for n in tree.nodes
+            if n.status == "running" and n.id not in parents]
+
+
+def _trace_line(seed: int, t: m.TruthWorld, phases: dict[str, str],
+                running: dict[str, list[str]] | None = None) -> str:
     return json.dumps({"seed": seed, "t": t.stamp, "phases": phases,
+                       "running": running or {},
                        "workpiece_m": t.workpiece.position_m,
                        "workpiece_xyzw": t.workpiece.orientation_xyzw,
                        "contacts": t.workpiece_contacts,

@@ -203,10 +203,29 @@ class SimRobot:
         self._arm = [self._joints[n] for n in ARM_JOINT_NAMES]
         self._fingers = [self._joints[n] for n in FINGER_JOINT_NAMES]
         self._wheels = [self._joints[n] for n in WHEEL_JOINT_NAMES]
+        self._chassis_links = self._links_off_the_arm()
+        self._fixed_bodies: dict[int, bool] = {}
         self._configure_links()
         self.reset(pose_xyyaw, q_arm_rad=q_arm_rad, opening_m=opening_m)
 
     # --- setup --------------------------------------------------------------------------------
+    def _links_off_the_arm(self) -> frozenset[int]:
+        """The base and every link not carried by an arm joint (the chassis, its wheels, a
+        pedestal): what a bumper would be on."""
+        c, b = self.client, self.body_id
+        arm = set(self._arm)
+        off = {-1}
+        for i in range(p.getNumJoints(b, physicsClientId=c)):
+            j, carried = i, False
+            while j >= 0:
+                if j in arm:
+                    carried = True
+                    break
+                j = p.getJointInfo(b, j, physicsClientId=c)[16]
+            if not carried:
+                off.add(i)
+        return frozenset(off)
+
     def _configure_links(self) -> None:
         c, b = self.client, self.body_id
         # Frictionless chassis: the base moves by its set velocity, not by floor friction.
@@ -354,10 +373,11 @@ class SimRobot:
         cy, sy = math.cos(yaw), math.sin(yaw)
         vx = cy * v_long - sy * v_trans + ex / _BASE_TAU_S
         vy = sy * v_long + cy * v_trans + ey / _BASE_TAU_S
+        vx, vy, wz = self._stall_at_contacts(pos, vx, vy, omega + eyaw / _BASE_TAU_S)
         p.resetBaseVelocity(
             b,
             (vx, vy, min(lin_now[2], 0.0)),
-            (-roll / _BASE_TAU_S, -pitch / _BASE_TAU_S, omega + eyaw / _BASE_TAU_S),
+            (-roll / _BASE_TAU_S, -pitch / _BASE_TAU_S, wz),
             physicsClientId=c,
         )
         self._ideal = _se2_step(self._ideal, v_long, v_trans, omega, dt_s)
@@ -389,6 +409,38 @@ class SimRobot:
         self._finger_setpoint = self._finger_setpoint + f_step
         self._command_joints(step / dt_s, f_step / dt_s)
         self._ratchet_fingers()
+
+    def _is_fixed(self, body: int) -> bool:
+        """A body the chassis cannot push: massless (walls, boxes, boards) or articulated (the
+        other youBot). The workpiece is neither: a chassis pushes it along."""
+        if body not in self._fixed_bodies:
+            c = self.client
+            self._fixed_bodies[body] = p.getDynamicsInfo(body, -1, physicsClientId=c)[0] == 0.0 \
+                or p.getNumJoints(body, physicsClientId=c) > 0
+        return self._fixed_bodies[body]
+
+    def _stall_at_contacts(self, pos, vx: float, vy: float, wz: float
+                           ) -> tuple[float, float, float]:
+        """The base's world twist less what drives the chassis into a fixed body it touches
+        (the latest step's contacts with a horizontal normal): the velocity's part along the
+        contact normal goes, and the turn too where the turn alone presses the touching point
+        in. A real base against a box stalls, its wheels slipping; a velocity set into the
+        contact instead has the solver throw the arm about (a chassis grazing a box's corner
+        at 0.2 m/s flung the arm's joints by up to 3 rad)."""
+        c, b = self.client, self.body_id
+        for cp in p.getContactPoints(bodyA=b, physicsClientId=c):
+            if cp[2] == b or cp[3] not in self._chassis_links or not self._is_fixed(cp[2]):
+                continue
+            nx, ny, nz = (-float(v) for v in cp[7])  # from the chassis into the body
+            if abs(nz) > 0.5:
+                continue  # the floor (or a top face)
+            rx, ry = cp[5][0] - pos[0], cp[5][1] - pos[1]
+            into = nx * vx + ny * vy
+            if into > 0.0:
+                vx, vy = vx - into * nx, vy - into * ny
+            if nx * (vx - wz * ry) + ny * (vy + wz * rx) > 0.0:
+                wz = 0.0
+        return vx, vy, wz
 
     def _ratchet_fingers(self) -> None:
         # The youBot's finger drives are self-locking (not back-drivable): a finger that closes

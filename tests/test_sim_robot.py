@@ -21,6 +21,7 @@ from protocol.robot import (
     ik_closest,
     sensors,
     twist_from_wheels,
+    wheels_from_twist,
 )
 from sim_server.robot import PHYSICS_DT_S, SimRobot, configure_physics
 
@@ -108,6 +109,38 @@ def test_base_moves_as_eq1_says(client, wheels, label):
         )[0]
         expected_angle = math.remainder(w * duration, 2 * math.pi)
         assert abs(math.remainder(angle - expected_angle, 2 * math.pi)) < 1e-3
+
+
+@pytest.mark.parametrize("push", ["into the side", "into the corner"])
+def test_a_base_against_a_box_stalls_and_its_arm_stays(client, push):
+    """Driven past a fixed box with its side pressing on it (forward and sideways into it) or
+    straight at its face, the base stalls where it touches (no velocity into the box, as
+    wheels slip on a real one) and slides along it; the arm keeps its pose (a velocity set into
+    the contact had the solver fling the arm's joints by radians)."""
+    half = (0.3, 0.3, 0.35)
+    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    box = p.createMultiBody(0.0, col, basePosition=(0.4, 0.55, half[2]), physicsClientId=client)
+    q = np.array(Q_CANDLE)
+    robot = SimRobot(client, "youbot1", (0.0, 0.0, 0.0), q_arm_rad=q)
+    robot.set_arm_targets(q)
+    clock = Clock(client, robot)
+    clock.run(0.5)  # settled
+    q0 = np.array(robot.joint_state().q_rad)
+    wheels = wheels_from_twist(0.2, 0.1, 0.0) if push == "into the side" else \
+        wheels_from_twist(0.0, 0.2, 0.0)
+    worst = 0.0
+    for _ in range(30):
+        clock.run(0.1, wheels)
+        worst = max(worst, float(np.abs(np.array(robot.joint_state().q_rad) - q0).max()))
+    x, y, _ = robot.base_pose()
+    assert p.getClosestPoints(robot.body_id, box, 0.01, physicsClientId=client), \
+        "the base should have reached the box"
+    deepest = min(cp[8] for cp in p.getClosestPoints(robot.body_id, box, 0.01,
+                                                     physicsClientId=client))
+    assert deepest > -0.005, f"the chassis is {-deepest * 1000:.1f} mm inside the box"
+    assert worst < math.radians(2.0), f"an arm joint moved {math.degrees(worst):.1f} deg"
+    if push == "into the side":
+        assert x > 0.5, f"the base should have slid along the box, it is at x {x:.2f} m"
 
 
 def test_deadman_stops_the_base(client):
