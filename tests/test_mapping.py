@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from services.servo.mapping import OccupancyGrid, plan_path
+from services.servo.mapping import OccupancyGrid, plan_path, vantage_point
 
 RANGE_MAX_M = 5.6
 ANGLES_RAD = np.linspace(math.radians(-120.0), math.radians(120.0), 683)
@@ -345,6 +345,35 @@ def test_plan_on_a_map_from_scans():
     path = plan_path(grid, (0.0, 0.0), goal, clearance_m=0.3)
     assert path is not None and np.allclose(path[-1], goal)
     assert box_distance(samples(path), box).min() >= 0.3 - 0.05
+
+
+ROOM = [(-2.1, -2.1, 2.1, -2.0), (-2.1, 2.0, 2.1, 2.1), (-2.1, -2.0, -2.0, 2.0),
+        (2.0, -2.0, 2.1, 2.0)]  # a 4 x 4 m room's walls
+
+
+def test_vantage_point_looks_behind_what_hides_the_room():
+    box = (0.8, -0.3, 1.2, 0.3)
+    grid = OccupancyGrid()
+    for yaw in (0.0, 2.1, -2.1) * 2:  # a full look round from the room's centre
+        scan(grid, (0.0, 0.0, yaw), [box, *ROOM])
+    v = vantage_point(grid, (0.0, 0.0), [(0.0, 0.0)], clearance_m=0.5)
+    assert v is not None
+    assert float(np.hypot(*v)) >= 0.8  # somewhere new ...
+    assert grid.free()[grid.cell(v)]  # ... seen free ...
+    assert box_distance(np.array([v]), box).min() > 0.5  # ... clear of the box ...
+    assert min(2.0 - abs(v[0]), 2.0 - abs(v[1])) > 0.5  # ... and of the walls
+    assert v[0] > 0.5 and abs(v[1]) > 0.5  # beside the box, with a view behind it
+    assert plan_path(grid, (0.0, 0.0), v, 0.5) is not None
+
+
+def test_vantage_point_none_when_every_free_place_was_looked_from():
+    grid = OccupancyGrid()
+    for yaw in (0.0, 2.1, -2.1) * 2:
+        scan(grid, (0.0, 0.0, yaw), ROOM)
+    looked = [(x, y) for x in (-1.0, 0.0, 1.0) for y in (-1.0, 0.0, 1.0)]
+    assert vantage_point(grid, (0.0, 0.0), looked, clearance_m=0.5, min_novelty_m=0.8) is None
+    far = vantage_point(grid, (0.0, 0.0), looked[:1], clearance_m=0.5)
+    assert far is not None and float(np.hypot(*far)) >= 0.8
 
 
 def test_plan_gives_up_past_max_expansions():

@@ -37,6 +37,7 @@ from services.servo.tasks.core import (
 from services.servo.tasks.guards import KeepClear, SweepClear, bump_guard
 from services.servo.tasks.leaves import (
     DETOUR_MARGIN,
+    GOAL_CLEARANCE_M,
     ArmGoal,
     ArmPoseIs,
     Do,
@@ -1373,15 +1374,43 @@ def test_narrow_return_finds_a_thin_object_before_a_wall():
     bearing, rng = ctx.s.narrow_return(C.laser_search_max_m)
     assert bearing == pytest.approx(0.2, abs=ANGLE_INC) and rng == 1.5
     assert youbot1._laser_direction(ctx) == 1.0
-    assert youbot1._thin_return_odom(ctx) is None  # no odometry
-    ctx.s.on_odom(odom(1.0, 0.0, math.pi / 2))
-    want = np.array([1.0, 0.0]) + rot2(math.pi / 2) @ beam_point(0.2, 1.5)
-    assert youbot1._thin_return_odom(ctx) == pytest.approx(want)
     ctx.s.on_laser(scan({-0.2: 1.5}, fill=4.0))
     assert youbot1._laser_direction(ctx) == -1.0
     ctx.s.on_laser(scan(fill=4.0))  # a wall only
     assert ctx.s.narrow_return(C.laser_search_max_m) is None
     assert youbot1._laser_direction(ctx) == 1.0
+
+
+def test_narrow_returns_are_every_thin_thing_once_nearest_first():
+    ctx = make_ctx()
+    s = scan({0.5: 2.5, -0.3: 1.2}, fill=4.5)
+    r = list(s.ranges_m)
+    i = int(round((0.5 - ANGLE_MIN) / ANGLE_INC))
+    r[i + 1] = 2.52  # the far thing two beams wide: one thing, its nearest beam
+    ctx.s.on_laser(s.model_copy(update={"ranges_m": r}))
+    found = ctx.s.narrow_returns(5.0)
+    assert [rng for _, rng in found] == [1.2, 2.5]
+    assert found[0][0] == pytest.approx(-0.3, abs=ANGLE_INC)
+    assert ctx.s.narrow_returns(2.0) == found[:1]  # within the range asked for only
+
+
+def test_youbot1_remembers_thin_returns_and_picks_the_nearest_not_looked_at():
+    ctx = make_ctx()
+    ctx.s.on_laser(scan({0.0: 2.0}, fill=4.5))
+    youbot1.remember_thin_returns(ctx)
+    assert ctx.mem.thin_returns_odom == []  # no odometry: nowhere to keep them
+    ctx.s.on_odom(odom(1.0, 0.0, math.pi / 2))
+    youbot1.remember_thin_returns(ctx)
+    want = np.array([1.0, 0.0]) + rot2(math.pi / 2) @ beam_point(0.0, 2.0)
+    assert ctx.mem.thin_returns_odom[0] == pytest.approx(want)
+    ctx.s.on_laser(scan({0.0: 2.02, 1.0: 3.0}, fill=4.5))  # the same thing again, one more
+    youbot1.remember_thin_returns(ctx)
+    assert len(ctx.mem.thin_returns_odom) == 2
+    assert youbot1._pick_thin(ctx) and ctx.mem.thin_target_odom == pytest.approx(
+        np.array([1.0, 0.0]) + rot2(math.pi / 2) @ beam_point(0.0, 2.02))
+    assert youbot1._pick_thin(ctx)  # the other one next
+    assert float(np.linalg.norm(ctx.mem.thin_target_odom - want)) > 1.0
+    assert not youbot1._pick_thin(ctx) and ctx.mem.thin_target_odom is None  # all looked at
 
 
 def test_narrow_return_finds_a_thin_object_with_no_return_either_side():
@@ -1392,8 +1421,9 @@ def test_narrow_return_finds_a_thin_object_with_no_return_either_side():
 
 def test_youbot1_drive_at_the_thin_return_stops_object_drive_stop_m_from_the_laser():
     ctx = make_ctx()
-    leaf = next(n for n, _ in walk(youbot1.build(ctx)) if n.name == "drive at the thin return")
+    leaf = next(n for n, _ in walk(youbot1.build(ctx)) if n.name == "drive at it")
     x, r, t, dt = 0.0, 2.0, 0.0, 0.05  # a thin return 2 m ahead of the laser, a wall behind
+    ctx.mem.thin_target_odom = youbot1.LASER_XY_M + np.array([2.0, 0.0])
     while t < 30.0:
         ctx.s.on_odom(odom(x))
         ctx.s.on_laser(scan({0.0: r}, fill=4.0))
@@ -1905,18 +1935,18 @@ def test_observe_takes_the_median_of_youbot2s_pose_estimates(monkeypatch):
 
 
 def test_youbot1_looks_from_nearer_before_the_code_where_the_room_is_short():
-    """The wall 2.3 m before youBot_2's front (at y = 0): no room 1.8 m before its front code,
+    """The wall 2.0 m before youBot_2's front (at y = 0): no room 1.8 m before its front code,
     room nearer: youBot_1 still hands over at the front, from nearer."""
     ctx = make_ctx()
     ctx.s.on_odom(odom())
-    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, 2.3)
+    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, 2.0)
     ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = np.array([1.5, 0.0]), math.pi / 2
     youbot1.choose_partner_side(ctx)
     assert ctx.mem.partner_side == "front"
     assert C.partner_distance_m <= ctx.mem.partner_stand_m < C.partner_front_look_m
     stand, _ = youbot1.stand_before(ctx.mem.partner_centre_odom, math.pi / 2, "front",
                                     ctx.mem.partner_stand_m)
-    assert stand[1] < 2.3 - C.plan_clearance_m
+    assert stand[1] < 2.0 - GOAL_CLEARANCE_M  # where the base fits
 
 
 def test_youbot1_faces_the_code_from_where_it_stands_not_along_the_codes_normal():
@@ -1963,3 +1993,58 @@ def test_youbot1_drives_on_only_with_the_held_objects_reach_free_ahead():
     assert not youbot1._way_free(ctx, 0.3)
     ctx.s.on_laser(scan({0.0: C.way_free_min_m + 0.05}, fill=4.0))
     assert youbot1._way_free(ctx, 0.3) and not youbot1._way_free(ctx, C.explore_free_m)
+
+
+def test_youbot1_object_search_elsewhere_gives_up_with_nothing_new_to_look_from():
+    """No narrow return not looked at and no free space away from where it looked: the search
+    from elsewhere fails ("unseen") after its attempts instead of turning on for ever."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.mem.arm_pose = "search"
+    ctx.mem.grid = _room_grid(-0.6, 0.6, -0.6, 0.6)  # nowhere 0.8 m from here
+    node = next(n for n, _ in walk(youbot1.build(ctx)) if n.name == "look from elsewhere")
+    arm = next(n for n, _ in walk(node) if n.name == "arm to search pose")
+    statuses = []
+    for k in range(4 * (C.explore_steps + 2)):
+        if arm.status == Status.RUNNING and arm.goal_id is not None:
+            ctx.s.on_arm_status(arm_status(arm.goal_id, "done"))
+        statuses.append(tick(node, ctx, 0.1 * k))
+        if statuses[-1] != Status.RUNNING:
+            break
+    assert statuses[-1] == Status.FAILURE
+    assert ctx.failure is not None and ctx.failure.kind == "unseen"
+    assert ctx.cmd.twist == (0.0, 0.0, 0.0)  # never turned nor drove
+
+
+def test_youbot1_object_search_drives_to_a_vantage_point_and_looks_there():
+    """With free space away from where it looked, the search from elsewhere drives there (the
+    planned way), notes the place and turns to look."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.mem.arm_pose = "search"
+    ctx.mem.looked_from_odom = [np.array([0.0, 0.0])]
+    ctx.mem.grid = _room_grid(-2.0, 2.0, -2.0, 2.0)
+    ctx.s.on_laser(scan(fill=3.0))
+    node = next(n for n, _ in walk(youbot1.build(ctx)) if n.name == "look from elsewhere")
+    arm = next(n for n, _ in walk(node) if n.name == "arm to search pose")
+    x = y = yaw = 0.0
+    t, dt = 0.0, 0.05
+    turning_at = None
+    while t < 60.0:
+        ctx.s.on_odom(odom(x, y, yaw))
+        if arm.status == Status.RUNNING and arm.goal_id is not None:
+            ctx.s.on_arm_status(arm_status(arm.goal_id, "done"))
+        assert tick(node, ctx, t, dt) == Status.RUNNING, ctx.failure
+        running = [n.name for n, _ in walk(node) if n.status == Status.RUNNING]
+        if "look there" in running:
+            turning_at = (x, y)
+            break
+        v_l, v_t, w = ctx.cmd.twist
+        x += (math.cos(yaw) * v_l - math.sin(yaw) * v_t) * dt
+        y += (math.sin(yaw) * v_l + math.cos(yaw) * v_t) * dt
+        yaw += w * dt
+        t += dt
+    assert turning_at is not None, "it never got to look from a new place"
+    assert float(np.hypot(*turning_at)) >= 0.8 - C.point_tol_m
+    assert len(ctx.mem.looked_from_odom) == 2
+    assert ctx.mem.looked_from_odom[-1] == pytest.approx(np.array(turning_at), abs=1e-6)

@@ -75,8 +75,12 @@ class ServoConfig(BaseModel):
     """approach_far and look_down's creep stop driving on when the laser sees anything this
     near ahead (m from the laser; the object is farther there)."""
     object_drive_stop_m: float = 1.0
-    """search_object, after two turns without the blob: drive at the laser's nearest narrow
-    return until it is this near (m from the laser), where the search pose sees the floor."""
+    """search_object, after two turns without the blob: drive at a narrow laser return not
+    looked at yet until it is this near (m from the laser), where the search pose sees the
+    floor."""
+    thin_memory_max_m: float = 5.0
+    """youBot_1 remembers the narrow laser returns (thin upright things: the object, perhaps)
+    this near (m from the laser), from every scan, for the object search."""
     back_off_m: float = 0.35
     back_off_speed_mps: float = 0.12
     explore_step_m: float = 0.5
@@ -230,7 +234,9 @@ class ServoConfig(BaseModel):
     """survey: youBot_1 looks round once for youBot_2's codes before the object search (and at
     the nearest partner-sized thing from afar when the turn showed none); at this timeout it
     goes on with what it saw."""
-    search_timeout_s: float = 60.0
+    search_timeout_s: float = 150.0
+    """search_object: two turns, then looks from new vantage points (``explore_steps`` at
+    most); a full turn takes 14 s at ``search_omega_radps``."""
     search_partner_timeout_s: float = 120.0
     approach_timeout_s: float = 45.0
     grasp_timeout_s: float = 40.0

@@ -292,6 +292,54 @@ def plan_path(grid: OccupancyGrid, start_xy_m, goal_xy_m, clearance_m: float,
     return _search(grid, allowed, cost, start_rc, goal_rc, start_xy, goal_xy, 1)
 
 
+VANTAGE_LATTICE_M = 0.25
+"""Vantage points are chosen among cell centres this far apart."""
+VANTAGE_TRIES = 12
+"""How many of the best vantage points are checked for a path before giving up."""
+
+
+def vantage_point(grid: OccupancyGrid, here_xy_m, looked_from_xy_m, clearance_m: float,
+                  min_novelty_m: float = 0.8, novelty_cap_m: float = 2.0,
+                  distance_weight: float = 0.25, unknown_radius_m: float = 1.5
+                  ) -> np.ndarray | None:
+    """Where to look round from next (odometry frame, m), exploring the least-seen free space:
+    a cell seen free, more than ``clearance_m`` from every occupied cell and reachable by
+    :func:`plan_path`, as new as can be: its score is its distance to the nearest point
+    already looked from (``novelty``, capped at ``novelty_cap_m``), plus the share of
+    never-seen cells within ``unknown_radius_m`` (what a look from there could show), less
+    ``distance_weight`` per metre from ``here``. None when no such cell is at least
+    ``min_novelty_m`` from every point looked from (the free space is seen: nothing new to
+    look from), or none of the ``VANTAGE_TRIES`` best has a path."""
+    free, occupied = grid.free(), grid.occupied()
+    if occupied.any():
+        dist_m = ndimage.distance_transform_edt(~occupied) * grid.resolution_m
+    else:
+        dist_m = np.full(free.shape, np.inf)
+    step = max(1, int(round(VANTAGE_LATTICE_M / grid.resolution_m)))
+    rows, cols = np.nonzero(free & (dist_m > clearance_m))
+    keep = (rows % step == 0) & (cols % step == 0)
+    rows, cols = rows[keep], cols[keep]
+    if not rows.size:
+        return None
+    pts = np.stack([grid._centres_m[cols], grid._centres_m[rows]], axis=1)
+    here = np.asarray(here_xy_m, float)[:2]
+    looked = np.asarray(list(looked_from_xy_m) or [here], float).reshape(-1, 2)
+    novelty = np.min(np.linalg.norm(pts[:, None, :] - looked[None, :, :], axis=2), axis=1)
+    ok = novelty >= min_novelty_m
+    if not ok.any():
+        return None
+    pts, novelty, rows, cols = pts[ok], novelty[ok], rows[ok], cols[ok]
+    r = max(1, int(round(unknown_radius_m / grid.resolution_m)))
+    unknown = (~free & ~occupied).astype(np.float32)
+    share = ndimage.uniform_filter(unknown, size=2 * r + 1, mode="constant", cval=1.0)[rows, cols]
+    score = np.minimum(novelty, novelty_cap_m) + share \
+        - distance_weight * np.linalg.norm(pts - here, axis=1)
+    for i in np.argsort(-score)[:VANTAGE_TRIES]:
+        if plan_path(grid, here, pts[i], clearance_m) is not None:
+            return pts[i]
+    return None
+
+
 def _search(grid: OccupancyGrid, allowed: np.ndarray, cost: np.ndarray,
             start_rc: tuple[int, int], goal_rc: tuple[int, int], start_xy: np.ndarray,
             goal_xy: np.ndarray, factor: int) -> list[np.ndarray] | None:

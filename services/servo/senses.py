@@ -237,24 +237,32 @@ class Senses:
         sel = r[off < half_width_rad]
         return float(sel.min()) if sel.size else self.laser.range_max_m
 
-    def narrow_return(self, max_range_m: float) -> tuple[float, float] | None:
-        """(beam angle rad CCW from ahead, range m) of the nearest narrow laser return within
-        ``max_range_m`` (a thin upright object, much nearer than the beams a few either side),
-        None if there is none."""
+    def narrow_returns(self, max_range_m: float) -> list[tuple[float, float]]:
+        """(beam angle rad CCW from ahead, range m) of every narrow laser return within
+        ``max_range_m`` (a thin upright object: much nearer than the beams a few either side),
+        the nearest first; one per object (the nearest beam of a run of such beams)."""
         if self.laser is None:
-            return None
+            return []
         scan = self.laser
         r = np.asarray(scan.ranges_m)
         ang = scan.angle_min_rad + np.arange(len(r)) * scan.angle_increment_rad
         valid = (r > LASER_SELF_M) & (r < max_range_m)
         far = np.where(r > 0.0, r, np.inf)  # 0: no return within the range maximum
-        best = None
-        for i in np.flatnonzero(valid):
-            lo, hi = max(0, i - 6), min(len(r) - 1, i + 6)
-            if far[lo] - r[i] > 0.15 and far[hi] - r[i] > 0.15 and (
-                    best is None or r[i] < r[best]):
-                best = i
-        return None if best is None else (float(ang[best]), float(r[best]))
+        hits = [i for i in np.flatnonzero(valid)
+                if far[max(0, i - 6)] - r[i] > 0.15 and far[min(len(r) - 1, i + 6)] - r[i] > 0.15]
+        out: list[int] = []
+        for i in hits:  # neighbouring beams on one object: keep its nearest
+            if out and i - out[-1] <= 6 and abs(r[i] - r[out[-1]]) < 0.15:
+                if r[i] < r[out[-1]]:
+                    out[-1] = i
+                continue
+            out.append(i)
+        return sorted(((float(ang[i]), float(r[i])) for i in out), key=lambda t: t[1])
+
+    def narrow_return(self, max_range_m: float) -> tuple[float, float] | None:
+        """The nearest of :meth:`narrow_returns`, None if there is none."""
+        found = self.narrow_returns(max_range_m)
+        return found[0] if found else None
 
     # -- odometry -----------------------------------------------------------------------------
     def pose_xy_yaw(self) -> tuple[float, float, float] | None:

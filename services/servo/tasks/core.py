@@ -95,6 +95,16 @@ class Memory:
     """youBot_1: the partner-sized laser objects it has looked at from a distance."""
     candidate_odom: np.ndarray | None = None
     """... and the one it goes to look at now."""
+    thin_returns_odom: list[np.ndarray] = field(default_factory=list)
+    """youBot_1: narrow laser returns (thin upright things) from every scan, latest first ..."""
+    thin_visited_odom: list[np.ndarray] = field(default_factory=list)
+    """... the ones it drove to look at ..."""
+    thin_target_odom: np.ndarray | None = None
+    """... and the one it drives to now."""
+    looked_from_odom: list[np.ndarray] = field(default_factory=list)
+    """youBot_1: where it looked round for the object from ..."""
+    vantage_odom: np.ndarray | None = None
+    """... and where it goes to look from next."""
     grid: OccupancyGrid | None = None
     """youBot_1: its laser's occupancy grid (odometry frame), every scan integrated."""
     grid_stamp_s: float = -1.0

@@ -21,7 +21,7 @@ from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
 from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
-from ..mapping import OccupancyGrid, match_scan, plan_path
+from ..mapping import OccupancyGrid, match_scan, plan_path, vantage_point
 from ..senses import FRONT_X_M, LASER_SELF_M, LASER_XY_M
 from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
@@ -468,6 +468,7 @@ def observe(ctx: Context) -> None:
     if spot is not None:
         ctx.mem.place_spot_odom = ctx.s.to_odom(spot)
     remember_laser_objects(ctx)
+    remember_thin_returns(ctx)
 
 
 def map_scan(ctx: Context) -> None:
@@ -497,13 +498,61 @@ def _laser_direction(ctx: Context) -> float:
     return 1.0 if n is None or n[0] >= 0.0 else -1.0
 
 
-def _thin_return_odom(ctx: Context) -> np.ndarray | None:
-    """The laser's nearest narrow return (a thin upright object) in the odometry frame."""
-    n = ctx.s.narrow_return(ctx.c.laser_search_max_m)
-    if n is None:
-        return None
-    bearing, rng = n
-    return ctx.s.to_odom(LASER_XY_M + rng * np.array([math.cos(bearing), math.sin(bearing)]))
+REMEMBERED_THIN = 30
+"""How many narrow laser returns youBot_1 keeps (the latest)."""
+SAME_THIN_M = 0.3
+"""Two narrow returns this close (odometry frame) are one thing."""
+LOOKED_AT_THIN_M = 0.6
+"""A narrow return this near one driven to has been looked at."""
+
+
+def remember_thin_returns(ctx: Context) -> None:
+    """Keep this scan's narrow returns within ``thin_memory_max_m`` (odometry frame), a
+    sighting near a kept one replacing it, the latest first."""
+    if ctx.s.laser is None or ctx.s.odom is None:
+        return
+    mem = ctx.mem
+    for bearing, rng in ctx.s.narrow_returns(ctx.c.thin_memory_max_m):
+        xy = ctx.s.to_odom(LASER_XY_M + rng * np.array([math.cos(bearing), math.sin(bearing)]))
+        mem.thin_returns_odom = [o for o in mem.thin_returns_odom
+                                 if float(np.linalg.norm(o - xy)) > SAME_THIN_M]
+        mem.thin_returns_odom.insert(0, xy)
+    del mem.thin_returns_odom[REMEMBERED_THIN:]
+
+
+def _pick_thin(ctx: Context) -> bool:
+    """The nearest remembered narrow return not looked at yet, as ``mem.thin_target_odom``
+    (marked looked at); False without one."""
+    mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
+    mem.thin_target_odom = None
+    if pose is None:
+        return False
+    here = np.array(pose[:2])
+    for xy in sorted(mem.thin_returns_odom, key=lambda o: float(np.linalg.norm(o - here))):
+        if all(float(np.linalg.norm(xy - v)) > LOOKED_AT_THIN_M for v in mem.thin_visited_odom):
+            mem.thin_target_odom = xy
+            mem.thin_visited_odom.append(xy)
+            return True
+    return False
+
+
+def _pick_vantage(ctx: Context) -> bool:
+    """Where to look round from next (:func:`..mapping.vantage_point` on youBot_1's grid:
+    the least-seen free space, away from where it looked from), as ``mem.vantage_odom``;
+    False without one."""
+    mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
+    mem.vantage_odom = None
+    if pose is None or mem.grid is None:
+        return False
+    mem.vantage_odom = vantage_point(mem.grid, pose[:2], mem.looked_from_odom,
+                                     ctx.c.plan_clearance_m)
+    return mem.vantage_odom is not None
+
+
+def _note_looked_from(ctx: Context) -> None:
+    pose = ctx.s.pose_xy_yaw()
+    if pose is not None:
+        ctx.mem.looked_from_odom.append(np.array(pose[:2]))
 
 
 def _partner_circle(ctx: Context) -> tuple[np.ndarray, float] | None:
@@ -565,20 +614,35 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
                       Feature("e_z_m", "v_l", c.gains_z_partner))
     near_x_m = FRONT_X_M + c.stop_gap_m + WORKPIECE_RADIUS_M
 
-    look_around = Sel("look around", memory=True, children=[
-        Search("turn in the search pose", ctx, f.blob_seen, direction=_laser_direction),
-        Seq("turn in the approach pose", memory=True, children=[
-            _pose_or_on(ctx, "approach"),
-            Search("turn looking down", ctx, f.blob_seen)]),
-        Seq("go to the laser's thin return", memory=True, children=[
+    look_elsewhere = Recover("look from elsewhere", Seq(
+        "look from a new place", memory=True, children=[
             _pose_or_on(ctx, "search"),
-            Sel("towards the thin return", memory=True, children=[
-                DriveToPoint("drive at the thin return", ctx, _thin_return_odom,
-                             c.object_drive_stop_m + float(LASER_XY_M[0]), _nothing_nearer,
-                             until=f.blob_seen),
-                Search("turn on the spot", ctx, f.blob_seen, turns=math.inf)]),
-            Search("look there", ctx, f.blob_seen, turns=math.inf)]),
-    ])
+            Sel("go to a new place", memory=True, children=[
+                Seq("to a thin thing not looked at", memory=True, children=[
+                    Known("a narrow laser return not looked at", ctx,
+                          lambda x: True if _pick_thin(x) else None),
+                    DriveToPoint("drive at it", ctx, lambda x: x.mem.thin_target_odom,
+                                 c.object_drive_stop_m + float(LASER_XY_M[0]), _nothing_nearer,
+                                 until=f.blob_seen, plan=True)]),
+                Seq("to the least-seen free space", memory=True, children=[
+                    Known("a vantage point away from where it looked", ctx,
+                          lambda x: True if _pick_vantage(x) else None),
+                    DriveToPoint("drive there", ctx, lambda x: x.mem.vantage_odom,
+                                 c.point_tol_m, _way_free, until=f.blob_seen, plan=True)]),
+                Fail("nothing new to look from", ctx, "unseen",
+                     "no thin thing and no free space left to look from")]),
+            Do("note where it looks from", ctx, _note_looked_from),
+            Search("look there", ctx, f.blob_seen)]),
+        ctx, on={"unseen", "blocked"}, attempts=c.explore_steps,
+        reason="the object not in view from here")
+    look_around = Seq("look around", memory=True, children=[
+        Do("note where it looks from", ctx, _note_looked_from),
+        Sel("from here, then elsewhere", memory=True, children=[
+            Search("turn in the search pose", ctx, f.blob_seen, direction=_laser_direction),
+            Seq("turn in the approach pose", memory=True, children=[
+                _pose_or_on(ctx, "approach"),
+                Search("turn looking down", ctx, f.blob_seen)]),
+            look_elsewhere])])
     reach = Seq("find and reach the object", memory=True, children=[
         Phase("search_object", look_around, ctx, c.search_timeout_s),
         Sel("in the near view", memory=True, children=[
