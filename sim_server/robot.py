@@ -10,7 +10,9 @@ Base model: the chassis is one frictionless collision box resting on the floor. 
 base velocity is set to the eq. 1 twist of the applied wheel speeds (rotated into the world),
 plus a small correction towards the pose those wheel speeds imply (the wheels' grip: the arm's
 reaction forces do not push the base around). The correction is capped, so a base pushing
-against an obstacle slips instead of winding up. Roll and pitch are held at zero.
+against an obstacle slips instead of winding up; and the velocity's part into a fixed body the
+chassis touches is dropped (the base stalls against it and slides along). Roll and pitch are
+held at zero.
 
 Odometry: eq. 1 integrated from the measured wheel speeds (the applied ones with per-step
 encoder noise, ``wheel_noise_fraction``); with ``odometry_errors`` (the sim draws them per

@@ -1071,6 +1071,16 @@ def test_phase_times_out_in_sim_time():
     assert phase.feedback_message == "timeout after 5 s"
 
 
+def test_phase_timeout_names_the_node_the_time_ran_out_in():
+    ctx = make_ctx()
+    seq = py_trees.composites.Sequence("s", memory=True, children=[
+        Script("first", ctx, ["ok"]), Script("drive there", ctx, ["run"])])
+    phase = Phase("search", seq, ctx, 5.0)
+    tick(phase, ctx, 0.0)
+    assert tick(phase, ctx, 5.1) == Status.FAILURE
+    assert ctx.failure.text == "timeout after 5 s (in 'drive there': running)"
+
+
 def test_phase_timeout_says_why_it_was_held_back_just_now():
     ctx = make_ctx()
     phase = Phase("carry", Script("a", ctx, ["run"]), ctx, 2.5)

@@ -204,6 +204,16 @@ class Condition(Leaf):
         return self.ctx.fail(self.kind, why)
 
 
+def running_leaf(node: py_trees.behaviour.Behaviour) -> py_trees.behaviour.Behaviour:
+    """The deepest running node under ``node`` (along its running children; ``node`` itself
+    when none of its children runs)."""
+    while True:
+        child = next((c for c in node.children if c.status == Status.RUNNING), None)
+        if child is None:
+            return node
+        node = child
+
+
 class Phase(py_trees.decorators.Decorator):
     """A named stretch of the task. Its child fails the phase, or succeeds it; after
     ``timeout_s`` of sim time the child is stopped and the phase fails ("timeout after ... s"),
@@ -238,15 +248,19 @@ class Phase(py_trees.decorators.Decorator):
             return st
         if self.ctx.now - self.since <= self.timeout_s:
             return Status.RUNNING
+        leaf = running_leaf(self.decorated)
         self.decorated.stop(Status.INVALID)
         if self.timeout_ok:
             self.feedback_message = f"timed out after {self.timeout_s:g} s: going on"
             return Status.SUCCESS
         self.feedback_message = f"timeout after {self.timeout_s:g} s"
         text = self.feedback_message
-        inner = self.decorated.feedback_message
-        if inner:
-            text += f" ({inner})"
+        if leaf is self.decorated:
+            if leaf.feedback_message:
+                text += f" ({leaf.feedback_message})"
+        else:  # the node the time ran out in, and what it was at
+            text += f" (in {leaf.name!r}" + (
+                f": {leaf.feedback_message})" if leaf.feedback_message else ")")
         held = self.ctx.held_back
         if held is not None and self.ctx.now - held[0] < 1.0:
             text += f": {held[1]}"
