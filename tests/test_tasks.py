@@ -12,7 +12,7 @@ import pytest
 from py_trees.common import Status
 
 from protocol import messages as m
-from protocol.robot import Q_TUCKED, ik_closest
+from protocol.robot import CHASSIS_SIZE_M, Q_TUCKED, ik_closest
 from protocol.robot.sensors import CHASSIS_TOP_M, PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
 from protocol.task import PLACE_SPOT_FROM_BOARD_M, WORKPIECE_LENGTH_M
 from services.servo.agent import RESUME_PHASES, Agent
@@ -37,7 +37,6 @@ from services.servo.tasks.core import (
 from services.servo.tasks.guards import KeepClear, SweepClear, bump_guard
 from services.servo.tasks.leaves import (
     DETOUR_MARGIN,
-    GOAL_CLEARANCE_M,
     ArmGoal,
     ArmPoseIs,
     Do,
@@ -840,6 +839,24 @@ def test_bump_guard_stops_driving_on_into_a_near_return():
     assert bump_guard(ctx, (-0.1, 0.05, 0.2)) == (-0.1, 0.05, 0.2)  # backing off is fine
     ctx.s.on_laser(scan({math.radians(40): 0.3}))  # off to the side: not ahead
     assert bump_guard(ctx, (0.1, 0.0, 0.0)) == (0.1, 0.0, 0.0)
+
+
+def test_bump_guard_turns_instead_of_moving_sideways_into_what_is_beside():
+    """A box the grid shows 5 cm beside the chassis's left side (x 0.0-0.3 m, base_link,
+    yawed 90 deg in the odometry frame): no move left, a turn left instead; a move right, away
+    from it, passes."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom(1.0, 0.5, math.pi / 2))
+    ctx.mem.grid = _room_grid(-3.0, 3.0, -3.0, 3.0)
+    half_y = float(CHASSIS_SIZE_M[1]) / 2.0
+    box = ctx.mem.grid.mark_disc((1.0 - (half_y + 0.05), 0.65), 0.1)  # base_link (0.15, 0.24)
+    ctx.mem.grid.logodds[box] = 3.0
+    v_l, v_t, w = bump_guard(ctx, (0.05, 0.08, 0.0))
+    assert (v_l, v_t) == (0.05, 0.0) and w == pytest.approx(0.08 / C.far_handover_x_m)
+    assert ctx.held_back is not None
+    assert bump_guard(ctx, (0.05, -0.08, 0.1)) == (0.05, -0.08, 0.1)
+    ctx.mem.grid = _room_grid(-3.0, 3.0, -3.0, 3.0)  # nothing beside
+    assert bump_guard(ctx, (0.05, 0.08, 0.0)) == (0.05, 0.08, 0.0)
 
 
 def test_sweep_clear_steps_away_from_a_return_inside_the_sweep():
@@ -1945,18 +1962,18 @@ def test_observe_takes_the_median_of_youbot2s_pose_estimates(monkeypatch):
 
 
 def test_youbot1_looks_from_nearer_before_the_code_where_the_room_is_short():
-    """The wall 2.0 m before youBot_2's front (at y = 0): no room 1.8 m before its front code,
+    """The wall 2.3 m before youBot_2's front (at y = 0): no room 1.8 m before its front code,
     room nearer: youBot_1 still hands over at the front, from nearer."""
     ctx = make_ctx()
     ctx.s.on_odom(odom())
-    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, 2.0)
+    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, 2.3)
     ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = np.array([1.5, 0.0]), math.pi / 2
     youbot1.choose_partner_side(ctx)
     assert ctx.mem.partner_side == "front"
     assert C.partner_distance_m <= ctx.mem.partner_stand_m < C.partner_front_look_m
     stand, _ = youbot1.stand_before(ctx.mem.partner_centre_odom, math.pi / 2, "front",
                                     ctx.mem.partner_stand_m)
-    assert stand[1] < 2.0 - GOAL_CLEARANCE_M  # where the base fits
+    assert stand[1] < 2.3 - C.plan_clearance_m  # room about it for the alignment
 
 
 def test_youbot1_faces_the_code_from_where_it_stands_not_along_the_codes_normal():

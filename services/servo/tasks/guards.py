@@ -4,7 +4,8 @@
   circle the held object sweeps must be free of laser returns; it steps away first.
 - :class:`KeepClear` (youBot_2 after "left"): never drives closer to where youBot_1 stands;
   held back for long, it turns to look whether youBot_1 is still there.
-- :func:`bump_guard`: a twist filter, no driving on into a laser return near ahead.
+- :func:`bump_guard`: a twist filter, no driving on into a laser return near ahead, and no
+  sideways move into something beside the chassis (the grid's): the base turns instead.
 """
 
 from __future__ import annotations
@@ -15,18 +16,48 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
+from protocol.robot import CHASSIS_SIZE_M
+
 from ..senses import Twist
 from .core import Context
 from .leaves import turn_rate
 
 
+SIDE_GUARD_M = 0.08
+"""Something the grid shows this near a side of the chassis blocks a sideways move that way."""
+
+
+def side_blocked(ctx: Context, sign: float) -> bool:
+    """Whether youBot_1's occupancy grid shows something within ``SIDE_GUARD_M`` of the
+    chassis's left side (``sign`` > 0) or right side, along the chassis's length. (The laser
+    sees beside only the chassis's front; the grid keeps what it saw there before.)"""
+    grid, pose = ctx.mem.grid, ctx.s.pose_xy_yaw()
+    if grid is None or pose is None:
+        return False
+    hx, hy = float(CHASSIS_SIZE_M[0]) / 2.0, float(CHASSIS_SIZE_M[1]) / 2.0
+    xs, ys = np.meshgrid(np.arange(-hx, hx + 1e-9, 0.02),
+                         math.copysign(1.0, sign) * (hy + np.arange(0.01, SIDE_GUARD_M + 1e-9,
+                                                                    0.02)))
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    x = pose[0] + c * xs - s * ys
+    y = pose[1] + s * xs + c * ys
+    rows, cols, inside = grid._index(x, y)
+    return bool(grid.occupied()[rows[inside], cols[inside]].any())
+
+
 def bump_guard(ctx: Context, twist: Twist) -> Twist:
-    """No driving on while the laser shows anything within ``bump_guard_m`` ahead."""
+    """No driving on while the laser shows anything within ``bump_guard_m`` ahead; no sideways
+    move towards something within ``SIDE_GUARD_M`` of that side (:func:`side_blocked`): the
+    move becomes a turn of ``v_t / far_handover_x_m`` (a target that far ahead keeps the
+    bearing change the move would have given it, so a servo centring it goes on by turning)."""
     ahead = ctx.s.laser_ahead_m()
     v_l, v_t, w = twist
     if ahead is not None and ahead < ctx.c.bump_guard_m:
-        return (min(v_l, 0.0), v_t, w)
-    return twist
+        v_l = min(v_l, 0.0)
+    if abs(v_t) > 1e-6 and side_blocked(ctx, v_t):
+        w, v_t = w + v_t / ctx.c.far_handover_x_m, 0.0
+        ctx.held_back = (ctx.now, "something beside the chassis: turning instead")
+    return (v_l, v_t, w)
 
 
 SPOT_TURN_RADPS = 0.05

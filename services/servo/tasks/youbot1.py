@@ -27,7 +27,6 @@ from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
 from .guards import SweepClear, bump_guard
 from .leaves import (
-    GOAL_CLEARANCE_M,
     ArmGoal,
     ArmPoseIs,
     Do,
@@ -403,9 +402,8 @@ def _unreachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -
         return "something stands in youBot_2's way to it"
     extra = mem.grid.mark_disc(mem.partner_centre_odom,
                                max(0.0, c.partner_clear_m - c.plan_clearance_m))
-    if plan_path(mem.grid, here, stand, c.plan_clearance_m, extra,
-                 goal_clearance_m=GOAL_CLEARANCE_M) is None:
-        return "no path to it"  # (judged as the drive there plans: the base fits at the goal)
+    if plan_path(mem.grid, here, stand, c.plan_clearance_m, extra) is None:
+        return "no path to it"  # (the full clearance: the alignment there moves about)
     return None
 
 
