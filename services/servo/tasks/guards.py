@@ -22,7 +22,6 @@ from ..senses import Twist
 from .core import Context
 from .leaves import turn_rate
 
-
 SIDE_GUARD_M = 0.08
 """Something the grid shows this near a side of the chassis blocks a sideways move that way."""
 
