@@ -52,6 +52,7 @@ from services.servo.tasks.leaves import (
     Servo,
     TurnTo,
     WaitForWord,
+    WaitUntil,
     detour,
     orbit,
     turn_rate,
@@ -2075,3 +2076,39 @@ def test_youbot1_object_search_drives_to_a_vantage_point_and_looks_there():
     assert float(np.hypot(*turning_at)) >= 0.8 - C.point_tol_m
     assert len(ctx.mem.looked_from_odom) == 2
     assert ctx.mem.looked_from_odom[-1] == pytest.approx(np.array(turning_at), abs=1e-6)
+
+
+def test_wait_until_succeeds_when_it_holds_and_fails_after_its_time():
+    ctx = make_ctx()
+    seen = {"now": False}
+    leaf = WaitUntil("glance", ctx, lambda x: seen["now"], 2.0, "nothing there")
+    assert tick(leaf, ctx, 0.0) == Status.RUNNING
+    assert tick(leaf, ctx, 1.9) == Status.RUNNING
+    assert ctx.cmd.twist == (0.0, 0.0, 0.0)  # stands still
+    assert tick(leaf, ctx, 2.0) == Status.FAILURE
+    assert ctx.failure.kind == "unseen" and ctx.failure.text == "nothing there"
+    leaf = WaitUntil("glance", ctx, lambda x: seen["now"], 2.0, "nothing there")
+    tick(leaf, ctx, 5.0)
+    seen["now"] = True
+    assert tick(leaf, ctx, 5.5) == Status.SUCCESS
+
+
+def test_youbot1_glances_at_each_partner_sized_thing_before_turning():
+    """Two partner-sized things 2.2 m away (boxes, no code on them): youBot_1 faces each for
+    the glance only, then turns for a code once none is left."""
+    ctx = make_ctx()
+    ctx.mem.laser_objects_odom = [np.array([C.partner_look_m, 0.0]),
+                                  np.array([0.0, C.partner_look_m])]
+    node = next(n for n, _ in walk(youbot1.build(ctx))
+                if n.name == "at each partner-sized thing, else turning")
+    yaw, t, dt = 0.0, 0.0, 0.05
+    while t < 30.0:
+        ctx.s.on_odom(odom(0.0, 0.0, yaw))
+        assert tick(node, ctx, t, dt) == Status.RUNNING, ctx.failure
+        if any(n.name == "turn for a code with its pose" and n.status == Status.RUNNING
+               for n, _ in walk(node)):
+            break
+        yaw += ctx.cmd.twist[2] * dt
+        t += dt
+    assert len(ctx.mem.looked_at_odom) == 2
+    assert t < 2 * C.partner_glance_s + (math.pi / 2) / C.search_omega_radps + 3.0

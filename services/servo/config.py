@@ -145,6 +145,10 @@ class ServoConfig(BaseModel):
     partner-sized thing the laser shows from this far: youBot_2's codes read from about 1.7
     m (nearer, the camera, level at 0.45 m in the present pose, sees under them) to the
     depth's 3.5 m."""
+    partner_glance_s: float = 2.0
+    """search_partner: at a partner-sized thing it faces from afar, youBot_1 waits this long
+    (sim s; 30 frames) for one of youBot_2's codes, then goes on to the next such thing (a box)
+    instead of turning there; it turns once none is left."""
     partner_clear_m: float = 1.1
     """youBot_1 driving round youBot_2 with the object held out keeps its base centre this
     far from youBot_2's pedestal (youBot_2's half diagonal 0.35 m, the held object's sweep

@@ -532,6 +532,32 @@ class HeldFor(Leaf):
         return Status.SUCCESS if held >= self.hold_s else Status.RUNNING
 
 
+class WaitUntil(Leaf):
+    """Stand still until ``condition(ctx)`` holds (SUCCESS); after ``timeout_s`` without it,
+    FAILURE ("unseen", ``text``): a glance."""
+
+    def __init__(self, name: str, ctx: Context, condition: Callable[[Context], bool],
+                 timeout_s: float, text: str) -> None:
+        super().__init__(name, ctx)
+        self.condition, self.timeout_s, self.text = condition, timeout_s, text
+        self._since = 0.0
+
+    def initialise(self) -> None:
+        self._since = self.ctx.now
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        if self.condition(ctx):
+            self.feedback_message = "there"
+            return Status.SUCCESS
+        waited = ctx.now - self._since
+        if waited >= self.timeout_s:
+            self.feedback_message = self.text
+            return ctx.fail("unseen", self.text)
+        self.feedback_message = f"{waited:.1f} of {self.timeout_s:g} s"
+        return Status.RUNNING
+
+
 class Fail(Leaf):
     """Fail at once with the kind and reason given (to loop a :class:`~.core.Recover`)."""
 
@@ -594,4 +620,5 @@ class Known(Condition):
 
 __all__ = ["ArmGoal", "ArmPoseIs", "Do", "DriveByOdometry", "DriveToPoint", "Fail", "Feature",
            "HeldFor", "Holding", "Known", "Measurement", "Search", "SayWord", "Servo",
-           "TurnTo", "TwistFilter", "WaitForWord", "detour", "pursuit_point", "turn_rate"]
+           "TurnTo", "TwistFilter", "WaitForWord", "WaitUntil", "detour", "pursuit_point",
+           "turn_rate"]

@@ -40,6 +40,7 @@ from .leaves import (
     Servo,
     TurnTo,
     WaitForWord,
+    WaitUntil,
     turn_rate,
 )
 
@@ -585,6 +586,11 @@ def _partner_pose_seen(ctx: Context) -> bool:
     return partner_pose_from_code(ctx) is not None
 
 
+def _partner_known(ctx: Context) -> bool:
+    """One of youBot_2's codes gives its pose in this frame, or one gave it before."""
+    return ctx.mem.partner_front_odom is not None or _partner_pose_seen(ctx)
+
+
 SURVEY_POSE_SAMPLES = 8
 """The survey stops turning once youBot_2's pose rests on this many estimates from its codes."""
 
@@ -675,13 +681,15 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
 
     code_seen = lambda x: x.s.marker(partner_code(x)) is not None  # noqa: E731
 
-    def look_from_afar(name: str) -> py_trees.behaviour.Behaviour:
+    def look_from_afar(name: str, glance: bool = False) -> py_trees.behaviour.Behaviour:
         return Seq(name, memory=True, children=[
             Known("a laser object not looked at", ctx,
                   lambda x: True if _pick_candidate(x) else None),
             DriveToPoint("to the distance codes read from", ctx, _standoff, c.point_tol_m,
                          _way_free, until=_partner_pose_seen, plan=True),
-            TurnTo("face it", ctx, _facing_candidate, c.heading_tol_rad)])
+            TurnTo("face it", ctx, _facing_candidate, c.heading_tol_rad),
+            *([WaitUntil("a code of youbot2 there", ctx, _partner_known, c.partner_glance_s,
+                         "no code of youbot2 there")] if glance else [])])
 
     find_partner = Recover("look from elsewhere", Sel(
         "look for youbot2's code to hand over at", memory=True, children=[
@@ -689,10 +697,12 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         Seq("look for any of its codes", memory=True, children=[
             Known("youbot2's pose not known yet", ctx,
                   lambda x: True if x.mem.partner_front_odom is None else None),
-            Sel("first at the nearest partner-sized thing", memory=True, children=[
-                look_from_afar("look at it from afar"),
-                Known("none: turn from here", ctx, lambda x: True)]),
-            Search("turn for a code with its pose", ctx, _partner_pose_seen),
+            Sel("at each partner-sized thing, else turning", memory=True, children=[
+                Recover("each partner-sized thing", look_from_afar("look at it from afar",
+                                                                   glance=True),
+                        ctx, on={"unseen", "blocked"}, attempts=REMEMBERED_OBJECTS,
+                        reason="no code of youbot2 seen there: the next"),
+                Search("turn for a code with its pose", ctx, _partner_pose_seen)]),
             Fail("a code seen: go round", ctx, "again", "a code seen")]),
         Seq("go round to that code", memory=True, children=[
             DriveToPoint("drive in front of youbot2", ctx, lambda x: x.mem.partner_front_odom,
