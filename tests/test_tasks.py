@@ -2112,3 +2112,34 @@ def test_youbot1_glances_at_each_partner_sized_thing_before_turning():
         t += dt
     assert len(ctx.mem.looked_at_odom) == 2
     assert t < 2 * C.partner_glance_s + (math.pi / 2) / C.search_omega_radps + 3.0
+
+
+@pytest.mark.parametrize(("u_px", "near"), [
+    (INFO.cx_px, True), (0.55 * INFO.cx_px, True), (1.6 * INFO.cx_px, False), (5.0, False)])
+def test_code_near_centre_wants_the_code_well_inside_the_image(u_px, near):
+    ctx = make_ctx("youbot2")
+    ctx.s.on_camera_info(INFO)
+    assert not feats.code_near_centre(ctx, C.place_marker)  # no frame
+    mk = m.Marker(text=C.place_marker, corners_px=((0, 0),) * 4, centroid_px=(u_px, 100.0),
+                  area_px=400.0, orientation_rad=0.0, corner_depth_m=(1.5,) * 4)
+    ctx.s.on_markers(m.PerceptionMarkers(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0,
+                                         markers=[mk]))
+    assert feats.code_near_centre(ctx, C.place_marker) is near
+
+
+def test_youbot2_place_search_turns_on_until_the_code_is_near_the_centre():
+    ctx = make_ctx("youbot2")
+    ctx.s.on_camera_info(INFO)
+    ctx.s.on_odom(odom())
+    search = next(n for n, _ in walk(youbot2.build(ctx)) if n.name == "turn for the place code")
+    edge = m.Marker(text=C.place_marker, corners_px=((0, 0),) * 4, centroid_px=(8.0, 100.0),
+                    area_px=400.0, orientation_rad=0.0, corner_depth_m=(1.5,) * 4)
+    frame = m.PerceptionMarkers(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0, markers=[edge])
+    ctx.s.on_markers(frame)
+    for k in range(4):
+        assert tick(search, ctx, 0.1 * k) == Status.RUNNING
+    assert ctx.cmd.twist[2] > 0.0  # turning on, the code at the image's edge
+    centred = edge.model_copy(update={"centroid_px": (INFO.cx_px + 10.0, 100.0)})
+    ctx.s.on_markers(frame.model_copy(update={"markers": [centred]}))
+    tick(search, ctx, 0.5)
+    assert tick(search, ctx, 0.6) == Status.SUCCESS

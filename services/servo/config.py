@@ -145,6 +145,9 @@ class ServoConfig(BaseModel):
     partner-sized thing the laser shows from this far: youBot_2's codes read from about 1.7
     m (nearer, the camera, level at 0.45 m in the present pose, sees under them) to the
     depth's 3.5 m."""
+    code_centre_frac: float = 0.5
+    """youBot_2's search for the place code turns on until the code's centroid is within this
+    share of the image's half width from the centre."""
     partner_glance_s: float = 2.0
     """search_partner: at a partner-sized thing it faces from afar, youBot_1 waits this long
     (sim s; 30 frames) for one of youBot_2's codes, then goes on to the next such thing (a box)

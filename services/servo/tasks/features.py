@@ -26,6 +26,15 @@ def blob_seen(ctx: Context) -> bool:
     return blob is not None and blob.area_px >= ctx.c.min_blob_area_px
 
 
+def code_near_centre(ctx: Context, text: str) -> bool:
+    """The code ``text`` is in the latest frame, its centroid within ``code_centre_frac`` of
+    the image's half width from the centre: a search that stops there hands the alignment a
+    code well in view (one stopped at the image's edge left it at the first move)."""
+    mk, ref_u = ctx.s.marker(text), ctx.s.image_centre_u_px()
+    return mk is not None and ref_u is not None and \
+        abs(ref_u - mk.centroid_px[0]) <= ctx.c.code_centre_frac * ref_u
+
+
 def object_centroid(ctx: Context, target_x_m: float) -> Measurement | None:
     """e_x, e_y (px): where the cylinder standing ``target_x_m`` ahead of the base centre
     would show (its centre's height) minus the blob's centroid."""

@@ -128,7 +128,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
             ctx, c.take_timeout_s),
         too_many=lambda n, why: f"arm goal take failed {n} times: {why}")
 
-    place_code = lambda x: x.s.marker(c.place_marker) is not None  # noqa: E731
+    place_code = lambda x: f.code_near_centre(x, c.place_marker)  # noqa: E731
     find_place = Recover("look from elsewhere", Search("turn for the place code", ctx,
                                                        place_code),
                          ctx, on={"unseen"}, attempts=c.explore_steps,
