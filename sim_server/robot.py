@@ -206,7 +206,6 @@ class SimRobot:
         self._fingers = [self._joints[n] for n in FINGER_JOINT_NAMES]
         self._wheels = [self._joints[n] for n in WHEEL_JOINT_NAMES]
         self._chassis_links = self._links_off_the_arm()
-        self._fixed_bodies: dict[int, bool] = {}
         self._configure_links()
         self.reset(pose_xyyaw, q_arm_rad=q_arm_rad, opening_m=opening_m)
 
@@ -415,11 +414,9 @@ class SimRobot:
     def _is_fixed(self, body: int) -> bool:
         """A body the chassis cannot push: massless (walls, boxes, boards) or articulated (the
         other youBot). The workpiece is neither: a chassis pushes it along."""
-        if body not in self._fixed_bodies:
-            c = self.client
-            self._fixed_bodies[body] = p.getDynamicsInfo(body, -1, physicsClientId=c)[0] == 0.0 \
-                or p.getNumJoints(body, physicsClientId=c) > 0
-        return self._fixed_bodies[body]
+        c = self.client
+        return p.getDynamicsInfo(body, -1, physicsClientId=c)[0] == 0.0 \
+            or p.getNumJoints(body, physicsClientId=c) > 0
 
     def _stall_at_contacts(self, pos, vx: float, vy: float, wz: float
                            ) -> tuple[float, float, float]:
