@@ -37,6 +37,8 @@ from services.servo.tasks.core import (
 from services.servo.tasks.guards import KeepClear, SweepClear, bump_guard
 from services.servo.tasks.leaves import (
     DETOUR_MARGIN,
+    NEAR_ENOUGH_M,
+    STRAIGHT_NEAR_M,
     ArmGoal,
     ArmPoseIs,
     Do,
@@ -614,6 +616,30 @@ def test_drive_to_point_blocked_waits_then_fails_blocked():
     assert tick(leaf, ctx, 6.6) == Status.FAILURE
     assert ctx.failure.kind == "blocked"
     assert ctx.failure.text == "the way is blocked 2.00 m from the goal"
+
+
+def test_drive_to_point_blocked_near_enough_is_there():
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    near = NEAR_ENOUGH_M - 0.05
+    leaf = DriveToPoint("go", ctx, lambda x: np.array([near, 0.0]), 0.15, lambda x, d: False)
+    assert tick(leaf, ctx, 0.0) == Status.SUCCESS
+    assert leaf.feedback_message == f"as near as the way lets it: {near:.2f} m"
+
+
+def test_drive_to_point_goes_straight_to_a_near_goal_whatever_the_plan():
+    """A goal within STRAIGHT_NEAR_M is not planned for: a grid that shows a wall 0.3 m
+    beside the way (the goal inside the plan's clearance, where the planned way swung from side
+    to side) does not turn the base away from the goal."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.mem.grid = _room_grid(-2.0, 2.0, -2.0, 0.3)
+    goal = np.array([STRAIGHT_NEAR_M - 0.05, 0.0])
+    leaf = DriveToPoint("go", ctx, lambda x: goal, 0.15, lambda x, d: True, plan=True)
+    assert tick(leaf, ctx, 0.0) == Status.RUNNING
+    v_l, v_t, w = ctx.cmd.twist
+    assert v_l > 0.0 and w == pytest.approx(0.0, abs=1e-9)  # straight at it
+    assert leaf.path is None  # no plan made
 
 
 def test_drive_to_point_until_succeeds_early():

@@ -265,11 +265,13 @@ class DriveToPoint(Leaf):
     estimate is followed): turn on the spot towards it until heading within
     ``heading_tol_rad``, then drive ahead (at ``speed_mps``, else ``travel_speed_mps``, at most
     the distance left per second), steering on, while ``way_free(ctx, distance)`` says
-    the way is free; SUCCESS within ``tol_m`` of it. FAILURE ("unseen") without a goal,
-    ("blocked") when the way stays blocked for ``blocked_s``; SUCCESS early once ``until``
-    holds. With ``plan``, it heads for the next waypoint of a path planned on youBot_1's
-    occupancy grid (:func:`..mapping.plan_path`: round what the laser has shown and the
-    circle ``avoid(ctx)``, keeping ``plan_clearance_m``), planned anew every ``replan_s``; when
+    the way is free; SUCCESS within ``tol_m`` of it, or with the way blocked within
+    ``NEAR_ENOUGH_M`` of it. FAILURE ("unseen") without a goal, ("blocked") when the way stays
+    blocked for ``blocked_s``; SUCCESS early once ``until`` holds. With ``plan``, it heads
+    for the next waypoint of a path planned on youBot_1's occupancy grid
+    (:func:`..mapping.plan_path`: round what the laser has shown and the circle
+    ``avoid(ctx)``, keeping ``plan_clearance_m``) while the goal is farther than
+    ``STRAIGHT_NEAR_M``, planned anew every ``replan_s``; when
     a new plan finds no path, the last path found is followed on for up to ``PATH_KEPT_S``
     (a goal estimate wobbling at a wall's clearance must not switch the drive between the path
     and the straight line every replan).
@@ -341,7 +343,7 @@ class DriveToPoint(Leaf):
         speed = self.speed_mps or max(c.back_off_speed_mps,
                                         min(c.travel_speed_mps, dist - self.tol_m))
         circle = self.avoid(ctx) if self.avoid is not None else None
-        via = self._waypoint(goal, circle) if self.plan else None
+        via = self._waypoint(goal, circle) if self.plan and dist > STRAIGHT_NEAR_M else None
         if via is not None:
             rel = ctx.s.to_base(via)
             dist = float(np.hypot(*rel))
@@ -359,6 +361,10 @@ class DriveToPoint(Leaf):
             ctx.drive(0.0, 0.0, omega)
             return Status.RUNNING
         if not self.way_free(ctx, dist):
+            goal_m = float(np.hypot(*ctx.s.to_base(goal)))
+            if goal_m < NEAR_ENOUGH_M:
+                self.feedback_message = f"as near as the way lets it: {goal_m:.2f} m"
+                return Status.SUCCESS
             self._blocked_since = ctx.now if self._blocked_since is None else \
                 self._blocked_since
             if ctx.now - self._blocked_since > self.blocked_s:
@@ -370,6 +376,13 @@ class DriveToPoint(Leaf):
         return Status.RUNNING
 
 
+STRAIGHT_NEAR_M = 0.4
+"""A goal this near is driven to in a straight line, not along a plan: near a wall, inside the
+clearance, the planned way swung from one side to the other every replan, and the base turned
+back and forth on the spot 0.1-0.25 m from its goal until the phase timed out."""
+NEAR_ENOUGH_M = 0.3
+"""The way blocked this near the goal: the drive is there, as near as the way lets it (what
+follows, an alignment or a look, closes the rest)."""
 GOAL_CLEARANCE_M = PARTNER_HALF_DIAGONAL_M
 """A drive's goal nearer than ``plan_clearance_m`` to what the laser has shown is still planned
 for while a youBot's base fits there (half its diagonal from it)."""
