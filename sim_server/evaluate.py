@@ -501,8 +501,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--html", metavar="DIR",
                    help="also write a results page (and each failed episode's trace) to DIR")
     p.add_argument("--trace", metavar="FILE",
-                   help="write every tick's ground truth and the phases as JSON lines (to see "
-                        "how an episode went, e.g. where an object fell)")
+                   help="write every tick's ground truth, the phases and the running tree "
+                        "leaves as JSON lines (to see how an episode went, e.g. where an "
+                        "object fell)")
     p.add_argument("--log", metavar="FILE",
                    help="children's output (default: a temporary file, named at the start)")
     p.add_argument("--root", default="coop")

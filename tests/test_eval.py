@@ -688,3 +688,17 @@ def test_an_episode_whose_sim_cannot_start_fails_with_the_reason(tmp_path):
     assert not run.episode.success and run.episode.seed == 3
     assert run.episode.failure.startswith("eval: a child exited during start-up")
     assert "camera" in (tmp_path / "log").read_text()
+
+
+def test_running_leaves_are_the_running_nodes_without_a_running_child():
+    from sim_server.evaluate import running_leaves
+
+    def node(i, parent, name, status, note=""):
+        return m.TreeNode(id=i, parent=parent, name=name, kind="action", status=status,
+                          note=note)
+
+    tree = m.AgentTree(stamp=1.0, robot="youbot1", phase="search_partner", nodes=[
+        node(0, None, "youbot1", "running"), node(1, 0, "init", "success"),
+        node(2, 0, "search", "running"), node(3, 2, "drive there", "running", "0.3 m to go"),
+        node(4, 2, "turn", "invalid"), node(5, 0, "guard", "running")])
+    assert running_leaves(tree) == ["drive there: 0.3 m to go", "guard"]
