@@ -499,3 +499,10 @@ def test_matching_every_scan_holds_the_pose_where_odometry_drifts(yaw_scale):
     assert abs(math.degrees(math.remainder(odom[2] - end[2], 2 * math.pi))) > 5.0
     assert abs(math.degrees(math.remainder(est[2] - end[2], 2 * math.pi))) < 1.0
     assert math.hypot(est[0] - end[0], est[1] - end[1]) < 0.05
+
+
+def test_any_occupied_asks_the_cells_of_points():
+    grid = grid_with([(1.0, 1.0, 1.2, 1.2)])
+    assert grid.any_occupied(np.array([0.0, 1.1]), np.array([0.0, 1.1]))
+    assert not grid.any_occupied(np.array([0.0, 0.5]), np.array([0.0, 0.5]))
+    assert not grid.any_occupied(np.array([50.0]), np.array([1.1]))  # outside the grid

@@ -167,6 +167,12 @@ class OccupancyGrid:
         """Bool (n, n): cells seen free (log-odds below the threshold)."""
         return self.logodds < threshold_logodds
 
+    def any_occupied(self, x_m, y_m) -> bool:
+        """Whether any of the odometry points (arrays of one shape, m) lies in an occupied
+        cell (points outside the grid count as not)."""
+        rows, cols, inside = self._index(np.asarray(x_m, float), np.asarray(y_m, float))
+        return bool(self.occupied()[rows[inside], cols[inside]].any())
+
     def mark_disc(self, centre_xy_m, radius_m: float) -> np.ndarray:
         """A boolean (n, n) mask of the cells within radius_m of an odometry point (for the
         caller to add as an obstacle, e.g. the partner's footprint it knows from a QR code).

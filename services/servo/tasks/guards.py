@@ -40,8 +40,7 @@ def side_blocked(ctx: Context, sign: float) -> bool:
     c, s = math.cos(pose[2]), math.sin(pose[2])
     x = pose[0] + c * xs - s * ys
     y = pose[1] + s * xs + c * ys
-    rows, cols, inside = grid._index(x, y)
-    return bool(grid.occupied()[rows[inside], cols[inside]].any())
+    return grid.any_occupied(x, y)
 
 
 def bump_guard(ctx: Context, twist: Twist) -> Twist:
