@@ -428,11 +428,11 @@ class SimRobot:
         at 0.2 m/s flung the arm's joints by up to 3 rad)."""
         c, b = self.client, self.body_id
         for cp in p.getContactPoints(bodyA=b, physicsClientId=c):
-            if cp[2] == b or cp[3] not in self._chassis_links or not self._is_fixed(cp[2]):
-                continue
             nx, ny, nz = (-float(v) for v in cp[7])  # from the chassis into the body
-            if abs(nz) > 0.5:
-                continue  # the floor (or a top face)
+            if abs(nz) > 0.5 or cp[2] == b or cp[3] not in self._chassis_links:
+                continue  # the floor (or a top face), itself, its arm
+            if not self._is_fixed(cp[2]):  # asked last: the floor's contacts are every step's
+                continue
             rx, ry = cp[5][0] - pos[0], cp[5][1] - pos[1]
             into = nx * vx + ny * vy
             if into > 0.0:

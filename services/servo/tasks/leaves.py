@@ -336,7 +336,7 @@ class DriveToPoint(Leaf):
         if rel is None:
             self.feedback_message = "no goal"
             return ctx.fail("unseen", "no goal to drive to")
-        dist = float(np.hypot(*rel))
+        dist = goal_m = float(np.hypot(*rel))
         if dist < self.tol_m:
             self.feedback_message = "there"
             return Status.SUCCESS
@@ -361,7 +361,6 @@ class DriveToPoint(Leaf):
             ctx.drive(0.0, 0.0, omega)
             return Status.RUNNING
         if not self.way_free(ctx, dist):
-            goal_m = float(np.hypot(*ctx.s.to_base(goal)))
             if goal_m < NEAR_ENOUGH_M:
                 self.feedback_message = f"as near as the way lets it: {goal_m:.2f} m"
                 return Status.SUCCESS

@@ -233,6 +233,32 @@ SAME_OBJECT_M = 0.5
 """Two sightings this close (odometry frame) are one object."""
 
 
+def remember_sighting(kept: list[np.ndarray], xy: np.ndarray, same_m: float
+                      ) -> list[np.ndarray]:
+    """``kept`` (odometry points, the latest first) with the sighting ``xy`` first, a kept one
+    within ``same_m`` of it dropped (the same thing seen again)."""
+    return [xy, *(o for o in kept if float(np.linalg.norm(o - xy)) > same_m)]
+
+
+def pick_nearest_new(ctx: Context, kept: list[np.ndarray], looked_at: list[np.ndarray],
+                     looked_m: float) -> np.ndarray | None:
+    """The point of ``kept`` nearest the robot that is farther than ``looked_m`` from every
+    point of ``looked_at`` (then added to it); None without one, or without a pose."""
+    pose = ctx.s.pose_xy_yaw()
+    if pose is None:
+        return None
+    here = np.array(pose[:2])
+    for xy in sorted(kept, key=lambda o: float(np.linalg.norm(o - here))):
+        if all(float(np.linalg.norm(xy - seen)) > looked_m for seen in looked_at):
+            looked_at.append(xy)
+            return xy
+    return None
+
+
+LOOKED_AT_OBJECT_M = 0.6
+"""A partner-sized laser object this near one looked at from afar has been looked at."""
+
+
 def remember_laser_objects(ctx: Context) -> None:
     """Keep this scan's partner-sized things (odometry frame), a sighting near a kept one
     replacing it, the latest first."""
@@ -240,10 +266,8 @@ def remember_laser_objects(ctx: Context) -> None:
         return
     mem = ctx.mem
     for centre in laser_objects(ctx):
-        xy = ctx.s.to_odom(centre)
-        mem.laser_objects_odom = [o for o in mem.laser_objects_odom
-                                  if float(np.linalg.norm(o - xy)) > SAME_OBJECT_M]
-        mem.laser_objects_odom.insert(0, xy)
+        mem.laser_objects_odom = remember_sighting(mem.laser_objects_odom, ctx.s.to_odom(centre),
+                                                   SAME_OBJECT_M)
     del mem.laser_objects_odom[REMEMBERED_OBJECTS:]
 
 
@@ -251,17 +275,10 @@ def _pick_candidate(ctx: Context) -> bool:
     """The nearest partner-sized laser object remembered (from every scan so far, also the
     ones behind it now) and not looked at yet, as ``mem.candidate_odom``; False without
     one. (:func:`observe` keeps the objects, every tick before the tree.)"""
-    mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
-    if pose is None:
-        return False
-    here = np.array(pose[:2])
-    for xy in sorted(mem.laser_objects_odom, key=lambda o: float(np.linalg.norm(o - here))):
-        if all(float(np.linalg.norm(xy - seen)) > 0.6 for seen in mem.looked_at_odom):
-            mem.candidate_odom = xy
-            mem.looked_at_odom.append(xy)
-            return True
-    mem.candidate_odom = None
-    return False
+    mem = ctx.mem
+    mem.candidate_odom = pick_nearest_new(ctx, mem.laser_objects_odom, mem.looked_at_odom,
+                                          LOOKED_AT_OBJECT_M)
+    return mem.candidate_odom is not None
 
 
 def _standoff(ctx: Context) -> np.ndarray | None:
@@ -513,26 +530,17 @@ def remember_thin_returns(ctx: Context) -> None:
     mem = ctx.mem
     for bearing, rng in ctx.s.narrow_returns(ctx.c.thin_memory_max_m):
         xy = ctx.s.to_odom(LASER_XY_M + rng * np.array([math.cos(bearing), math.sin(bearing)]))
-        mem.thin_returns_odom = [o for o in mem.thin_returns_odom
-                                 if float(np.linalg.norm(o - xy)) > SAME_THIN_M]
-        mem.thin_returns_odom.insert(0, xy)
+        mem.thin_returns_odom = remember_sighting(mem.thin_returns_odom, xy, SAME_THIN_M)
     del mem.thin_returns_odom[REMEMBERED_THIN:]
 
 
 def _pick_thin(ctx: Context) -> bool:
     """The nearest remembered narrow return not looked at yet, as ``mem.thin_target_odom``
     (marked looked at); False without one."""
-    mem, pose = ctx.mem, ctx.s.pose_xy_yaw()
-    mem.thin_target_odom = None
-    if pose is None:
-        return False
-    here = np.array(pose[:2])
-    for xy in sorted(mem.thin_returns_odom, key=lambda o: float(np.linalg.norm(o - here))):
-        if all(float(np.linalg.norm(xy - v)) > LOOKED_AT_THIN_M for v in mem.thin_visited_odom):
-            mem.thin_target_odom = xy
-            mem.thin_visited_odom.append(xy)
-            return True
-    return False
+    mem = ctx.mem
+    mem.thin_target_odom = pick_nearest_new(ctx, mem.thin_returns_odom, mem.thin_visited_odom,
+                                            LOOKED_AT_THIN_M)
+    return mem.thin_target_odom is not None
 
 
 def _pick_vantage(ctx: Context) -> bool:
