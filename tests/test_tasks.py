@@ -669,6 +669,49 @@ def test_drive_to_point_heads_for_the_detour_round_a_circle_on_the_way():
     assert f"{np.linalg.norm(via):.2f} m to go" in around.feedback_message
 
 
+def test_drive_to_point_keeps_the_side_it_chose_round_a_circle():
+    """Chosen anew every tick, the side round the circle flips as the base crosses the line to
+    the centre (and the base turns back and forth beside the circle); the drive keeps the side
+    it chose first, and a new drive chooses again."""
+    centre = np.array([2.0, 0.05])  # a little left of the way: round it on the right
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    goal = lambda x: np.array([4.0, 0.0])  # noqa: E731
+    leaf = DriveToPoint("go", ctx, goal, 0.15, lambda x, d: True,
+                        avoid=lambda x: (centre, 1.0))
+    tick(leaf, ctx, 0.0)
+    assert ctx.cmd.twist[2] < 0.0  # right
+    ctx.s.on_odom(odom(0.0, 0.2))  # now the centre lies right of the way
+    tick(leaf, ctx, 0.1)
+    assert ctx.cmd.twist[2] < 0.0  # still right
+    fresh = DriveToPoint("go", ctx, goal, 0.15, lambda x, d: True,
+                         avoid=lambda x: (centre, 1.0))
+    tick(fresh, ctx, 0.2)
+    assert ctx.cmd.twist[2] > 0.0  # chosen from here: left
+
+
+def test_drive_to_point_near_its_goal_goes_round_the_circle_without_the_margin():
+    """A goal within STRAIGHT_NEAR_M beside the circle: the short way that skims the margin
+    (but not the circle) is driven straight, not round a tangent point."""
+    centre = np.array([0.15, 1.095])  # the way to (0.3, 0) passes 1.095 m from it
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    leaf = DriveToPoint("go", ctx, lambda x: np.array([0.3, 0.0]), 0.05, lambda x, d: True,
+                        avoid=lambda x: (centre, 1.0))
+    assert detour(np.zeros(2), np.array([0.3, 0.0]), centre, DETOUR_MARGIN) is not None
+    tick(leaf, ctx, 0.0)
+    assert ctx.cmd.twist[0] > 0.0 and ctx.cmd.twist[2] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_detour_on_a_given_side():
+    start, goal, centre = np.zeros(2), np.array([4.0, 0.0]), np.array([2.0, 0.3])
+    assert detour(start, goal, centre, 1.0)[1] < 0.0  # its own choice: right
+    left = detour(start, goal, centre, 1.0, side=1.0)
+    _touches(left, centre, 1.0)
+    assert left[1] > 0.0
+    assert detour(start, goal, centre, 1.0, side=-1.0)[1] < 0.0
+
+
 def _touches(via, centre, r):
     """The ray from the origin through ``via`` touches the circle (tangent) at ``via``."""
     assert np.linalg.norm(via - centre) == pytest.approx(r)

@@ -277,8 +277,11 @@ class DriveToPoint(Leaf):
     and the straight line every replan).
     Without a grid or a path (or without ``plan``), the path is the straight line, or, when
     it passes within the circle ``avoid(ctx)`` ((centre in the odometry frame, radius m):
-    something to go round), towards a point on the circle's side first, re-chosen every
-    tick."""
+    something to go round), towards a tangent point of the circle first, re-aimed every tick
+    on the side chosen the first time (:func:`detour`): chosen anew every tick, the side
+    flipped as the base crossed the line to the centre, and the base turned back and forth
+    beside the circle. A goal within ``STRAIGHT_NEAR_M`` goes round the circle itself, not the
+    ``DETOUR_MARGIN`` wider one (so short a straight way cannot drift inside)."""
 
     def __init__(self, name: str, ctx: Context,
                  goal: Callable[[Context], np.ndarray | None], tol_m: float,
@@ -296,10 +299,12 @@ class DriveToPoint(Leaf):
         """The latest planned path (odometry frame), start first; None without one."""
         self._planned_s = -math.inf
         self._path_found_s = -math.inf
+        self._detour_side: float | None = None
 
     def initialise(self) -> None:
         self._blocked_since = None
         self.path, self._planned_s, self._path_found_s = None, -math.inf, -math.inf
+        self._detour_side = None
         self.feedback_message = ""
 
     def _waypoint(self, goal: np.ndarray, circle: tuple[np.ndarray, float] | None
@@ -349,10 +354,14 @@ class DriveToPoint(Leaf):
             dist = float(np.hypot(*rel))
         elif circle is not None:
             centre = ctx.s.to_base(circle[0])
-            via = detour(np.zeros(2), rel, centre, DETOUR_MARGIN * circle[1])
+            margin = 1.0 if goal_m <= STRAIGHT_NEAR_M else DETOUR_MARGIN
+            via = detour(np.zeros(2), rel, centre, margin * circle[1], self._detour_side)
             if via is not None:
                 rel = via
                 dist = float(np.hypot(*rel))
+                turn = float(centre[0] * via[1] - centre[1] * via[0])
+                if self._detour_side is None and abs(turn) > 1e-9:
+                    self._detour_side = math.copysign(1.0, turn)
         bearing = math.atan2(rel[1], rel[0])
         omega = turn_rate(ctx, bearing)
         self.feedback_message = f"{dist:.2f} m to go, bearing {math.degrees(bearing):+.0f} deg" + (
@@ -422,12 +431,13 @@ DETOUR_MARGIN = 1.1
 re-aims every tick and drifts a little inside the circle it steers along."""
 
 
-def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: float
-           ) -> np.ndarray | None:
+def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: float,
+           side: float | None = None) -> np.ndarray | None:
     """A point to head for first when the segment start-goal passes within ``radius_m`` of
-    ``centre`` (all 2-D, one frame): the tangent point of the circle seen from ``start``, on
-    the side of the segment's nearest point (the left of the way when it runs through the
-    centre), so that heading for it, re-chosen as the start moves, keeps outside the circle;
+    ``centre`` (all 2-D, one frame): the tangent point of the circle seen from ``start``, left
+    of the line to the centre for ``side`` > 0, right of it for < 0; without ``side``, on the
+    side of the segment's nearest point (the left of the way when it runs through the
+    centre), so that heading for it, re-aimed as the start moves, keeps outside the circle;
     from inside the circle, the point 1.2 x the radius straight out. None when the segment is
     clear or the goal itself lies inside the circle."""
     d = goal - start
@@ -445,9 +455,10 @@ def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: fl
         out = -v if dist > 1e-6 else np.array([-d[1], d[0]])
         return centre + 1.2 * radius_m * out / float(np.linalg.norm(out))
     u = v / dist
-    side = float(u[0] * off[1] - u[1] * off[0])
-    if abs(float(np.linalg.norm(off))) < 1e-3 or abs(side) < 1e-9:
-        side = 1.0  # through the centre: pass on the left of the way
+    if side is None:
+        side = float(u[0] * off[1] - u[1] * off[0])
+        if abs(float(np.linalg.norm(off))) < 1e-3 or abs(side) < 1e-9:
+            side = 1.0  # through the centre: pass on the left of the way
     alpha = math.asin(radius_m / dist) * (1.0 if side > 0 else -1.0)
     ca, sa = math.cos(alpha), math.sin(alpha)
     direction = np.array([ca * u[0] - sa * u[1], sa * u[0] + ca * u[1]])
