@@ -37,8 +37,11 @@ from services.servo.tasks.core import (
 from services.servo.tasks.guards import KeepClear, SweepClear, bump_guard
 from services.servo.tasks.leaves import (
     DETOUR_MARGIN,
+    DETOUR_STEP_M,
     NEAR_ENOUGH_M,
+    PROGRESS_M,
     STRAIGHT_NEAR_M,
+    STUCK_S,
     ArmGoal,
     ArmPoseIs,
     Do,
@@ -691,8 +694,8 @@ def test_drive_to_point_keeps_the_side_it_chose_round_a_circle():
 
 
 def test_drive_to_point_near_its_goal_goes_round_the_circle_without_the_margin():
-    """A goal within STRAIGHT_NEAR_M beside the circle: the short way that skims the margin
-    (but not the circle) is driven straight, not round a tangent point."""
+    """A goal beside the circle: the short way that skims the margin (but not the circle) is
+    driven straight, not round a tangent point."""
     centre = np.array([0.15, 1.095])  # the way to (0.3, 0) passes 1.095 m from it
     ctx = make_ctx()
     ctx.s.on_odom(odom())
@@ -701,6 +704,48 @@ def test_drive_to_point_near_its_goal_goes_round_the_circle_without_the_margin()
     assert detour(np.zeros(2), np.array([0.3, 0.0]), centre, DETOUR_MARGIN) is not None
     tick(leaf, ctx, 0.0)
     assert ctx.cmd.twist[0] > 0.0 and ctx.cmd.twist[2] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_detour_heading_is_continuous_across_the_wider_circle():
+    """On the wider circle the tangent point and the point inside it lie the same way (along
+    the circle); deeper inside, the heading turns outwards smoothly, straight out within the
+    circle itself (a jump there turned the base back and forth on the circle)."""
+    centre, goal = np.array([0.0, 1.0]), np.array([0.0, 2.5])
+
+    # The base on the line below the centre, 1.1 m +- 1 mm from it: along the circle (+x: the
+    # right of the line to the centre).
+    outside = detour(np.array([0.0, -0.101]), goal, centre, 1.0, -1.0, 1.1)
+    inside = detour(np.array([0.0, -0.099]), goal, centre, 1.0, -1.0, 1.1)
+    for via, start in ((outside, -0.101), (inside, -0.099)):
+        step = via - np.array([0.0, start])
+        assert math.degrees(math.atan2(step[1], step[0])) == pytest.approx(0.0, abs=3.0)
+    halfway = detour(np.array([0.0, -0.05]), goal, centre, 1.0, -1.0, 1.1)
+    assert np.linalg.norm(halfway - np.array([0.0, -0.05])) == pytest.approx(DETOUR_STEP_M)
+    step = halfway - np.array([0.0, -0.05])
+    assert math.degrees(math.atan2(step[1], step[0])) == pytest.approx(-45.0, abs=1e-6)
+    deep = detour(np.array([0.0, 0.05]), goal, centre, 1.0, -1.0, 1.1)
+    assert deep == pytest.approx([0.0, 0.05 - DETOUR_STEP_M])  # straight out
+
+
+def test_drive_to_point_fails_when_it_comes_no_nearer():
+    """A drive whose goal comes no PROGRESS_M nearer for STUCK_S fails ("blocked": the
+    recovery looks from elsewhere) instead of running on to its phase's timeout."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    leaf = DriveToPoint("go", ctx, lambda x: np.array([1.0, 0.0]), 0.15,
+                        lambda x, d: False, blocked_s=math.inf)  # held back, never "blocked"
+    assert tick(leaf, ctx, 0.0) == Status.RUNNING
+    assert tick(leaf, ctx, STUCK_S - 0.1) == Status.RUNNING
+    ctx.s.on_odom(odom(PROGRESS_M / 2))  # not enough nearer
+    assert tick(leaf, ctx, STUCK_S + 0.1) == Status.FAILURE
+    assert ctx.failure.kind == "blocked" and "stuck" in ctx.failure.text
+    ctx.failure = None
+    again = DriveToPoint("go", ctx, lambda x: np.array([1.0, 0.0]), 0.15,
+                         lambda x, d: False, blocked_s=math.inf)
+    tick(again, ctx, 20.0)
+    ctx.s.on_odom(odom(PROGRESS_M * 2))  # nearer: the clock starts again
+    tick(again, ctx, 20.0 + STUCK_S - 1.0)
+    assert tick(again, ctx, 20.0 + STUCK_S + 1.0) == Status.RUNNING
 
 
 def test_detour_on_a_given_side():
@@ -737,9 +782,9 @@ def test_detour_geometry():
     via = detour(start, np.array([4.0, 4.0]), centre, 1.0)
     _touches(via, centre, 1.0)
     assert via[1] > via[0]  # the centre is below the line y = x: round it above the line
-    # From inside the circle: straight out, 1.2 r from the centre.
+    # From inside the circle: straight out, DETOUR_STEP_M away.
     via = detour(start, goal, np.array([0.3, 0.0]), 1.0)
-    assert via == pytest.approx([-0.9, 0.0])
+    assert via == pytest.approx([-DETOUR_STEP_M, 0.0])
     # Clear: None.
     assert detour(start, goal, np.array([2.0, 1.5]), 1.0) is None
     assert detour(start, goal, np.array([5.5, 0.0]), 1.2) is None  # beyond the goal

@@ -277,11 +277,13 @@ class DriveToPoint(Leaf):
     and the straight line every replan).
     Without a grid or a path (or without ``plan``), the path is the straight line, or, when
     it passes within the circle ``avoid(ctx)`` ((centre in the odometry frame, radius m):
-    something to go round), towards a tangent point of the circle first, re-aimed every tick
-    on the side chosen the first time (:func:`detour`): chosen anew every tick, the side
+    something to go round), round the ``DETOUR_MARGIN`` wider circle first, re-aimed every
+    tick on the side chosen the first time (:func:`detour`): chosen anew every tick, the side
     flipped as the base crossed the line to the centre, and the base turned back and forth
-    beside the circle. A goal within ``STRAIGHT_NEAR_M`` goes round the circle itself, not the
-    ``DETOUR_MARGIN`` wider one (so short a straight way cannot drift inside)."""
+    beside the circle. FAILURE ("blocked") too when the goal has come no ``PROGRESS_M`` nearer
+    for ``STUCK_S`` (stuck: turning back and forth, or held back by a guard): the recovery
+    that follows looks from elsewhere and comes back, where the drive alone would wait for
+    its phase's timeout."""
 
     def __init__(self, name: str, ctx: Context,
                  goal: Callable[[Context], np.ndarray | None], tol_m: float,
@@ -300,12 +302,21 @@ class DriveToPoint(Leaf):
         self._planned_s = -math.inf
         self._path_found_s = -math.inf
         self._detour_side: float | None = None
+        self._best: tuple[float, float] | None = None
+        """The goal's nearest distance so far (m) and when it came (sim s)."""
 
     def initialise(self) -> None:
         self._blocked_since = None
         self.path, self._planned_s, self._path_found_s = None, -math.inf, -math.inf
         self._detour_side = None
+        self._best = None
         self.feedback_message = ""
+
+    def _stuck(self, goal_m: float) -> bool:
+        now = self.ctx.now
+        if self._best is None or goal_m < self._best[0] - PROGRESS_M:
+            self._best = (goal_m, now)
+        return now - self._best[1] > STUCK_S
 
     def _waypoint(self, goal: np.ndarray, circle: tuple[np.ndarray, float] | None
                   ) -> np.ndarray | None:
@@ -345,6 +356,9 @@ class DriveToPoint(Leaf):
         if dist < self.tol_m:
             self.feedback_message = "there"
             return Status.SUCCESS
+        if self._stuck(goal_m):
+            return ctx.fail("blocked", f"stuck: {goal_m:.2f} m from the goal, no "
+                                       f"{PROGRESS_M:g} m nearer for {STUCK_S:g} s")
         speed = self.speed_mps or max(c.back_off_speed_mps,
                                         min(c.travel_speed_mps, dist - self.tol_m))
         circle = self.avoid(ctx) if self.avoid is not None else None
@@ -354,8 +368,7 @@ class DriveToPoint(Leaf):
             dist = float(np.hypot(*rel))
         elif circle is not None:
             centre = ctx.s.to_base(circle[0])
-            margin = 1.0 if goal_m <= STRAIGHT_NEAR_M else DETOUR_MARGIN
-            via = detour(np.zeros(2), rel, centre, margin * circle[1], self._detour_side)
+            via = detour(np.zeros(2), rel, centre, circle[1], self._detour_side, DETOUR_MARGIN)
             if via is not None:
                 rel = via
                 dist = float(np.hypot(*rel))
@@ -388,6 +401,11 @@ STRAIGHT_NEAR_M = 0.4
 """A goal this near is driven to in a straight line, not along a plan: near a wall, inside the
 clearance, the planned way swung from one side to the other every replan, and the base turned
 back and forth on the spot 0.1-0.25 m from its goal until the phase timed out."""
+PROGRESS_M = 0.05
+"""How much nearer a drive's goal must come ..."""
+STUCK_S = 12.0
+"""... in this long (sim s), or the drive is stuck (turning half round on the spot takes 7 s
+at ``search_omega_radps``)."""
 NEAR_ENOUGH_M = 0.3
 """The way blocked this near the goal: the drive is there, as near as the way lets it (what
 follows, an alignment or a look, closes the rest)."""
@@ -427,22 +445,26 @@ def pursuit_point(path: list[np.ndarray], here: np.ndarray, lookahead_m: float) 
 
 
 DETOUR_MARGIN = 1.1
-"""DriveToPoint aims at tangent points of the circle to go round, this much wider: the base
-re-aims every tick and drifts a little inside the circle it steers along."""
+"""DriveToPoint goes round the circle to avoid along one this much wider (:func:`detour`):
+the base re-aims every tick and drifts a little inside the circle it steers along."""
 
 
 def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: float,
-           side: float | None = None) -> np.ndarray | None:
+           side: float | None = None, margin: float = 1.0) -> np.ndarray | None:
     """A point to head for first when the segment start-goal passes within ``radius_m`` of
-    ``centre`` (all 2-D, one frame): the tangent point of the circle seen from ``start``, left
-    of the line to the centre for ``side`` > 0, right of it for < 0; without ``side``, on the
-    side of the segment's nearest point (the left of the way when it runs through the
-    centre), so that heading for it, re-aimed as the start moves, keeps outside the circle;
-    from inside the circle, the point 1.2 x the radius straight out. None when the segment is
+    ``centre`` (all 2-D, one frame): the way goes round the circle ``margin`` x ``radius_m``
+    wide, left of the line to the centre for ``side`` > 0, right of it for < 0; without
+    ``side``, on the side of the segment's nearest point (the left of the way when it runs
+    through the centre). From outside that wider circle it is the circle's tangent point seen
+    from ``start``; on or inside it, the point ``DETOUR_STEP_M`` away along the circle
+    (square to the line to the centre), turned outwards in proportion to how far inside the
+    wider circle ``start`` is, straight out from within ``radius_m``. The heading it gives is
+    continuous as ``start`` crosses the wider circle (a jump there, from the tangent to
+    straight out, turned the base back and forth on the circle). None when the segment is
     clear or the goal itself lies inside the circle."""
-    d = goal - start
     if float(np.linalg.norm(goal - centre)) < radius_m:
         return None
+    d = goal - start
     length2 = float(d @ d)
     t = 0.0 if length2 < 1e-12 else min(1.0, max(0.0, float((centre - start) @ d) / length2))
     nearest = start + t * d
@@ -451,18 +473,29 @@ def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: fl
         return None
     v = centre - start
     dist = float(np.linalg.norm(v))
-    if dist <= radius_m:
-        out = -v if dist > 1e-6 else np.array([-d[1], d[0]])
-        return centre + 1.2 * radius_m * out / float(np.linalg.norm(out))
+    if dist < 1e-6:
+        out = np.array([-d[1], d[0]]) / max(math.sqrt(length2), 1e-9)
+        return start + DETOUR_STEP_M * out
     u = v / dist
     if side is None:
         side = float(u[0] * off[1] - u[1] * off[0])
         if abs(float(np.linalg.norm(off))) < 1e-3 or abs(side) < 1e-9:
             side = 1.0  # through the centre: pass on the left of the way
-    alpha = math.asin(radius_m / dist) * (1.0 if side > 0 else -1.0)
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    direction = np.array([ca * u[0] - sa * u[1], sa * u[0] + ca * u[1]])
-    return start + math.sqrt(dist * dist - radius_m * radius_m) * direction
+    sign = 1.0 if side > 0 else -1.0
+    aim_m = max(margin, 1.0) * radius_m
+    if dist > aim_m:
+        alpha = math.asin(aim_m / dist) * sign
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        direction = np.array([ca * u[0] - sa * u[1], sa * u[0] + ca * u[1]])
+        return start + math.sqrt(dist * dist - aim_m * aim_m) * direction
+    along = sign * np.array([-u[1], u[0]])  # the tangent's direction on the circle
+    depth = 1.0 if aim_m <= radius_m else min(1.0, (aim_m - dist) / (aim_m - radius_m))
+    beta = depth * math.pi / 2.0
+    return start + DETOUR_STEP_M * (math.cos(beta) * along - math.sin(beta) * u)
+
+
+DETOUR_STEP_M = 0.3
+"""On or inside the circle a detour goes round, the point it heads for lies this far away."""
 
 
 def turn_rate(ctx: Context, bearing_rad: float) -> float:
