@@ -536,6 +536,22 @@ def test_a_grasp_on_nothing_is_missed(y1_poses):
     assert not ex.holding
 
 
+def test_fingers_that_do_not_close_do_not_grip(y1_poses):
+    """Both fingers "stalled" where they stood at the close command (an object wedged across
+    the open pads, as in a take whose fingers were pushed to 43.4 mm) is no grip: missed,
+    nothing held. Closed from there by a few millimetres onto something, it is held."""
+    arm = FakeArm(y1_poses["approach"], object_width_m=OPEN_GAP_M)
+    ex = ArmExecutor("youbot1", C)
+    sts = grasp_on(arm, ex)
+    assert states(sts, 2) == ["accepted", "moving", "failed"]
+    assert sts[-1].reason.startswith("missed: the fingers did not close on it: opening 43.0 mm")
+    assert not ex.holding
+    arm = FakeArm(y1_poses["approach"], object_width_m=OPEN_GAP_M - 0.0015)
+    ex = ArmExecutor("youbot1", C)
+    assert states(grasp_on(arm, ex), 2) == ["accepted", "moving", "done"]
+    assert ex.holding
+
+
 def test_a_finger_touching_during_the_descent_is_missed(y1_poses):
     arm = FakeArm(y1_poses["approach"])
     ex = ArmExecutor("youbot1", C)

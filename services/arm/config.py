@@ -178,6 +178,12 @@ class ArmConfig(BaseModel):
     (something between the pads, not the fingers on each other; the 0.03 m cylinder holds
     them at 0.030 m, an empty grip closes to 0.020 m). The grasp descent and the take's
     insertion fail as missed when a finger stalls on its open target (pushed off it)."""
+    grasp_min_close_m: float = Field(0.0005, ge=0.0, le=0.01)
+    """... and, judged after a close command, the opening at least this below what it was
+    when the command went out: fingers that did not close did not grip (the object wedged
+    across the open pads pushed both from 43.0 to 43.4 mm, both "stalled" on it, and it was
+    judged held; a good take closes from 43.0 to 41.5 mm while youBot_1 holds the cylinder
+    askew, a grasp to 30 mm)."""
     lost_after_s: float = Field(0.2, ge=0.0, le=5.0)
     """The grip counts as lost when the held test fails for this long."""
 

@@ -17,9 +17,10 @@ and the statuses to publish.
 
 The gripper reports no force (the youBot has no such sensor), only finger positions and whether
 each finger stalled (stopped short of its drive's position, its force limit reached). An object
-is held while both fingers stall closing, the opening at least ``grasp_min_opening_m`` (something
-between the pads). A finger that stalls on its open target during a grasp descent was pushed off
-it: it touched something.
+is held while both fingers stall closing, the opening at least ``grasp_min_opening_m``
+(something between the pads) and, after a close command, at least ``grasp_min_close_m``
+nearer than it was then (a close that did not close is no grip). A finger that stalls on its
+open target during a grasp descent was pushed off it: it touched something.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ class _Run:
     waypoint: int = -1  # index of the waypoint last sent in the current Move
     waypoint_sent_s: float = -math.inf
     close_sent_s: float | None = None
+    close_gap_m: float | None = None
+    """The opening when the close command went out."""
 
 
 def opening_m(state: m.JointState) -> float:
@@ -193,7 +196,7 @@ class ArmExecutor:
                 if step.opening_m > CLOSED_GAP_M + 1e-9:
                     self.holding = False  # opening lets go of whatever was held
                 else:
-                    run.close_sent_s = now_s
+                    run.close_sent_s, run.close_gap_m = now_s, opening_m(state)
                 out.gripper = m.GripperCommand(stamp=now_s, opening_m=step.opening_m,
                                                max_force_n=step.force_n)
             elif isinstance(step, Move):
@@ -212,7 +215,7 @@ class ArmExecutor:
                 assert run.close_sent_s is not None
                 if now_s - run.close_sent_s < step.settle_s:
                     return
-                held, why = self._held(state)
+                held, why = self._held(state, run.close_gap_m)
                 if not held:
                     on_something = opening_m(state) >= self.c.grasp_min_opening_m
                     if on_something and now_s - run.close_sent_s < step.settle_s + \
@@ -268,14 +271,22 @@ class ArmExecutor:
         return f"timeout after {self.c.timeout_s(run.plan.goal.name):g} s ({where})"
 
     # -- the grip -------------------------------------------------------------------------
-    def _held(self, state: m.JointState) -> tuple[bool, str]:
-        """Held: both fingers stalled (closing on something) and the opening at least the
-        minimum. Called only after a close command (a grasp, or while holding)."""
+    def _held(self, state: m.JointState, closed_from_m: float | None = None
+              ) -> tuple[bool, str]:
+        """Held: both fingers stalled (closing on something), the opening at least the
+        minimum and, judged after a close command that went out at the opening
+        ``closed_from_m``, at least ``grasp_min_close_m`` below it (the fingers closed on
+        it). Called only after a close command (a grasp, or while holding)."""
         gap = opening_m(state)
         c = self.c
         ok = all(state.finger_stalled) and gap >= c.grasp_min_opening_m
         why = (f"fingers stalled {_stalls(state)} (need both), "
                f"opening {gap * 1000:.1f} mm (need {c.grasp_min_opening_m * 1000:.1f})")
+        if ok and closed_from_m is not None and gap > closed_from_m - c.grasp_min_close_m:
+            ok = False
+            why = (f"the fingers did not close on it: opening {gap * 1000:.1f} mm, "
+                   f"{closed_from_m * 1000:.1f} mm at the close command (need "
+                   f"{c.grasp_min_close_m * 1000:.1f} mm closer)")
         return ok, why
 
     def _still_held(self, state: m.JointState) -> tuple[bool, str]:
