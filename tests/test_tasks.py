@@ -1058,6 +1058,31 @@ def test_sweep_clear_ignores_the_robots_own_body_and_passes_the_child_status():
         Status.FAILURE
 
 
+def test_sweep_clear_steps_away_from_a_wall_behind_that_only_the_grid_shows():
+    """Backed against a wall the laser cannot see (behind it), the grid's wall cells inside the
+    sweep pause a turn on the spot and the base steps ahead, away from them."""
+    ctx = make_ctx()
+    child = Script("turn", ctx, ["run"], twist=(0.0, 0.0, 0.3))
+    guard = SweepClear("keep the sweep clear", child, ctx)
+    ctx.s.on_odom(odom(0.0, 1.6, -math.pi / 2))  # facing -y, the wall at y = 2 behind it
+    ctx.s.on_laser(scan({}))  # nothing in the laser's view
+    ctx.mem.grid = _room_grid(-2.0, 2.0, -2.0, 2.0)
+    assert tick(guard, ctx, 0.0) == Status.RUNNING and child.ticks == 0
+    v_l, v_t, w = ctx.cmd.twist
+    assert v_l == pytest.approx(C.back_off_speed_mps, abs=1e-3) and abs(v_t) < 0.02 and w == 0
+    ctx.s.on_odom(odom(0.0, 0.5, -math.pi / 2))  # well away from it
+    assert tick(guard, ctx, 0.1) == Status.RUNNING and child.ticks == 1
+
+
+def test_occupied_within_gives_the_occupied_cells_in_a_circle():
+    grid = _room_grid(-2.0, 2.0, -2.0, 2.0)
+    near = grid.occupied_within((0.0, 1.6), 0.5)
+    assert len(near) and np.all(np.hypot(near[:, 0], near[:, 1] - 1.6) <= 0.5)
+    assert np.all(near[:, 1] > 1.95)  # the wall's cells only
+    assert grid.occupied_within((0.0, 0.0), 0.5).shape == (0, 2)
+    assert len(grid.occupied_within((5.9, 5.9), 0.5)) == 0  # at the grid's edge
+
+
 def test_sweep_clear_without_a_scan_runs_its_child():
     ctx = make_ctx()
     child = Script("turn", ctx, ["run"], twist=(0.0, 0.0, 0.3))

@@ -39,6 +39,10 @@ _COARSE_CELL_M = 0.1
 _STEPS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
 
+OCCUPIED_LOGODDS = 0.5
+"""A cell whose log-odds is above this is believed occupied."""
+
+
 class OccupancyGrid:
     """Log-odds occupancy grid in the odometry frame: a square of side 2 * half_size_m centred on
     the odometry origin, cells resolution_m wide.
@@ -159,7 +163,7 @@ class OccupancyGrid:
 
     # --- queries ----------------------------------------------------------------------------
 
-    def occupied(self, threshold_logodds: float = 0.5) -> np.ndarray:
+    def occupied(self, threshold_logodds: float = OCCUPIED_LOGODDS) -> np.ndarray:
         """Bool (n, n): cells believed occupied (log-odds above the threshold)."""
         return self.logodds > threshold_logodds
 
@@ -188,6 +192,18 @@ class OccupancyGrid:
         if here is not None:
             mask[here] = True
         return mask
+
+    def occupied_within(self, centre_xy_m, radius_m: float) -> np.ndarray:
+        """The centres (odometry frame, m, (N, 2)) of the occupied cells whose centre lies
+        within ``radius_m`` of an odometry point."""
+        cx, cy, r = float(centre_xy_m[0]), float(centre_xy_m[1]), float(radius_m)
+        lo = np.floor((np.array([cy, cx]) - r + self.half_size_m) / self.resolution_m)
+        hi = np.floor((np.array([cy, cx]) + r + self.half_size_m) / self.resolution_m) + 1
+        r0, c0 = (int(v) for v in np.clip(lo, 0, self.n))
+        r1, c1 = (int(v) for v in np.clip(hi, 0, self.n))
+        rows, cols = np.nonzero(self.logodds[r0:r1, c0:c1] > OCCUPIED_LOGODDS)
+        p = np.stack([self._centres_m[cols + c0], self._centres_m[rows + r0]], axis=1)
+        return p[np.hypot(p[:, 0] - cx, p[:, 1] - cy) <= r]
 
     def occupied_near_segment(self, a_xy_m, b_xy_m, half_width_m: float) -> bool:
         """Whether any occupied cell's centre lies within ``half_width_m`` of the segment a-b

@@ -1,7 +1,8 @@
 """Guards that hold over a stretch of the task, checked every tick the stretch runs.
 
 - :class:`SweepClear` (youBot_1 turning with the object held out): before its child runs, the
-  circle the held object sweeps must be free of laser returns; it steps away first.
+  circle the held object sweeps must be free of laser returns and of what the occupancy grid
+  holds occupied; it steps away first.
 - :class:`KeepClear` (youBot_2 after "left"): never drives closer to where youBot_1 stands;
   held back for long, it turns to look whether youBot_1 is still there.
 - :func:`bump_guard`: a twist filter, no driving on into a laser return near ahead, and no
@@ -65,10 +66,13 @@ SPOT_TURN_MAX_MPS = 0.02
 
 
 class SweepClear(py_trees.decorators.Decorator):
-    """youBot_1 with the object held out: while a laser return lies inside the circle the
-    object sweeps when the base turns on the spot (``sweep_radius_m`` about the base centre;
-    out to ``sweep_radius_m + sweep_margin_m`` once stepping), the child pauses and the base
-    steps straight away from the nearest such return. With ``drives_pass``, a child that
+    """youBot_1 with the object held out: while a laser return, or a cell its occupancy grid
+    holds occupied, lies inside the circle the object sweeps when the base turns on the spot
+    (``sweep_radius_m`` about the base centre; out to ``sweep_radius_m + sweep_margin_m`` once
+    stepping), the child pauses and the base steps straight away from the nearest one. (The
+    laser sees 240 degrees ahead; the grid keeps what it saw of the wall behind: backed
+    against one, a turn on the spot pressed the chassis into it and stalled there while the
+    laser showed nothing near.) With ``drives_pass``, a child that
     drives on (its latest twist not a turn on the spot) passes: driving ahead is the laser's
     way check's, and a wall beside the way is no danger to the object held out ahead."""
 
@@ -90,8 +94,13 @@ class SweepClear(py_trees.decorators.Decorator):
         if s.laser is None:
             return None
         _, _, pts = s.laser_returns()
-        dist = np.linalg.norm(pts, axis=1)
         radius = c.sweep_radius_m + (c.sweep_margin_m if self.stepping else 0.0)
+        grid, pose = self.ctx.mem.grid, s.pose_xy_yaw()
+        if grid is not None and pose is not None:
+            cells = grid.occupied_within(pose[:2], radius) - np.asarray(pose[:2])
+            cos, sin = math.cos(pose[2]), math.sin(pose[2])
+            pts = np.vstack([pts, cells @ np.array([[cos, -sin], [sin, cos]])])
+        dist = np.linalg.norm(pts, axis=1)
         if not dist.size or dist.min() >= radius:
             self.stepping = False
             return None
