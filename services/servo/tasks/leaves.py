@@ -460,7 +460,7 @@ def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: fl
     (square to the line to the centre), turned outwards in proportion to how far inside the
     wider circle ``start`` is, straight out from within ``radius_m``. The heading it gives is
     continuous as ``start`` crosses the wider circle (a jump there, from the tangent to
-    straight out, turned the base back and forth on the circle). None when the segment is
+    straight out, would turn the base back and forth on its edge). None when the segment is
     clear or the goal itself lies inside the circle."""
     if float(np.linalg.norm(goal - centre)) < radius_m:
         return None
