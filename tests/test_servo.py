@@ -612,7 +612,9 @@ def test_a_code_of_youbot2s_side_remembered_takes_youbot1_round_to_its_front():
     mem.partner_centre_odom = centre
     mem.partner_front_odom = front
     mem.partner_front_heading_rad = -math.pi / 2
-    free = lambda pose: laser_scan(3.0)  # noqa: E731
+    # Open space: no return within the laser's range (one range on every beam is a ring that
+    # moves with the robot, which the occupancy grid keeps where the robot was).
+    free = lambda pose: laser_scan(0.0)  # noqa: E731
     pose, t, outs = kinematic_base(agent, (0.0, 0.0, 0.0), 0.0, DT,
                                    lambda t, out: out.twist[0] > 0.0, laser=free)
     # Turning towards it first (CCW, on the spot) ...
@@ -654,7 +656,7 @@ def test_youbot1_behind_youbot2_goes_round_it_keeping_partner_clear_m():
         lambda t, out: path.append(agent.senses.pose_xy_yaw()) or (
             math.dist(path[-1][:2], front) < C.point_tol_m and out.twist[:2] == (0.0, 0.0)
         ) or t > 80.0,
-        laser=lambda pose: laser_scan(3.0))
+        laser=lambda pose: laser_scan(0.0))  # open space (see above)
     assert math.dist(pose[:2], front) < C.point_tol_m
     assert max(abs(p[1]) for p in path) > 0.9  # round it, not through it
     assert min(math.dist(p[:2], centre) for p in path) >= C.partner_clear_m - 0.02

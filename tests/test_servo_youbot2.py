@@ -559,9 +559,15 @@ def test_youbot1_steps_away_from_a_wall_before_it_turns_with_the_object():
         v_l, v_t, w = agent.step(i * DT, DT).twist
     # Away from the wall's nearest point the laser sees (just ahead of the base centre).
     assert w == 0.0 and v_t < 0.0 and abs(v_l) < 0.2 * abs(v_t)
-    agent.senses.on_laser(scan_with_wall(C.sweep_radius_m + 0.01))  # inside the hysteresis: on
+    # It stepped right: the wall (at y = 0.45 m in the odometry frame) is farther, for the
+    # laser and for the occupancy grid the scans went into.
+    left_m = C.sweep_radius_m + 0.01  # inside the hysteresis: on
+    agent.senses.on_odom(odom(0.0, 0.45 - left_m))
+    agent.senses.on_laser(scan_with_wall(left_m))
     assert agent.step(1.0, DT).twist[1] < 0.0
-    agent.senses.on_laser(scan_with_wall(C.sweep_radius_m + C.sweep_margin_m + 0.01))
+    left_m = C.sweep_radius_m + C.sweep_margin_m + 0.01
+    agent.senses.on_odom(odom(0.0, 0.45 - left_m))
+    agent.senses.on_laser(scan_with_wall(left_m))
     for i in range(30):
         v_l, v_t, w = agent.step(1.0 + (i + 1) * DT, DT).twist
     assert w > 0.0 and v_t == pytest.approx(0.0, abs=1e-9)  # then turns

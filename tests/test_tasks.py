@@ -728,24 +728,29 @@ def test_detour_heading_is_continuous_across_the_wider_circle():
 
 
 def test_drive_to_point_fails_when_it_comes_no_nearer():
-    """A drive whose goal comes no PROGRESS_M nearer for STUCK_S fails ("blocked": the
-    recovery looks from elsewhere) instead of running on to its phase's timeout."""
+    """A drive whose base neither comes PROGRESS_M nearer its goal nor moves that far for
+    STUCK_S fails ("blocked": the recovery looks from elsewhere) instead of running on to its
+    phase's timeout; going round something (farther, but moving) is not stuck."""
     ctx = make_ctx()
     ctx.s.on_odom(odom())
     leaf = DriveToPoint("go", ctx, lambda x: np.array([1.0, 0.0]), 0.15,
                         lambda x, d: False, blocked_s=math.inf)  # held back, never "blocked"
     assert tick(leaf, ctx, 0.0) == Status.RUNNING
     assert tick(leaf, ctx, STUCK_S - 0.1) == Status.RUNNING
-    ctx.s.on_odom(odom(PROGRESS_M / 2))  # not enough nearer
+    ctx.s.on_odom(odom(PROGRESS_M / 2))  # not enough nearer, nor moved enough
     assert tick(leaf, ctx, STUCK_S + 0.1) == Status.FAILURE
     assert ctx.failure.kind == "blocked" and "stuck" in ctx.failure.text
     ctx.failure = None
+    ctx.s.on_odom(odom())
     again = DriveToPoint("go", ctx, lambda x: np.array([1.0, 0.0]), 0.15,
                          lambda x, d: False, blocked_s=math.inf)
     tick(again, ctx, 20.0)
     ctx.s.on_odom(odom(PROGRESS_M * 2))  # nearer: the clock starts again
     tick(again, ctx, 20.0 + STUCK_S - 1.0)
     assert tick(again, ctx, 20.0 + STUCK_S + 1.0) == Status.RUNNING
+    ctx.s.on_odom(odom(PROGRESS_M * 2, 0.3))  # round something: farther, but moving on
+    tick(again, ctx, 20.0 + 2 * STUCK_S - 2.0)
+    assert tick(again, ctx, 20.0 + 2 * STUCK_S) == Status.RUNNING
 
 
 def test_detour_on_a_given_side():

@@ -280,8 +280,9 @@ class DriveToPoint(Leaf):
     something to go round), round the ``DETOUR_MARGIN`` wider circle first, re-aimed every
     tick on the side chosen the first time (:func:`detour`): chosen anew every tick, the side
     flipped as the base crossed the line to the centre, and the base turned back and forth
-    beside the circle. FAILURE ("blocked") too when the goal has come no ``PROGRESS_M`` nearer
-    for ``STUCK_S`` (stuck: turning back and forth, or held back by a guard): the recovery
+    beside the circle. FAILURE ("blocked") too when the base has neither come ``PROGRESS_M``
+    nearer the goal nor moved that far for ``STUCK_S`` (stuck: turning back and forth on the
+    spot, or held back by a guard): the recovery
     that follows looks from elsewhere and comes back, where the drive alone would wait for
     its phase's timeout."""
 
@@ -302,21 +303,28 @@ class DriveToPoint(Leaf):
         self._planned_s = -math.inf
         self._path_found_s = -math.inf
         self._detour_side: float | None = None
-        self._best: tuple[float, float] | None = None
-        """The goal's nearest distance so far (m) and when it came (sim s)."""
+        self._progress: tuple[float, np.ndarray, float] | None = None
+        """The goal's distance (m) and the base's position (odometry frame) at the latest
+        progress, and when it came (sim s)."""
 
     def initialise(self) -> None:
         self._blocked_since = None
         self.path, self._planned_s, self._path_found_s = None, -math.inf, -math.inf
         self._detour_side = None
-        self._best = None
+        self._progress = None
         self.feedback_message = ""
 
     def _stuck(self, goal_m: float) -> bool:
-        now = self.ctx.now
-        if self._best is None or goal_m < self._best[0] - PROGRESS_M:
-            self._best = (goal_m, now)
-        return now - self._best[1] > STUCK_S
+        """Whether the base has neither come ``PROGRESS_M`` nearer the goal nor moved that far
+        for ``STUCK_S`` (going round something, the goal's distance grows for a while)."""
+        now, pose = self.ctx.now, self.ctx.s.pose_xy_yaw()
+        here = np.zeros(2) if pose is None else np.array(pose[:2])
+        p = self._progress
+        if p is None or goal_m < p[0] - PROGRESS_M or float(np.linalg.norm(here - p[1])) > \
+                PROGRESS_M:
+            self._progress = (goal_m, here, now)
+            return False
+        return now - p[2] > STUCK_S
 
     def _waypoint(self, goal: np.ndarray, circle: tuple[np.ndarray, float] | None
                   ) -> np.ndarray | None:
@@ -357,8 +365,8 @@ class DriveToPoint(Leaf):
             self.feedback_message = "there"
             return Status.SUCCESS
         if self._stuck(goal_m):
-            return ctx.fail("blocked", f"stuck: {goal_m:.2f} m from the goal, no "
-                                       f"{PROGRESS_M:g} m nearer for {STUCK_S:g} s")
+            return ctx.fail("blocked", f"stuck: {goal_m:.2f} m from the goal, neither nearer "
+                                       f"nor {PROGRESS_M:g} m on for {STUCK_S:g} s")
         speed = self.speed_mps or max(c.back_off_speed_mps,
                                         min(c.travel_speed_mps, dist - self.tol_m))
         circle = self.avoid(ctx) if self.avoid is not None else None
@@ -402,7 +410,7 @@ STRAIGHT_NEAR_M = 0.4
 clearance, the planned way swung from one side to the other every replan, and the base turned
 back and forth on the spot 0.1-0.25 m from its goal until the phase timed out."""
 PROGRESS_M = 0.05
-"""How much nearer a drive's goal must come ..."""
+"""How much nearer a drive's goal must come, or how far the base must move, ..."""
 STUCK_S = 12.0
 """... in this long (sim s), or the drive is stuck (turning half round on the spot takes 7 s
 at ``search_omega_radps``)."""
