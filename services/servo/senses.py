@@ -297,14 +297,16 @@ class Senses:
         return np.array([x + c * p_base[0] - s * p_base[1], y + s * p_base[0] + c * p_base[1]])
 
     def to_base(self, xy_odom) -> np.ndarray | None:
-        """An odometry-frame point (m) in base_link (m), None before odometry."""
+        """An odometry-frame point (m), or an (N, 2) array of them, in base_link (m), None
+        before odometry."""
         pose = self.pose_xy_yaw()
         if pose is None:
             return None
         x, y, yaw = pose
-        rel = np.asarray(xy_odom, dtype=float)[:2] - np.array([x, y])
+        rel = np.asarray(xy_odom, dtype=float)[..., :2] - np.array([x, y])
         c, s = math.cos(yaw), math.sin(yaw)
-        return np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
+        return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]],
+                        axis=-1)
 
     def bearing_to(self, xy_odom) -> float | None:
         """Bearing (rad, CCW from ahead, in (-pi, pi]) of an odometry-frame point."""

@@ -97,9 +97,7 @@ class SweepClear(py_trees.decorators.Decorator):
         radius = c.sweep_radius_m + (c.sweep_margin_m if self.stepping else 0.0)
         grid, pose = self.ctx.mem.grid, s.pose_xy_yaw()
         if grid is not None and pose is not None:
-            cells = grid.occupied_within(pose[:2], radius) - np.asarray(pose[:2])
-            cos, sin = math.cos(pose[2]), math.sin(pose[2])
-            pts = np.vstack([pts, cells @ np.array([[cos, -sin], [sin, cos]])])
+            pts = np.vstack([pts, s.to_base(grid.occupied_within(pose[:2], radius))])
         dist = np.linalg.norm(pts, axis=1)
         if not dist.size or dist.min() >= radius:
             self.stepping = False
