@@ -395,6 +395,84 @@ def test_losing_the_place_code_while_aligning_searches_again():
     assert agent.step(t, DT).twist[2] > 0.0
 
 
+def no_markers(t: float) -> m.PerceptionMarkers:
+    return m.PerceptionMarkers(stamp=t, frame_seq=0, tick=0, latency_s=0.0, markers=[])
+
+
+def far_place_marker(t: float, cx: float) -> m.PerceptionMarkers:
+    """The place code beyond the depth range (no corner depths), its centroid at column cx."""
+    mk = m.Marker(text="place", corners_px=((cx - 8, 112), (cx + 8, 112), (cx + 8, 128),
+                                            (cx - 8, 128)),
+                  centroid_px=(cx, 119.5), area_px=256.0, orientation_rad=0.0,
+                  corner_depth_m=(None, None, None, None))
+    return m.PerceptionMarkers(stamp=t, frame_seq=0, tick=0, latency_s=0.0, markers=[mk])
+
+
+def aligning_on_place_code(cx: float, depth_m: float) -> tuple[Agent, float]:
+    """youBot_2 standing at the odometry origin, its search stopped on the place code at
+    column ``cx`` and ``depth_m``: the agent in align_place and the sim time."""
+    agent, t = agent_in("youbot2", "search_place"), 0.0
+    while agent.phase == "search_place" and t < 1.0:
+        agent.senses.on_odom(odom(0.0, 0.0, 0.0, t))
+        agent.senses.on_markers(place_marker(t, depth_m, cx=cx))
+        agent.step(t, DT)
+        t += DT
+    assert agent.phase == "align_place"
+    return agent, t - DT
+
+
+def test_a_place_code_out_of_the_frame_is_aligned_with_where_it_was_last_seen():
+    # Far away the code decodes in some frames only: between them the alignment goes on
+    # towards where it was seen (odometry), and only after place_code_kept_s does the wait
+    # for it to count as lost begin.
+    agent, t = aligning_on_place_code(200.0, 2.6)  # ahead, a little right
+    seen = agent.step(t, DT)
+    assert seen.error["e_z_m"] == pytest.approx(1.0)
+    t, outs = t + DT, []
+    while agent.phase == "align_place" and t < 10.0:
+        agent.senses.on_odom(odom(0.0, 0.0, 0.0, t))  # standing (the twist not applied)
+        agent.senses.on_markers(no_markers(t))
+        outs.append((t, agent.step(t, DT)))
+        t += DT
+    kept = [o for tt, o in outs if tt <= C.place_code_kept_s - DT]
+    assert kept and all(o.twist[0] > 0.0 for o in kept)  # on towards it
+    # e_x from the remembered centre: the same as the frame's (the base stood still).
+    assert kept[-1].error["e_x_px"] == pytest.approx(seen.error["e_x_px"], abs=0.5)
+    assert kept[-1].error["e_d_m"] is None  # no squaring up without the code's corners
+    assert agent.phase == "search_place" and agent.failure is None
+    assert t - 2 * DT == pytest.approx(C.place_code_kept_s + C.lost_s, abs=0.15)
+
+
+def test_a_far_place_code_without_depth_is_pushed_towards_on_its_ray():
+    agent = agent_in("youbot2", "align_place")
+    agent.senses.on_odom(odom(0.0, 0.0, 0.0, 0.0))
+    agent.senses.on_markers(far_place_marker(0.0, 159.5))
+    agent.step(0.0, DT)
+    code = agent.ctx.mem.place_code_odom
+    assert code is not None and not agent.ctx.mem.place_code_ranged
+    # On its ray at the end of the depth range: straight ahead of the camera.
+    assert float(code[0]) == pytest.approx(CAM_XY[0] + INFO.depth_max_m, abs=0.05)
+    agent.senses.on_odom(odom(0.0, 0.0, 0.0, DT))
+    agent.senses.on_markers(no_markers(DT))
+    out = agent.step(DT, DT)
+    assert out.error["e_z_m"] is None
+    assert agent.ctx.cmd.twist[0] == pytest.approx(C.back_off_speed_mps)  # before the limiter
+
+
+@pytest.mark.parametrize("cx, sign", [(100.0, 1.0), (220.0, -1.0)])
+def test_the_place_search_turns_the_short_way_to_where_the_code_was_last_seen(cx, sign):
+    agent, t = aligning_on_place_code(cx, 2.0)  # left or right of the image's centre
+    t += DT
+    while agent.phase == "align_place" and t < 10.0:
+        # The base has turned away from it: the code is now behind its side.
+        agent.senses.on_odom(odom(0.0, 0.0, -sign * 1.2, t))
+        agent.senses.on_markers(no_markers(t))
+        agent.step(t, DT)
+        t += DT
+    assert agent.phase == "search_place"
+    assert math.copysign(1.0, agent.step(t, DT).twist[2]) == sign
+
+
 def test_approach_place_corrects_a_lateral_offset_of_the_spot():
     agent = agent_in("youbot2", "approach_place")
     cam_x = float(T_CAM[0, 3])

@@ -100,8 +100,7 @@ class Agent:
         """One control tick at sim time ``now``."""
         ctx = self.ctx
         ctx.begin_tick(now, dt_s)
-        if self.robot == "youbot1":
-            youbot1.observe(ctx)
+        (youbot1 if self.robot == "youbot1" else youbot2).observe(ctx)
         if self.root.status in (Status.INVALID, Status.RUNNING):
             self.root.tick_once()
         self._update_phase()

@@ -218,6 +218,10 @@ class ServoConfig(BaseModel):
     place_marker: str = "place"
     place_align_distance_m: float = 1.6
     """Distance kept from the place board while aligning (m, QR depth)."""
+    place_code_kept_s: float = 3.0
+    """A place code out of the latest frame is aligned with where it was last seen (followed
+    by odometry) for this long (sim s) before it counts as unseen: far away, beyond the depth
+    range, it decodes in some frames only."""
     place_reach_x_m: float = 0.45
     """approach_place ends with the set-down spot this far ahead of the base centre (m): where
     the arm sets an object down pointing straight down."""

@@ -130,13 +130,18 @@ class Senses:
         p_cam = np.array([(u_px - i.cx_px) / i.fx_px, (v_px - i.cy_px) / i.fy_px, 1.0]) * depth_m
         return (T @ np.array([*p_cam, 1.0]))[:3]
 
+    def in_camera(self, p_base: np.ndarray) -> np.ndarray | None:
+        """A base-frame point (m) in the camera's optical frame (z = its depth, m), None
+        before the camera pose is known."""
+        T = self.T_base_camera()
+        if T is None:
+            return None
+        return (np.linalg.inv(T) @ np.array([*p_base, 1.0]))[:3]
+
     def project(self, p_base: np.ndarray) -> tuple[float, float] | None:
         """Pixel (u, v) of a base-frame point in the current camera pose (None behind it)."""
-        T = self.T_base_camera()
-        if T is None or self.info is None:
-            return None
-        p = np.linalg.inv(T) @ np.array([*p_base, 1.0])
-        if p[2] <= 1e-3:
+        p = self.in_camera(p_base)
+        if p is None or self.info is None or p[2] <= 1e-3:
             return None
         i = self.info
         return i.fx_px * p[0] / p[2] + i.cx_px, i.fy_px * p[1] / p[2] + i.cy_px

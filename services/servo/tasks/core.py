@@ -66,6 +66,14 @@ class Memory:
     """youBot_2: the set-down spot in base_link, fixed at the start of the place."""
     place_spot_odom: np.ndarray | None = None
     """The set-down spot (odometry frame), whenever the place code was seen."""
+    place_code_odom: np.ndarray | None = None
+    """youBot_2: the place code's centre at its latest sighting (x, y in the odometry frame,
+    height in base_link; m): at its measured depth, or beyond the depth range on its ray at
+    the range's end ..."""
+    place_code_ranged: bool = False
+    """... whether that sighting had a depth ..."""
+    place_code_seen_s: float | None = None
+    """... and its frame's stamp (sim s)."""
     partner_xy_odom: np.ndarray | None = None
     """youBot_2: where youBot_1 stands after its retreat, known from the take; None once the
     depth image showed that place empty."""

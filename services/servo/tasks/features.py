@@ -163,6 +163,33 @@ def code_alignment(ctx: Context, text: str, distance_m: float, top_depths: bool
                        orbit_x_m=None if pose is None else float(pose[0][0]))
 
 
+def place_alignment(ctx: Context) -> Measurement | None:
+    """:func:`code_alignment` on the place code; with the code out of the latest frame, from
+    where it was last seen (``mem.place_code_odom``, followed by odometry) for up to
+    ``place_code_kept_s``: e_x (px) where that point shows in the image, e_z (m) its depth
+    minus the alignment distance where the sighting had a depth (else the push towards it),
+    no e_d (the turn squaring up waits for the code itself). None once it would be out of
+    the image."""
+    c, s, mem = ctx.c, ctx.s, ctx.mem
+    meas = code_alignment(ctx, c.place_marker, c.place_align_distance_m, False)
+    if meas is not None or mem.place_code_odom is None or mem.place_code_seen_s is None or \
+            ctx.now - mem.place_code_seen_s > c.place_code_kept_s:
+        return meas
+    xy = s.to_base(mem.place_code_odom[:2])
+    ref_u = s.image_centre_u_px()
+    if xy is None or ref_u is None or s.info is None:
+        return None
+    p = np.array([xy[0], xy[1], mem.place_code_odom[2]])
+    cam, uv = s.in_camera(p), s.project(p)
+    if cam is None or uv is None or not 0.0 <= uv[0] <= s.info.width - 1:
+        return None
+    e_z = float(cam[2]) - c.place_align_distance_m if mem.place_code_ranged else None
+    push = 0.0 if mem.place_code_ranged else c.back_off_speed_mps
+    return Measurement({"e_x_px": ref_u - uv[0], "e_d_m": None, "e_z_m": e_z}, ctx.now,
+                       (ref_u, None), feedforward=(push, 0.0, 0.0),
+                       orbit_x_m=float(xy[0]) if mem.place_code_ranged else None)
+
+
 def place_spot(ctx: Context) -> np.ndarray | None:
     """The set-down spot in base_link (m): ``PLACE_SPOT_FROM_BOARD_M`` (the task contract) in
     front of the place code, on the floor, from the latest frame's code."""
@@ -188,5 +215,5 @@ def place_approach(ctx: Context) -> Measurement | None:
 
 
 __all__ = ["blob_centring", "blob_seen", "code_alignment", "end_face", "end_face_height_m",
-           "end_face_point", "measure_end_face", "object_centroid", "place_approach",
-           "place_spot"]
+           "end_face_point", "measure_end_face", "object_centroid", "place_alignment",
+           "place_approach", "place_spot"]

@@ -44,6 +44,32 @@ def note_partner(ctx: Context) -> None:
     ctx.mem.partner_xy_odom = ctx.s.to_odom(np.array([ahead, float(end[1])]))
 
 
+def observe(ctx: Context) -> None:
+    """What youBot_2 remembers of this tick's frame: the place code's centre (odometry
+    frame) whenever a new frame shows it, at the code's measured depth or, beyond the depth
+    range, on its ray at the range's end (where it is at the least)."""
+    s, mem = ctx.s, ctx.mem
+    mk = s.marker(ctx.c.place_marker)
+    if mk is None or s.info is None or s.markers.stamp == mem.place_code_seen_s:
+        return
+    depth = s.marker_depth_m(mk)
+    p = s.camera_point(*mk.centroid_px, s.info.depth_max_m if depth is None else depth)
+    xy = None if p is None else s.to_odom(p)
+    if xy is None:
+        return
+    mem.place_code_odom = np.array([xy[0], xy[1], p[2]])
+    mem.place_code_ranged = depth is not None
+    mem.place_code_seen_s = s.markers.stamp
+
+
+def towards_place_code(ctx: Context) -> float:
+    """The search's turn direction (+1 CCW): the short way to where the place code was last
+    seen, CCW without a sighting."""
+    code = ctx.mem.place_code_odom
+    bearing = None if code is None else ctx.s.bearing_to(code[:2])
+    return 1.0 if bearing is None else math.copysign(1.0, bearing)
+
+
 def fingers_pressing(ctx: Context) -> bool:
     """Both fingers stalled closing (the gripper reports no force): on the object, since the
     take's grasp judgement (the arm's) found it between the pads."""
@@ -130,7 +156,8 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
 
     place_code = lambda x: f.code_near_centre(x, c.place_marker)  # noqa: E731
     find_place = Recover("look from elsewhere", Search("turn for the place code", ctx,
-                                                       place_code),
+                                                       place_code,
+                                                       direction=towards_place_code),
                          ctx, on={"unseen"}, attempts=c.explore_steps,
                          reason="the place code not in view from here",
                          recovery=StepForFloor("step to free floor", ctx))
@@ -138,8 +165,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
                                                    children=[
         Phase("search_place", find_place, ctx, c.search_place_timeout_s),
         Phase("align_place", Servo(
-            "align with the place code", ctx, align,
-            lambda x: f.code_alignment(x, c.place_marker, c.place_align_distance_m, False),
+            "align with the place code", ctx, align, f.place_alignment,
             {"e_d_m": c.align_tol_m, "e_x_px": c.partner_ex_tol_px}, c.hold_s, c.lost_s),
             ctx, c.align_place_timeout_s),
         Phase("approach_place", Servo(
@@ -186,4 +212,5 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     ])
 
 
-__all__ = ["StepForFloor", "build", "fingers_pressing", "note_partner"]
+__all__ = ["StepForFloor", "build", "fingers_pressing", "note_partner", "observe",
+           "towards_place_code"]
