@@ -2287,3 +2287,63 @@ def test_youbot2_place_search_turns_on_until_the_code_is_near_the_centre():
     ctx.s.on_markers(frame.model_copy(update={"markers": [centred]}))
     tick(search, ctx, 0.5)
     assert tick(search, ctx, 0.6) == Status.SUCCESS
+
+
+def test_with_youbot2_on_the_way_to_the_object_youbot1_goes_round_to_another_side():
+    """youBot_2 where the survey saw it (2, 0), between youBot_1 (origin) and the object (4, 0):
+    youBot_1 picks the point far_handover_x_m from the object with the way to it free and the
+    shortest path, off the line through youBot_2; with youBot_2 elsewhere it stays."""
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    ctx.mem.grid = _room_grid(-1.5, 6.0, -3.0, 3.0)
+    ctx.mem.object_odom = np.array([4.0, 0.0])
+    ctx.mem.partner_centre_odom = np.array([2.0, 0.0])
+    assert youbot1._way_to_object_blocked(ctx, np.zeros(2))
+    assert youbot1._pick_round_to_object(ctx)
+    p = ctx.mem.round_to_object_odom
+    assert math.dist(p, (4.0, 0.0)) == pytest.approx(C.far_handover_x_m)
+    assert math.dist(p, (2.0, 0.0)) >= C.partner_clear_m
+    assert not youbot1._way_to_object_blocked(ctx, p)
+    assert p[0] < 4.0 and abs(p[1]) > 0.5  # this side of the object, beside the line
+    ctx.mem.partner_centre_odom = np.array([2.0, 2.2])  # off the way: nothing to go round
+    assert not youbot1._way_to_object_blocked(ctx, np.zeros(2))
+    assert not youbot1._pick_round_to_object(ctx) and ctx.mem.round_to_object_odom is None
+
+
+def test_a_box_the_grid_shows_on_the_way_to_the_object_blocks_it_too():
+    ctx = make_ctx()
+    ctx.s.on_odom(odom())
+    grid = _room_grid(-1.5, 6.0, -3.0, 3.0)
+    for y in np.arange(-0.3, 0.31, 0.05):  # a box's face across the way at x = 2
+        r, c = grid.cell((2.0, float(y)))
+        grid.logodds[r, c] = 3.0
+    ctx.mem.grid = grid
+    ctx.mem.object_odom = np.array([4.0, 0.0])
+    assert youbot1._way_to_object_blocked(ctx, np.zeros(2))
+    assert youbot1._pick_round_to_object(ctx)
+    assert not youbot1._way_to_object_blocked(ctx, ctx.mem.round_to_object_odom)
+    ctx.mem.object_odom = np.array([1.5, 0.0])  # this side of the box: the way is free
+    assert not youbot1._pick_round_to_object(ctx)
+
+
+def test_youbot1_remembers_the_object_on_the_floor_while_it_looks_for_it():
+    from _support import camera_info, joints
+
+    ctx = make_ctx()
+    ctx.s.on_odom(odom(1.0, 0.0, math.pi / 2))
+    ctx.s.on_camera_info(camera_info("youbot1"))
+    ctx.s.on_joints(joints())
+    ctx.mem.arm_pose = "stow"
+    ctx.s.on_object(m.PerceptionObject(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0,
+                                       blob=m.BlobDetection(centroid_px=(159.5, 200.0),
+                                                            area_px=200.0,
+                                                            bbox_px=(150, 180, 20, 40),
+                                                            depth_m=None)))
+    ctx.begin_tick(0.0, DT)
+    youbot1.observe(ctx)
+    assert ctx.mem.object_odom is None  # not looking for it
+    ctx.mem.arm_pose = "search"
+    youbot1.observe(ctx)
+    base = ctx.s.object_on_floor(0.015, 0.045)
+    assert base is not None
+    np.testing.assert_allclose(ctx.mem.object_odom, (1.0 - base[1], base[0]), atol=1e-9)

@@ -113,6 +113,11 @@ class Memory:
     """youBot_1: where it looked round for the object from ..."""
     vantage_odom: np.ndarray | None = None
     """... and where it goes to look from next."""
+    object_odom: np.ndarray | None = None
+    """youBot_1: the cylinder on the floor (x, y), from the latest frame that showed it while
+    the arm looked for it ..."""
+    round_to_object_odom: np.ndarray | None = None
+    """... and the point youBot_1 goes round to, to see it with nothing in the way."""
     grid: OccupancyGrid | None = None
     """youBot_1: its laser's occupancy grid (odometry frame), every scan integrated."""
     grid_stamp_s: float = -1.0

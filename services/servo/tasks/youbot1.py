@@ -18,7 +18,7 @@ import py_trees
 from py_trees.common import Status
 
 from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
-from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
+from protocol.task import PARTNER_FOOTPRINT_M, WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
 from ..mapping import OccupancyGrid, match_scan, plan_path, vantage_point
@@ -483,8 +483,86 @@ def observe(ctx: Context) -> None:
     spot = f.place_spot(ctx)
     if spot is not None:
         ctx.mem.place_spot_odom = ctx.s.to_odom(spot)
+    if mem.arm_pose in LOOKING_POSES and f.blob_seen(ctx):
+        obj = ctx.s.object_on_floor(WORKPIECE_RADIUS_M, WORKPIECE_LENGTH_M / 2)
+        if obj is not None:
+            mem.object_odom = ctx.s.to_odom(obj)
     remember_laser_objects(ctx)
     remember_thin_returns(ctx)
+
+
+LOOKING_POSES = ("search", "approach")
+"""The arm's poses in which youBot_1 looks for the cylinder on the floor."""
+ROUND_CANDIDATES = 12
+"""Points round the object youBot_1 may go to, to see it from another side ..."""
+OBJECT_OWN_M = 0.3
+"""... the way from there to the object free of what the laser has shown, but for this much
+before the object (its own return) ..."""
+WAY_HALF_WIDTH_M = PARTNER_FOOTPRINT_M[1] / 2 + 0.05
+"""... within youBot_1's half width and a margin of the line, and of youBot_2's circle
+(``partner_clear_m``)."""
+
+
+def _way_to_object_blocked(ctx: Context, start: np.ndarray) -> bool:
+    """Something the grid shows, or youBot_2 where the survey saw it, stands on the way from
+    ``start`` to the remembered object (odometry frame)."""
+    mem, obj = ctx.mem, ctx.mem.object_odom
+    d = obj - start
+    length = float(np.linalg.norm(d))
+    if length <= OBJECT_OWN_M:
+        return False
+    end = start + d * (length - OBJECT_OWN_M) / length
+    if mem.grid is not None and mem.grid.occupied_near_segment(start, end, WAY_HALF_WIDTH_M):
+        return True
+    circle = _partner_circle(ctx)
+    if circle is None:
+        return False
+    t = float(np.clip((circle[0] - start) @ d / (length * length), 0.0, 1.0))
+    return float(np.linalg.norm(start + t * d - circle[0])) < circle[1]
+
+
+def _pick_round_to_object(ctx: Context) -> bool:
+    """With the way to the remembered object blocked: the point ``far_handover_x_m`` from it
+    (``ROUND_CANDIDATES`` round it) from which the way to it is free, outside youBot_2's circle,
+    with the shortest planned path from here, as ``mem.round_to_object_odom``; False without
+    one (or with the way free)."""
+    mem, c = ctx.mem, ctx.c
+    mem.round_to_object_odom = None
+    pose = ctx.s.pose_xy_yaw()
+    if pose is None or mem.object_odom is None or mem.grid is None:
+        return False
+    here = np.array(pose[:2])
+    if not _way_to_object_blocked(ctx, here):
+        return False
+    circle = _partner_circle(ctx)
+    extra = None if circle is None else mem.grid.mark_disc(
+        circle[0], max(0.0, circle[1] - c.plan_clearance_m))
+    best: tuple[float, np.ndarray] | None = None
+    for a in np.linspace(0.0, 2.0 * math.pi, ROUND_CANDIDATES, endpoint=False):
+        p = mem.object_odom + c.far_handover_x_m * np.array([math.cos(a), math.sin(a)])
+        if (circle is not None and float(np.linalg.norm(p - circle[0])) < circle[1]) or \
+                _way_to_object_blocked(ctx, p):
+            continue
+        path = plan_path(mem.grid, here, p, c.plan_clearance_m, extra)
+        if path is None:
+            continue
+        length = float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
+        if best is None or length < best[0]:
+            best = (length, p)
+    if best is None:
+        return False
+    mem.round_to_object_odom = best[1]
+    log.info("%.2f s: the way to the object is blocked: going round to (%.2f, %.2f)",
+             ctx.now, *best[1])
+    return True
+
+
+def _facing_object(ctx: Context) -> float | None:
+    """The odometry-frame heading from here to the remembered object."""
+    pose, obj = ctx.s.pose_xy_yaw(), ctx.mem.object_odom
+    if pose is None or obj is None:
+        return None
+    return math.atan2(float(obj[1] - pose[1]), float(obj[0] - pose[0]))
 
 
 def map_scan(ctx: Context) -> None:
@@ -754,11 +832,24 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
               c.arm_timeout_s),
         Recover("reach the object", reach, ctx, on={"lost"}, attempts=c.lost_retries,
                 reason="lost the object: search again",
-                recovery=Phase("search_object", Sel("back to the search pose", memory=True,
-                                                    children=[
-                    ArmGoal("arm to search pose", ctx, "search"),
-                    Known("or search from where the arm is", ctx,
-                          lambda x: x.mem.arm_pose)]), ctx, c.arm_timeout_s)),
+                recovery=Seq("search again", memory=True, children=[
+                    Phase("search_object", Sel("back to the search pose", memory=True,
+                                               children=[
+                        ArmGoal("arm to search pose", ctx, "search"),
+                        Known("or search from where the arm is", ctx,
+                              lambda x: x.mem.arm_pose)]), ctx, c.arm_timeout_s),
+                    Phase("search_object", Sel("from where nothing stands in the way",
+                                               memory=True, children=[
+                        Seq("go round to the object", memory=True, children=[
+                            Known("the way to it blocked, a way round", ctx,
+                                  lambda x: True if _pick_round_to_object(x) else None),
+                            DriveToPoint("drive round", ctx,
+                                         lambda x: x.mem.round_to_object_odom, c.point_tol_m,
+                                         _way_free, avoid=_partner_circle, plan=True),
+                            TurnTo("face the object", ctx, _facing_object,
+                                   c.heading_tol_rad)]),
+                        Known("from here", ctx, lambda x: True)]), ctx,
+                          c.search_timeout_s)])),
         Phase("grasp", grasp, ctx, c.grasp_timeout_s),
         Phase("back_off", DriveByOdometry("back off", ctx, c.back_off_m,
                                           (-c.back_off_speed_mps, 0.0)), ctx,
