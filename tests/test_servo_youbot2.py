@@ -779,7 +779,9 @@ def test_youbot2_held_back_turns_to_look_at_youbot1s_place():
         t += DT
     assert all(w == 0.0 for w in omegas[:int(C.glance_after_s / DT) - 1])  # held back
     assert omegas[-1] < 0.0  # then turns (clockwise: the place is behind it to the right)
-    assert out.twist[0] == 0.0 and out.twist[1] == 0.0  # on the spot
+    # ... stepping straight away from it: at 0.84 m the depth image cannot show it empty.
+    assert out.twist[0] > 0.0 and out.twist[1] > 0.0
+    assert out.twist[1] / out.twist[0] == pytest.approx(0.25 / 0.8, abs=0.05)
     while t < C.glance_after_s + C.glance_timeout_s + 0.5:
         out = agent.step(t, DT)
         t += DT

@@ -1169,6 +1169,29 @@ def test_keep_clear_held_back_long_glances_at_the_partner():
     assert ctx.cmd.twist == pytest.approx((0.05, -0.05, 0.0))
 
 
+def test_keep_clear_glance_steps_back_from_a_place_too_near_for_the_depth_image():
+    # youBot_1's place 1.0 m ahead: the depth check's box about it reaches within the depth
+    # minimum, so the glance backs straight away from it until the box is beyond it.
+    from _support import camera_info, joints
+
+    ctx = keep_clear_ctx((0.0, 0.0), 0.0, (1.0, 0.0))
+    ctx.s.on_camera_info(camera_info("youbot2"))
+    ctx.s.on_joints(joints())
+    guard = KeepClear("keep clear", Script("drive", ctx, ["run"], twist=(0.1, 0.0, 0.0)), ctx)
+    t = 0.0
+    while t < C.glance_after_s + 0.05:
+        tick(guard, ctx, t)
+        t += 0.1
+    assert guard.feedback_message == "stepping back to see where youbot1 stood"
+    assert ctx.cmd.twist == pytest.approx((-C.back_off_speed_mps, 0.0, 0.0))
+    cam_x = float(ctx.s.T_base_camera()[0, 3])
+    need = camera_info("youbot2").depth_min_m + math.sqrt(2.0) * C.partner_box_half_m + 0.05
+    ctx.s.on_odom(odom(1.0 - cam_x - need - 0.01, 0.0, 0.0))  # far enough now
+    tick(guard, ctx, t)
+    assert guard.feedback_message == "glancing at where youbot1 stood"
+    assert ctx.cmd.twist == pytest.approx((0.0, 0.0, 0.0))  # facing it: looking, not moving
+
+
 def test_keep_clear_forgets_the_partner_once_seen_gone_in_frames_in_a_row():
     ctx = keep_clear_ctx((0.0, 0.0), 0.0, (3.0, 0.0))
     answers = iter([True, True, False, None, True, True, True])

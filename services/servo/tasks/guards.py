@@ -136,7 +136,8 @@ class KeepClear(py_trees.decorators.Decorator):
     Within ``keep_clear_m`` of that point (``keep_clear_rear_m`` with the point behind it: the
     carried object sticks out in front only) the part of the child's twist towards it is
     removed (turning stays allowed). Held back for ``glance_after_s``, it turns to face the
-    point so that the depth image shows whether youBot_1 is still there, for at most
+    point so that the depth image shows whether youBot_1 is still there (stepping straight
+    back from it first where it is too near for the depth image to show it), for at most
     ``glance_timeout_s`` (or until the place is seen occupied), and not again for
     ``glance_pause_s``. Once the depth image shows the place empty in ``partner_gone_frames``
     frames in a row, the point is forgotten."""
@@ -223,7 +224,30 @@ class KeepClear(py_trees.decorators.Decorator):
             return want
         bearing = ctx.s.bearing_to(ctx.mem.partner_xy_odom)
         self.feedback_message = "glancing at where youbot1 stood"
-        return (0.0, 0.0, turn_rate(ctx, bearing or 0.0))
+        v_l, v_t = self._step_back(ctx.mem.partner_xy_odom)
+        return (v_l, v_t, turn_rate(ctx, bearing or 0.0))
+
+    def _step_back(self, point_odom: np.ndarray) -> tuple[float, float]:
+        """The move (v_l, v_t, m/s) straight away from ``point_odom`` at ``back_off_speed_mps``
+        while the box the depth check looks at about it is not all beyond the depth minimum
+        (its far corner nearer the camera than ``depth_min_m`` plus the box's half diagonal):
+        from nearer, the check can never see the place empty. (0, 0) from far enough."""
+        c, s = self.ctx.c, self.ctx.s
+        rel, T = s.to_base(point_odom), s.T_base_camera()
+        if rel is None or T is None or s.info is None:
+            return 0.0, 0.0
+        dist = float(np.linalg.norm(rel))
+        need = s.info.depth_min_m + math.sqrt(2.0) * c.partner_box_half_m + GLANCE_MARGIN_M
+        if dist < 1e-6 or float(np.linalg.norm(rel - T[:2, 3])) >= need:
+            return 0.0, 0.0
+        self.feedback_message = "stepping back to see where youbot1 stood"
+        away = -rel / dist * c.back_off_speed_mps
+        return float(away[0]), float(away[1])
+
+
+GLANCE_MARGIN_M = 0.05
+"""The glance steps back until the depth check's box about youBot_1's place lies this much
+beyond the depth minimum."""
 
 
 __all__ = ["KeepClear", "SweepClear", "bump_guard"]
