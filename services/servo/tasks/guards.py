@@ -229,9 +229,10 @@ class KeepClear(py_trees.decorators.Decorator):
 
     def _step_back(self, point_odom: np.ndarray) -> tuple[float, float]:
         """The move (v_l, v_t, m/s) straight away from ``point_odom`` at ``back_off_speed_mps``
-        while the box the depth check looks at about it is not all beyond the depth minimum
-        (its far corner nearer the camera than ``depth_min_m`` plus the box's half diagonal):
-        from nearer, the check can never see the place empty. (0, 0) from far enough."""
+        while the box the depth check looks at about it may reach within the depth minimum
+        (the point nearer the camera than ``depth_min_m`` plus the box's half diagonal and
+        ``GLANCE_MARGIN_M``): from nearer, the check cannot tell the place empty. (0, 0) from
+        far enough."""
         c, s = self.ctx.c, self.ctx.s
         rel, T = s.to_base(point_odom), s.T_base_camera()
         if rel is None or T is None or s.info is None:
