@@ -2370,21 +2370,3 @@ def test_youbot1_remembers_the_object_on_the_floor_while_it_looks_for_it():
     base = ctx.s.object_on_floor(0.015, 0.045)
     assert base is not None
     np.testing.assert_allclose(ctx.mem.object_odom, (1.0 - base[1], base[0]), atol=1e-9)
-
-
-def test_youbot1_hands_over_elsewhere_where_the_alignment_would_end_within_the_sweep_of_a_wall():
-    """The wall 0.6 m behind the point where the alignment with youBot_2's front code ends:
-    the planner reaches it (0.5 m clearance), but with the object held out the sweep guard
-    would step away from the wall while the alignment backs towards it: another side."""
-    centre, yaw = np.array([1.5, 0.0]), math.pi / 2
-    align, _ = youbot1.stand_before(centre, yaw, "front", C.partner_distance_m)
-    ctx = make_ctx()
-    ctx.s.on_odom(odom())
-    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, float(align[1]) + 0.6)
-    ctx.mem.partner_centre_odom, ctx.mem.partner_yaw_odom = centre, yaw
-    assert youbot1._unreachable(ctx, "front", C.partner_distance_m, np.zeros(2)) == \
-        "something within the held object's sweep where the alignment ends"
-    youbot1.choose_partner_side(ctx)
-    assert ctx.mem.partner_side != "front"
-    ctx.mem.grid = _room_grid(-2.0, 3.0, -2.5, float(align[1]) + C.sweep_radius_m + 0.15)
-    assert youbot1._unreachable(ctx, "front", C.partner_distance_m, np.zeros(2)) is None

@@ -407,10 +407,8 @@ business.)"""
 
 def _unreachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -> str | None:
     """Why youBot_1 cannot hand over ``distance_m`` before youBot_2's code on ``side``
-    (None: it can): no planned path reaches the point, the way from the code to it is not
-    free for youBot_2, or the grid shows something within ``sweep_radius_m`` of where the
-    alignment ends (``partner_distance_m`` before the code): there the sweep guard steps the
-    base away from it while the alignment backs towards it, and the alignment never ends."""
+    (None: it can): no planned path reaches the point, or the way from the code to it is not
+    free for youBot_2."""
     mem, c = ctx.mem, ctx.c
     if mem.grid is None:
         return None
@@ -420,10 +418,6 @@ def _unreachable(ctx: Context, side: str, distance_m: float, here: np.ndarray) -
                            max(OWN_CHASSIS_M, distance_m - HELD_AHEAD_M))
     if mem.grid.occupied_near_segment(near, held, APPROACH_HALF_WIDTH_M):
         return "something stands in youBot_2's way to it"
-    align, _ = stand_before(mem.partner_centre_odom, mem.partner_yaw_odom, side,
-                            c.partner_distance_m)
-    if len(mem.grid.occupied_within(align, c.sweep_radius_m)):
-        return "something within the held object's sweep where the alignment ends"
     extra = mem.grid.mark_disc(mem.partner_centre_odom,
                                max(0.0, c.partner_clear_m - c.plan_clearance_m))
     if plan_path(mem.grid, here, stand, c.plan_clearance_m, extra) is None:
