@@ -506,3 +506,13 @@ def test_any_occupied_asks_the_cells_of_points():
     assert grid.any_occupied(np.array([0.0, 1.1]), np.array([0.0, 1.1]))
     assert not grid.any_occupied(np.array([0.0, 0.5]), np.array([0.0, 0.5]))
     assert not grid.any_occupied(np.array([50.0]), np.array([1.1]))  # outside the grid
+
+
+def test_nearest_on_segment_clamps_to_the_ends_and_takes_arrays():
+    from services.servo.mapping import nearest_on_segment
+
+    a, b = np.array([0.0, 0.0]), np.array([2.0, 0.0])
+    np.testing.assert_allclose(nearest_on_segment(a, b, [1.0, 1.0]), [1.0, 0.0])
+    np.testing.assert_allclose(nearest_on_segment(a, b, [[-1.0, 1.0], [3.0, -2.0]]),
+                               [[0.0, 0.0], [2.0, 0.0]])
+    np.testing.assert_allclose(nearest_on_segment(a, a, [5.0, 5.0]), a)  # a point: itself

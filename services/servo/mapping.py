@@ -212,12 +212,19 @@ class OccupancyGrid:
         if not rows.size:
             return False
         p = np.stack([self._centres_m[cols], self._centres_m[rows]], axis=1)
-        a, b = np.asarray(a_xy_m, float), np.asarray(b_xy_m, float)
-        d = b - a
-        n2 = float(d @ d)
-        t = np.zeros(len(p)) if n2 < 1e-12 else np.clip((p - a) @ d / n2, 0.0, 1.0)
-        dist = np.linalg.norm(p - (a + t[:, None] * d), axis=1)
+        dist = np.linalg.norm(p - nearest_on_segment(a_xy_m, b_xy_m, p), axis=-1)
         return bool((dist < half_width_m).any())
+
+
+def nearest_on_segment(a_xy_m, b_xy_m, points_xy_m) -> np.ndarray:
+    """The nearest point of the segment a-b to each point (2-D, one frame; a point, or an
+    (N, 2) array of them): a itself for a segment shorter than 1e-6 m."""
+    a, b = np.asarray(a_xy_m, float), np.asarray(b_xy_m, float)
+    p = np.asarray(points_xy_m, float)
+    d = b - a
+    n2 = float(d @ d)
+    t = np.zeros(p.shape[:-1]) if n2 < 1e-12 else np.clip((p - a) @ d / n2, 0.0, 1.0)
+    return a + t[..., None] * d
 
 
 # --- planning -------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from py_trees.common import Status
 from protocol.task import PARTNER_HALF_DIAGONAL_M
 
 from ..laws import ServoTask
-from ..mapping import plan_path
+from ..mapping import nearest_on_segment, plan_path
 from ..senses import Twist
 from .core import Condition, Context, FailureKind, Leaf
 
@@ -474,9 +474,7 @@ def detour(start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius_m: fl
         return None
     d = goal - start
     length2 = float(d @ d)
-    t = 0.0 if length2 < 1e-12 else min(1.0, max(0.0, float((centre - start) @ d) / length2))
-    nearest = start + t * d
-    off = nearest - centre
+    off = nearest_on_segment(start, goal, centre) - centre
     if float(np.linalg.norm(off)) >= radius_m:
         return None
     v = centre - start

@@ -21,7 +21,13 @@ from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
 from protocol.task import PARTNER_FOOTPRINT_M, WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
-from ..mapping import OccupancyGrid, match_scan, plan_path, vantage_point
+from ..mapping import (
+    OccupancyGrid,
+    match_scan,
+    nearest_on_segment,
+    plan_path,
+    vantage_point,
+)
 from ..senses import FRONT_X_M, LASER_SELF_M, LASER_XY_M
 from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
@@ -303,11 +309,16 @@ def _facing_code(ctx: Context) -> float | None:
     return math.atan2(code[1] - pose[1], code[0] - pose[0])
 
 
-def _facing_candidate(ctx: Context) -> float | None:
-    cand, pose = ctx.mem.candidate_odom, ctx.s.pose_xy_yaw()
-    if cand is None or pose is None:
+def _heading_to(ctx: Context, xy_odom: np.ndarray | None) -> float | None:
+    """The odometry-frame heading from where youBot_1 stands to ``xy_odom`` (None unknown)."""
+    pose = ctx.s.pose_xy_yaw()
+    if xy_odom is None or pose is None:
         return None
-    return math.atan2(cand[1] - pose[1], cand[0] - pose[0])
+    return math.atan2(float(xy_odom[1] - pose[1]), float(xy_odom[0] - pose[0]))
+
+
+def _facing_candidate(ctx: Context) -> float | None:
+    return _heading_to(ctx, ctx.mem.candidate_odom)
 
 
 def _rot(v: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -517,8 +528,8 @@ def _way_to_object_blocked(ctx: Context, start: np.ndarray) -> bool:
     circle = _partner_circle(ctx)
     if circle is None:
         return False
-    t = float(np.clip((circle[0] - start) @ d / (length * length), 0.0, 1.0))
-    return float(np.linalg.norm(start + t * d - circle[0])) < circle[1]
+    return float(np.linalg.norm(nearest_on_segment(start, obj, circle[0]) - circle[0])) < \
+        circle[1]
 
 
 def _pick_round_to_object(ctx: Context) -> bool:
@@ -559,10 +570,7 @@ def _pick_round_to_object(ctx: Context) -> bool:
 
 def _facing_object(ctx: Context) -> float | None:
     """The odometry-frame heading from here to the remembered object."""
-    pose, obj = ctx.s.pose_xy_yaw(), ctx.mem.object_odom
-    if pose is None or obj is None:
-        return None
-    return math.atan2(float(obj[1] - pose[1]), float(obj[0] - pose[0]))
+    return _heading_to(ctx, ctx.mem.object_odom)
 
 
 def map_scan(ctx: Context) -> None:
