@@ -369,6 +369,43 @@ def vantage_point(grid: OccupancyGrid, here_xy_m, looked_from_xy_m, clearance_m:
     return None
 
 
+def clear_point(grid: OccupancyGrid, here_xy_m, away_from_xy_m, min_away_m: float,
+                clearance_m: float, keep_off: list[tuple[np.ndarray, float]] = (),
+                reach_m: float = 1.0) -> tuple[np.ndarray, float] | None:
+    """Where to stand out of the way (odometry frame, m) and the planned path's length there:
+    a cell seen free, more than ``clearance_m`` from every occupied cell, at least
+    ``min_away_m`` (and at most that plus ``reach_m``) from ``away_from_xy_m``, outside every
+    ``keep_off`` circle ((centre, radius m): a partner, a place it needs) and reachable by
+    :func:`plan_path` without entering them; of the ``VANTAGE_TRIES`` nearest such cells (the
+    straight line from ``here``), the one with the shortest path. None without one."""
+    free, occupied = grid.free(), grid.occupied()
+    if occupied.any():
+        dist_m = ndimage.distance_transform_edt(~occupied) * grid.resolution_m
+    else:
+        dist_m = np.full(free.shape, np.inf)
+    step = max(1, int(round(VANTAGE_LATTICE_M / grid.resolution_m)))
+    rows, cols = np.nonzero(free & (dist_m > clearance_m))
+    keep = (rows % step == 0) & (cols % step == 0)
+    pts = np.stack([grid._centres_m[cols[keep]], grid._centres_m[rows[keep]]], axis=1)
+    away = np.linalg.norm(pts - np.asarray(away_from_xy_m, float)[:2], axis=1)
+    ok = (away >= min_away_m) & (away <= min_away_m + reach_m)
+    extra = np.zeros(free.shape, bool)
+    for centre, radius in keep_off:
+        ok &= np.linalg.norm(pts - np.asarray(centre, float)[:2], axis=1) >= radius
+        extra |= grid.mark_disc(centre, max(0.0, radius - clearance_m))
+    pts = pts[ok]
+    here = np.asarray(here_xy_m, float)[:2]
+    best: tuple[np.ndarray, float] | None = None
+    for i in np.argsort(np.linalg.norm(pts - here, axis=1))[:VANTAGE_TRIES]:
+        path = plan_path(grid, here, pts[i], clearance_m, extra)
+        if path is None:
+            continue
+        length = float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
+        if best is None or length < best[1]:
+            best = (pts[i], length)
+    return best
+
+
 def _search(grid: OccupancyGrid, allowed: np.ndarray, cost: np.ndarray,
             start_rc: tuple[int, int], goal_rc: tuple[int, int], start_xy: np.ndarray,
             goal_xy: np.ndarray, factor: int) -> list[np.ndarray] | None:

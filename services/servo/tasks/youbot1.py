@@ -23,6 +23,7 @@ from protocol.task import PARTNER_FOOTPRINT_M, WORKPIECE_LENGTH_M, WORKPIECE_RAD
 from ..laws import Feature, ServoTask
 from ..mapping import (
     OccupancyGrid,
+    clear_point,
     match_scan,
     nearest_on_segment,
     plan_path,
@@ -108,8 +109,9 @@ class AlignWall(Leaf):
 
 
 class ClearPlace(Leaf):
-    """youBot_1, done: it moves sideways (youBot_2 is in front of it; the laser covers both
-    sides), so that youBot_2 finds the way to the place free: ``clear_side_m`` at least, to
+    """youBot_1, done, with no free point on its map to go to (:func:`_pick_clear_point`): it
+    moves sideways (youBot_2 is in front of it; the laser covers both sides), so that youBot_2
+    finds the way to the place free: ``clear_side_m`` at least, to
     the side that takes it further from the set-down spot if it saw the spot on the way (and
     on until it is ``clear_place_m`` from it), else to the freer side. It stops early where
     the laser shows less than ``explore_free_m`` free on that side."""
@@ -568,6 +570,38 @@ def _pick_round_to_object(ctx: Context) -> bool:
     return True
 
 
+def _pick_clear_point(ctx: Context) -> bool:
+    """After the handover: a point to stand out of youBot_2's way, as ``mem.clear_point_odom``
+    (:func:`..mapping.clear_point`): ``clear_side_m`` from here at least, with the drive's
+    ``point_tol_m`` on top (youBot_2 keeps clear of where youBot_1's retreat ends until its
+    depth image shows that place empty), free on the grid by the plan clearance, outside
+    ``partner_clear_m`` of youBot_2 (where the laser shows its chassis straight ahead) and
+    ``clear_place_m`` of the set-down spot if youBot_1 saw it; the nearest by its planned
+    path. False without one (the move aside instead)."""
+    mem, c, s = ctx.mem, ctx.c, ctx.s
+    mem.clear_point_odom = None
+    pose = s.pose_xy_yaw()
+    if pose is None or mem.grid is None:
+        return False
+    here = np.array(pose[:2])
+    keep_off: list[tuple[np.ndarray, float]] = []
+    ahead = s.laser_ahead_m()
+    if ahead is not None and s.laser is not None and ahead < s.laser.range_max_m:
+        heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
+        partner = here + heading * (float(LASER_XY_M[0]) + ahead + PARTNER_FOOTPRINT_M[0] / 2)
+        keep_off.append((partner, c.partner_clear_m))
+    if mem.place_spot_odom is not None:
+        keep_off.append((mem.place_spot_odom, c.clear_place_m))
+    found = clear_point(mem.grid, here, here, c.clear_side_m + c.point_tol_m,
+                        c.plan_clearance_m, keep_off)  # reached within point_tol_m
+    if found is None:
+        return False
+    mem.clear_point_odom = found[0]
+    log.info("%.2f s: clearing the way: to (%.2f, %.2f), %.2f m by the plan",
+             ctx.now, found[0][0], found[0][1], found[1])
+    return True
+
+
 def _facing_object(ctx: Context) -> float | None:
     """The odometry-frame heading from here to the remembered object."""
     return _heading_to(ctx, ctx.mem.object_odom)
@@ -874,8 +908,13 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
                                          (-c.back_off_speed_mps, 0.0)), ctx,
               c.retreat_timeout_s),
         Phase("stow", ArmGoal("arm to stow pose", ctx, "stow"), ctx, c.arm_timeout_s),
-        Phase("clear_place", ClearPlace("move aside", ctx), ctx, c.clear_place_timeout_s,
-              timeout_ok=True),
+        Phase("clear_place", Sel("clear the way", memory=True, children=[
+            Seq("out of the way", memory=True, children=[
+                Known("a free point out of the way", ctx,
+                      lambda x: True if _pick_clear_point(x) else None),
+                DriveToPoint("drive there", ctx, lambda x: x.mem.clear_point_odom,
+                             c.point_tol_m, _way_free, plan=True)]),
+            ClearPlace("move aside", ctx)]), ctx, c.clear_place_timeout_s, timeout_ok=True),
     ])
 
 
