@@ -386,7 +386,8 @@ def test_clear_point_goes_far_enough_from_where_it_stands_and_keeps_off_the_part
     partner = (np.array([0.0, 0.0]), 1.1)
     found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner])
     assert found is not None
-    p, length = found
+    p, path = found
+    length = float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
     assert 1.2 <= math.dist(p, (-1.0, 0.0)) <= 2.2
     assert math.dist(p, (0.0, 0.0)) >= 1.1
     assert max(abs(p[0]), abs(p[1])) <= 1.5 + 1e-9  # the walls' faces at 2.0, the clearance

@@ -371,20 +371,22 @@ def vantage_point(grid: OccupancyGrid, here_xy_m, looked_from_xy_m, clearance_m:
 
 def clear_point(grid: OccupancyGrid, here_xy_m, away_from_xy_m, min_away_m: float,
                 clearance_m: float, keep_off: list[tuple[np.ndarray, float]] = (),
-                reach_m: float = 1.0) -> tuple[np.ndarray, float] | None:
-    """Where to stand out of the way (odometry frame, m) and the planned path's length there:
-    a cell seen free, more than ``clearance_m`` from every occupied cell, at least
-    ``min_away_m`` (and at most that plus ``reach_m``) from ``away_from_xy_m``, outside every
-    ``keep_off`` circle ((centre, radius m): a partner, a place it needs) and reachable by
-    :func:`plan_path` without entering them; of the ``VANTAGE_TRIES`` nearest such cells (the
-    straight line from ``here``), the one with the shortest path. None without one."""
+                reach_m: float = 1.0, room_m: float | None = None
+                ) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    """Where to stand out of the way or with room about it (odometry frame, m) and the planned
+    path there: a cell seen free, more than ``room_m`` (default ``clearance_m``) from every
+    occupied cell, at least ``min_away_m`` (and at most that plus ``reach_m``) from
+    ``away_from_xy_m``, outside every ``keep_off`` circle ((centre, radius m): a partner, a
+    place it needs) and reachable by :func:`plan_path` with ``clearance_m`` without entering
+    them; of the ``VANTAGE_TRIES`` nearest such cells (the straight line from ``here``), the
+    one with the shortest path. None without one."""
     free, occupied = grid.free(), grid.occupied()
     if occupied.any():
         dist_m = ndimage.distance_transform_edt(~occupied) * grid.resolution_m
     else:
         dist_m = np.full(free.shape, np.inf)
     step = max(1, int(round(VANTAGE_LATTICE_M / grid.resolution_m)))
-    rows, cols = np.nonzero(free & (dist_m > clearance_m))
+    rows, cols = np.nonzero(free & (dist_m > (clearance_m if room_m is None else room_m)))
     keep = (rows % step == 0) & (cols % step == 0)
     pts = np.stack([grid._centres_m[cols[keep]], grid._centres_m[rows[keep]]], axis=1)
     away = np.linalg.norm(pts - np.asarray(away_from_xy_m, float)[:2], axis=1)
@@ -395,15 +397,20 @@ def clear_point(grid: OccupancyGrid, here_xy_m, away_from_xy_m, min_away_m: floa
         extra |= grid.mark_disc(centre, max(0.0, radius - clearance_m))
     pts = pts[ok]
     here = np.asarray(here_xy_m, float)[:2]
-    best: tuple[np.ndarray, float] | None = None
+    best: tuple[float, np.ndarray, list[np.ndarray]] | None = None
     for i in np.argsort(np.linalg.norm(pts - here, axis=1))[:VANTAGE_TRIES]:
         path = plan_path(grid, here, pts[i], clearance_m, extra)
         if path is None:
             continue
-        length = float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
-        if best is None or length < best[1]:
-            best = (pts[i], length)
-    return best
+        length = path_length_m(path)
+        if best is None or length < best[0]:
+            best = (length, pts[i], path)
+    return None if best is None else (best[1], best[2])
+
+
+def path_length_m(path: list[np.ndarray]) -> float:
+    """The length of a path of waypoints (m)."""
+    return float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
 
 
 def _search(grid: OccupancyGrid, allowed: np.ndarray, cost: np.ndarray,

@@ -26,6 +26,7 @@ from ..mapping import (
     clear_point,
     match_scan,
     nearest_on_segment,
+    path_length_m,
     plan_path,
     vantage_point,
 )
@@ -559,7 +560,7 @@ def _pick_round_to_object(ctx: Context) -> bool:
         path = plan_path(mem.grid, here, p, c.plan_clearance_m, extra)
         if path is None:
             continue
-        length = float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
+        length = path_length_m(path)
         if best is None or length < best[0]:
             best = (length, p)
     if best is None:
@@ -598,7 +599,7 @@ def _pick_clear_point(ctx: Context) -> bool:
         return False
     mem.clear_point_odom = found[0]
     log.info("%.2f s: clearing the way: to (%.2f, %.2f), %.2f m by the plan",
-             ctx.now, found[0][0], found[0][1], found[1])
+             ctx.now, found[0][0], found[0][1], path_length_m(found[1]))
     return True
 
 
