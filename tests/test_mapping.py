@@ -398,6 +398,11 @@ def test_clear_point_goes_far_enough_from_where_it_stands_and_keeps_off_the_part
     spot = (np.array([-1.0, 1.5]), 1.5)
     found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot])
     assert found is not None and found[0][1] < 0.0 and math.dist(found[0], spot[0]) >= 1.5
+    # Standing inside that circle (handed over beside the spot): the path leaves it.
+    spot = (np.array([-1.0, 0.3]), 1.5)
+    found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot], reach_m=2.0)
+    assert found is not None and math.dist(found[0], spot[0]) >= 1.5
+    assert math.dist(found[0], partner[0]) >= 1.1
 
 
 def test_clear_point_none_when_the_room_has_no_such_place():

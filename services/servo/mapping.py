@@ -378,8 +378,9 @@ def clear_point(grid: OccupancyGrid, here_xy_m, away_from_xy_m, min_away_m: floa
     occupied cell, at least ``min_away_m`` (and at most that plus ``reach_m``) from
     ``away_from_xy_m``, outside every ``keep_off`` circle ((centre, radius m): a partner, a
     place it needs) and reachable by :func:`plan_path` with ``clearance_m`` without entering
-    them; of the ``VANTAGE_TRIES`` nearest such cells (the straight line from ``here``), the
-    one with the shortest path. None without one."""
+    them (but for one ``here`` is in: the path leaves it); of the ``VANTAGE_TRIES`` nearest
+    such cells (the straight line from ``here``), the one with the shortest path. None
+    without one."""
     free, occupied = grid.free(), grid.occupied()
     if occupied.any():
         dist_m = ndimage.distance_transform_edt(~occupied) * grid.resolution_m
@@ -391,12 +392,14 @@ def clear_point(grid: OccupancyGrid, here_xy_m, away_from_xy_m, min_away_m: floa
     pts = np.stack([grid._centres_m[cols[keep]], grid._centres_m[rows[keep]]], axis=1)
     away = np.linalg.norm(pts - np.asarray(away_from_xy_m, float)[:2], axis=1)
     ok = (away >= min_away_m) & (away <= min_away_m + reach_m)
+    here = np.asarray(here_xy_m, float)[:2]
     extra = np.zeros(free.shape, bool)
     for centre, radius in keep_off:
-        ok &= np.linalg.norm(pts - np.asarray(centre, float)[:2], axis=1) >= radius
-        extra |= grid.mark_disc(centre, max(0.0, radius - clearance_m))
+        centre = np.asarray(centre, float)[:2]
+        ok &= np.linalg.norm(pts - centre, axis=1) >= radius
+        if float(np.linalg.norm(here - centre)) >= radius:  # from inside, the path leaves it
+            extra |= grid.mark_disc(centre, max(0.0, radius - clearance_m))
     pts = pts[ok]
-    here = np.asarray(here_xy_m, float)[:2]
     best: tuple[float, np.ndarray, list[np.ndarray]] | None = None
     for i in np.argsort(np.linalg.norm(pts - here, axis=1))[:VANTAGE_TRIES]:
         path = plan_path(grid, here, pts[i], clearance_m, extra)

@@ -571,6 +571,12 @@ def _pick_round_to_object(ctx: Context) -> bool:
     return True
 
 
+CLEAR_REACH_M = 2.0
+"""The point out of the way lies at most this much farther than ``clear_side_m`` (and the
+drive's tolerance) from where the retreat ended (handed over beside the set-down spot,
+youBot_1 has to go 1.5 m from it)."""
+
+
 def _pick_clear_point(ctx: Context) -> bool:
     """After the handover: a point to stand out of youBot_2's way, as ``mem.clear_point_odom``
     (:func:`..mapping.clear_point`): ``clear_side_m`` from here at least, with the drive's
@@ -594,7 +600,7 @@ def _pick_clear_point(ctx: Context) -> bool:
     if mem.place_spot_odom is not None:
         keep_off.append((mem.place_spot_odom, c.clear_place_m))
     found = clear_point(mem.grid, here, here, c.clear_side_m + c.point_tol_m,
-                        c.plan_clearance_m, keep_off)  # reached within point_tol_m
+                        c.plan_clearance_m, keep_off, reach_m=CLEAR_REACH_M)  # within tol
     if found is None:
         return False
     mem.clear_point_odom = found[0]
