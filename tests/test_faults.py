@@ -76,3 +76,30 @@ def test_eval_kills_stops_and_restarts_at_exact_ticks_and_the_episode_goes_on(tm
     # youBot_1's restarted servo began again (nothing held, no word said), and went on.
     starts = [t for p, t in e.phases["youbot1"] if p == "init"]
     assert len(starts) == 2 and starts[1] >= 12.0 and len(e.phases["youbot1"]) > 3, e.phases
+
+
+def test_the_fault_matrix_takes_its_moments_from_the_run_without_faults():
+    import sys
+
+    from _support import ROOT
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    import fault_matrix
+
+    from sim_server.evaluate import Episode
+
+    base = Episode(seed=2, success=True, sim_time_s=190.0, phases={
+        "youbot1": [("init", 0.0), ("approach_far", 30.0), ("search_partner", 58.0),
+                    ("approach_far", 70.0)],
+        "youbot2": [("wait_view", 3.0), ("take", 140.0)]})
+    assert fault_matrix.moments_from(base) == {
+        "approach": 30.0 + fault_matrix.APPROACH_AFTER_S,  # the first start counts
+        "holding": 58.0 + fault_matrix.HOLDING_AFTER_S,
+        "take": 140.0 + fault_matrix.TAKE_AFTER_S}
+    base.phases["youbot2"] = [("wait_view", 3.0)]  # never took it: no moment for the take
+    with pytest.raises(ValueError, match="never reached youbot2 take"):
+        fault_matrix.moments_from(base)
+    drop = Episode(seed=2, failure="object dropped at 80.00 s (touching floor)")
+    assert fault_matrix.cell(drop) == "FAILED: object dropped at 80.00 s (touching floor)"
+    assert fault_matrix.dropped(drop) and not fault_matrix.dropped(base)
+    assert fault_matrix.cell(base) == "ok 190.0 s"
