@@ -1079,37 +1079,6 @@ def test_sweep_clear_steps_away_from_a_wall_behind_that_only_the_grid_shows():
     assert tick(guard, ctx, 0.1) == Status.RUNNING and child.ticks == 1
 
 
-def test_sweep_clear_steps_out_of_a_gap_narrower_than_the_sweep_towards_room():
-    """Between a box and a wall 0.7 m apart (the sweep's diameter is 1.3 m), stepping straight
-    away from the nearest went to and fro between them: the guard steps along a path on the
-    grid to where the sweep is free, without touching either, and then lets the turn run."""
-    ctx = make_ctx()
-    grid = _room_grid(-2.0, 2.0, -2.0, 2.0)
-    for x in np.arange(-0.2, 0.21, 0.05):  # a box, 0.4 x 0.4 m, its top face at y = 1.3
-        for y in np.arange(0.9, 1.31, 0.05):
-            grid.logodds[grid.cell((float(x), float(y)))] = 3.0
-    ctx.mem.grid = grid
-    child = Script("turn", ctx, ["run"], twist=(0.0, 0.0, 0.3))
-    guard = SweepClear("keep the sweep clear", child, ctx)
-    x, y, yaw = 0.05, 1.62, 0.0  # the box's face 0.32 m below, the wall's 0.38 m above
-    occupied = np.argwhere(grid.occupied())
-    occ_xy = np.array([grid.centre_m(r, c) for r, c in occupied])
-    nearest = []
-    for i in range(400):
-        ctx.s.on_odom(odom(x, y, yaw))
-        ctx.s.on_laser(scan({}))
-        tick(guard, ctx, i * DT)
-        if child.ticks:
-            break
-        v_l, v_t, _ = ctx.cmd.twist
-        x, y = x + v_l * DT, y + v_t * DT  # facing +x: base and odometry axes agree
-        nearest.append(float(np.min(np.hypot(occ_xy[:, 0] - x, occ_xy[:, 1] - y))))
-    assert child.ticks == 1, "never found room to turn"
-    assert min(nearest) > 0.25  # the chassis (half width 0.19 m) touched neither
-    assert float(np.min(np.hypot(occ_xy[:, 0] - x, occ_xy[:, 1] - y))) >= C.sweep_radius_m
-    assert abs(x) > 0.5  # out of the gap, sideways
-
-
 def test_occupied_within_gives_the_occupied_cells_in_a_circle():
     grid = _room_grid(-2.0, 2.0, -2.0, 2.0)
     near = grid.occupied_within((0.0, 1.6), 0.5)

@@ -371,23 +371,21 @@ def vantage_point(grid: OccupancyGrid, here_xy_m, looked_from_xy_m, clearance_m:
 
 def clear_point(grid: OccupancyGrid, here_xy_m, away_from_xy_m, min_away_m: float,
                 clearance_m: float, keep_off: list[tuple[np.ndarray, float]] = (),
-                reach_m: float = 1.0, room_m: float | None = None
-                ) -> tuple[np.ndarray, list[np.ndarray]] | None:
-    """Where to stand out of the way or with room about it (odometry frame, m) and the planned
-    path there: a cell seen free, more than ``room_m`` (default ``clearance_m``) from every
-    occupied cell, at least ``min_away_m`` (and at most that plus ``reach_m``) from
-    ``away_from_xy_m``, outside every ``keep_off`` circle ((centre, radius m): a partner, a
-    place it needs) and reachable by :func:`plan_path` with ``clearance_m`` without entering
-    them (but for one ``here`` is in: the path leaves it); of the ``VANTAGE_TRIES`` nearest
-    such cells (the straight line from ``here``), the one with the shortest path. None
-    without one."""
+                reach_m: float = 1.0) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    """Where to stand out of the way (odometry frame, m) and the planned path there: a cell
+    seen free, more than ``clearance_m`` from every occupied cell, at least ``min_away_m``
+    (and at most that plus ``reach_m``) from ``away_from_xy_m``, outside every ``keep_off``
+    circle ((centre, radius m): a partner, a place it needs) and reachable by
+    :func:`plan_path` without entering them (but for one ``here`` is in: the path leaves it);
+    of the ``VANTAGE_TRIES`` nearest such cells (the straight line from ``here``), the one
+    with the shortest path. None without one."""
     free, occupied = grid.free(), grid.occupied()
     if occupied.any():
         dist_m = ndimage.distance_transform_edt(~occupied) * grid.resolution_m
     else:
         dist_m = np.full(free.shape, np.inf)
     step = max(1, int(round(VANTAGE_LATTICE_M / grid.resolution_m)))
-    rows, cols = np.nonzero(free & (dist_m > (clearance_m if room_m is None else room_m)))
+    rows, cols = np.nonzero(free & (dist_m > clearance_m))
     keep = (rows % step == 0) & (cols % step == 0)
     pts = np.stack([grid._centres_m[cols[keep]], grid._centres_m[rows[keep]]], axis=1)
     away = np.linalg.norm(pts - np.asarray(away_from_xy_m, float)[:2], axis=1)

@@ -2,7 +2,7 @@
 
 - :class:`SweepClear` (youBot_1 turning with the object held out): before its child runs, the
   circle the held object sweeps must be free of laser returns and of what the occupancy grid
-  holds occupied; it steps towards room first.
+  holds occupied; it steps away first.
 - :class:`KeepClear` (youBot_2 after "left"): never drives closer to where youBot_1 stands;
   held back for long, it turns to look whether youBot_1 is still there.
 - :func:`bump_guard`: a twist filter, no driving on into a laser return near ahead, and no
@@ -19,10 +19,9 @@ from py_trees.common import Status
 
 from protocol.robot import CHASSIS_SIZE_M
 
-from ..mapping import clear_point
 from ..senses import Twist
 from .core import Context
-from .leaves import pursuit_point, turn_rate
+from .leaves import turn_rate
 
 SIDE_GUARD_M = 0.08
 """Something the grid shows this near a side of the chassis blocks a sideways move that way."""
@@ -60,17 +59,6 @@ def bump_guard(ctx: Context, twist: Twist) -> Twist:
     return (v_l, v_t, w)
 
 
-ROOM_PATH_CLEARANCE_M = 0.25
-"""Stepping towards room to turn: the path keeps the base centre this far from what the grid
-shows (the chassis's half width, 0.19 m, and a margin: the base steps without turning, and
-the gaps it has to leave are the ones it cannot turn in) ..."""
-ROOM_REACH_M = 2.0
-"""... to a point at most this far ..."""
-ROOM_REPLAN_S = 3.0
-"""... planned anew this often ..."""
-ROOM_LOOKAHEAD_M = 0.3
-"""... heading for the point this far along it."""
-
 SPOT_TURN_RADPS = 0.05
 """A twist turns on the spot when its yaw rate is above this ..."""
 SPOT_TURN_MAX_MPS = 0.02
@@ -81,9 +69,7 @@ class SweepClear(py_trees.decorators.Decorator):
     """youBot_1 with the object held out: while a laser return, or a cell its occupancy grid
     holds occupied, lies inside the circle the object sweeps when the base turns on the spot
     (``sweep_radius_m`` about the base centre; out to ``sweep_radius_m + sweep_margin_m`` once
-    stepping), the child pauses and the base steps, without turning, along a path on the grid
-    to the nearest point with that much room about it (:meth:`_towards_room`), or, without
-    one, straight away from the nearest return. (The
+    stepping), the child pauses and the base steps straight away from the nearest one. (The
     laser sees 240 degrees ahead; the grid keeps what it saw of the wall behind: backed
     against one, a turn on the spot pressed the chassis into it and stalled there while the
     laser showed nothing near.) With ``drives_pass``, a child that
@@ -98,15 +84,10 @@ class SweepClear(py_trees.decorators.Decorator):
         self.stepping = False
         self.child_turns = True
         """Whether the child's latest twist turned on the spot (so at first)."""
-        self.room_path: list[np.ndarray] | None = None
-        """The path (odometry frame) to room enough to turn, while stepping towards it."""
-        self._planned_s = -math.inf
 
     def initialise(self) -> None:
         self.stepping = False
         self.child_turns = True
-        self.room_path = None
-        self._planned_s = -math.inf
 
     def away(self) -> Twist | None:
         c, s = self.ctx.c, self.ctx.s
@@ -119,39 +100,12 @@ class SweepClear(py_trees.decorators.Decorator):
             pts = np.vstack([pts, s.to_base(grid.occupied_within(pose[:2], radius))])
         dist = np.linalg.norm(pts, axis=1)
         if not dist.size or dist.min() >= radius:
-            self.stepping, self.room_path = False, None
+            self.stepping = False
             return None
         self.stepping = True
-        step = self._towards_room(c.sweep_radius_m + c.sweep_margin_m)
-        if step is None:
-            nearest = pts[int(np.argmin(dist))]
-            step = -nearest / float(np.linalg.norm(nearest))
-        v = c.back_off_speed_mps * step
+        nearest = pts[int(np.argmin(dist))]
+        v = -c.back_off_speed_mps * nearest / float(np.linalg.norm(nearest))
         return (float(v[0]), float(v[1]), 0.0)
-
-    def _towards_room(self, room_m: float) -> np.ndarray | None:
-        """The unit step (base frame) along a path on the grid to the nearest point with
-        nothing within ``room_m`` (:func:`..mapping.clear_point`, planned anew every
-        ``ROOM_REPLAN_S``): stepping straight away from the nearest return, a base between two
-        things nearer to each other than the sweep's diameter went to and fro between them.
-        None without the grid or such a point."""
-        ctx, s = self.ctx, self.ctx.s
-        grid, pose = ctx.mem.grid, s.pose_xy_yaw()
-        if grid is None or pose is None:
-            return None
-        here = np.array(pose[:2])
-        if self.room_path is None or ctx.now - self._planned_s >= ROOM_REPLAN_S:
-            found = clear_point(grid, here, here, 0.0, ROOM_PATH_CLEARANCE_M,
-                                reach_m=ROOM_REACH_M, room_m=room_m)
-            self.room_path, self._planned_s = (None if found is None else found[1]), ctx.now
-        if self.room_path is None:
-            return None
-        rel = s.to_base(pursuit_point(self.room_path, here, ROOM_LOOKAHEAD_M))
-        n = 0.0 if rel is None else float(np.linalg.norm(rel))
-        if n < 1e-3:
-            return None
-        self.feedback_message = "stepping towards room to turn with the held object"
-        return rel / n
 
     def tick(self):
         if self.status != Status.RUNNING:
@@ -166,8 +120,7 @@ class SweepClear(py_trees.decorators.Decorator):
                 abs(w) > SPOT_TURN_RADPS and math.hypot(v_l, v_t) < SPOT_TURN_MAX_MPS)
             return
         self.ctx.drive(*twist)
-        if self.room_path is None:
-            self.feedback_message = "stepping away from a return inside the held object's sweep"
+        self.feedback_message = "stepping away from a return inside the held object's sweep"
         self.status = Status.RUNNING
         yield self
 
