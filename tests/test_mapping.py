@@ -383,7 +383,7 @@ def test_clear_point_goes_far_enough_from_where_it_stands_and_keeps_off_the_part
     grid = OccupancyGrid()
     for yaw in (0.0, 2.1, -2.1) * 2:
         scan(grid, (0.0, 0.0, yaw), ROOM)
-    partner = (np.array([0.0, 0.0]), 1.1)
+    partner = (np.zeros(2), np.zeros(2), 1.1)
     found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner])
     assert found is not None
     p, path = found
@@ -395,11 +395,21 @@ def test_clear_point_goes_far_enough_from_where_it_stands_and_keeps_off_the_part
     assert length == pytest.approx(math.dist(p, (-1.0, 0.0)), abs=0.05)  # straight there
     assert length <= 1.6  # the nearest: beside where it stands, not across the room
     # A second circle (the place the partner needs) on one side: the other side.
-    spot = (np.array([-1.0, 1.5]), 1.5)
+    spot = (np.array([-1.0, 1.5]), np.array([-1.0, 1.5]), 1.5)
     found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot])
     assert found is not None and found[0][1] < 0.0 and math.dist(found[0], spot[0]) >= 1.5
+    # The partner's way from (0, 0) to (-1, -1.8) kept clear: off that line too.
+    way = (np.zeros(2), np.array([-1.0, -1.8]), 0.85)
+    found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, way])
+    assert found is not None
+    a, b = way[0], way[1]
+    t = float(np.clip((found[0] - a) @ (b - a) / float((b - a) @ (b - a)), 0.0, 1.0))
+    assert math.dist(found[0], a + t * (b - a)) >= 0.85 and found[0][1] > 0.0
+    # With the spot's circle as well, it is hemmed in: none.
+    assert clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot, way],
+                       reach_m=2.0) is None
     # Standing inside that circle (handed over beside the spot): the path leaves it.
-    spot = (np.array([-1.0, 0.3]), 1.5)
+    spot = (np.array([-1.0, 0.3]), np.array([-1.0, 0.3]), 1.5)
     found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot], reach_m=2.0)
     assert found is not None and math.dist(found[0], spot[0]) >= 1.5
     assert math.dist(found[0], partner[0]) >= 1.1
@@ -410,7 +420,8 @@ def test_clear_point_none_when_the_room_has_no_such_place():
     for yaw in (0.0, 2.1, -2.1) * 2:
         scan(grid, (0.0, 0.0, yaw), ROOM)
     # Everything within reach of here is within the circle, or beyond the walls.
-    assert clear_point(grid, (0.0, 0.0), (0.0, 0.0), 1.2, 0.5, [(np.zeros(2), 2.5)]) is None
+    circle = (np.zeros(2), np.zeros(2), 2.5)
+    assert clear_point(grid, (0.0, 0.0), (0.0, 0.0), 1.2, 0.5, [circle]) is None
     assert clear_point(grid, (0.0, 0.0), (0.0, 0.0), 2.5, 0.5) is None  # the room is 4 m
 
 

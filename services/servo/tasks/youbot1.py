@@ -18,7 +18,12 @@ import py_trees
 from py_trees.common import Status
 
 from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
-from protocol.task import PARTNER_FOOTPRINT_M, WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
+from protocol.task import (
+    PARTNER_FOOTPRINT_M,
+    PARTNER_HALF_DIAGONAL_M,
+    WORKPIECE_LENGTH_M,
+    WORKPIECE_RADIUS_M,
+)
 
 from ..laws import Feature, ServoTask
 from ..mapping import (
@@ -571,6 +576,13 @@ def _pick_round_to_object(ctx: Context) -> bool:
     return True
 
 
+CLEAR_ROOM_MARGIN_M = 0.05
+"""The point out of the way has nothing the grid shows within the laser's way check
+(``way_free_min_m`` ahead of the laser) and this margin, so that the drive reaches it from
+any side ..."""
+YOUBOT2_WAY_HALF_WIDTH_M = PARTNER_FOOTPRINT_M[1] / 2 + PARTNER_HALF_DIAGONAL_M + 0.3
+"""... it lies this far from the line youBot_2 takes to the set-down spot (youBot_2's half
+width, youBot_1's half diagonal and a margin) ..."""
 CLEAR_REACH_M = 2.0
 """The point out of the way lies at most this much farther than ``clear_side_m`` (and the
 drive's tolerance) from where the retreat ended (handed over beside the set-down spot,
@@ -581,26 +593,33 @@ def _pick_clear_point(ctx: Context) -> bool:
     """After the handover: a point to stand out of youBot_2's way, as ``mem.clear_point_odom``
     (:func:`..mapping.clear_point`): ``clear_side_m`` from here at least, with the drive's
     ``point_tol_m`` on top (youBot_2 keeps clear of where youBot_1's retreat ends until its
-    depth image shows that place empty), free on the grid by the plan clearance, outside
-    ``partner_clear_m`` of youBot_2 (where the laser shows its chassis straight ahead) and
-    ``clear_place_m`` of the set-down spot if youBot_1 saw it; the nearest by its planned
-    path. False without one (the move aside instead)."""
+    depth image shows that place empty), where the grid shows room to drive straight to it
+    (``CLEAR_ROOM_MARGIN_M``), outside ``partner_clear_m`` of youBot_2 (where the laser shows its
+    chassis straight ahead) and, if youBot_1 saw the set-down spot, ``clear_place_m`` of the
+    spot and ``YOUBOT2_WAY_HALF_WIDTH_M`` of the line from youBot_2 to it (its way there,
+    where the point would also hide the place youBot_2 looks at from its depth camera); the
+    nearest by its planned path. False without one (the move aside instead)."""
     mem, c, s = ctx.mem, ctx.c, ctx.s
     mem.clear_point_odom = None
     pose = s.pose_xy_yaw()
     if pose is None or mem.grid is None:
         return False
     here = np.array(pose[:2])
-    keep_off: list[tuple[np.ndarray, float]] = []
+    keep_off: list[tuple[np.ndarray, np.ndarray, float]] = []
+    partner = None
     ahead = s.laser_ahead_m()
     if ahead is not None and s.laser is not None and ahead < s.laser.range_max_m:
         heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
         partner = here + heading * (float(LASER_XY_M[0]) + ahead + PARTNER_FOOTPRINT_M[0] / 2)
-        keep_off.append((partner, c.partner_clear_m))
-    if mem.place_spot_odom is not None:
-        keep_off.append((mem.place_spot_odom, c.clear_place_m))
+        keep_off.append((partner, partner, c.partner_clear_m))
+    spot = mem.place_spot_odom
+    if spot is not None:
+        keep_off.append((spot, spot, c.clear_place_m))
+        if partner is not None:
+            keep_off.append((partner, spot, YOUBOT2_WAY_HALF_WIDTH_M))
     found = clear_point(mem.grid, here, here, c.clear_side_m + c.point_tol_m,
-                        c.plan_clearance_m, keep_off, reach_m=CLEAR_REACH_M)  # within tol
+                        c.plan_clearance_m, keep_off, reach_m=CLEAR_REACH_M,
+                        room_m=float(LASER_XY_M[0]) + c.way_free_min_m + CLEAR_ROOM_MARGIN_M)
     if found is None:
         return False
     mem.clear_point_odom = found[0]
