@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from services.servo.mapping import OccupancyGrid, clear_point, plan_path, vantage_point
+from services.servo.mapping import OccupancyGrid, plan_path, vantage_point
 
 RANGE_MAX_M = 5.6
 ANGLES_RAD = np.linspace(math.radians(-120.0), math.radians(120.0), 683)
@@ -374,55 +374,6 @@ def test_vantage_point_none_when_every_free_place_was_looked_from():
     assert vantage_point(grid, (0.0, 0.0), looked, clearance_m=0.5, min_novelty_m=0.8) is None
     far = vantage_point(grid, (0.0, 0.0), looked[:1], clearance_m=0.5)
     assert far is not None and float(np.hypot(*far)) >= 0.8
-
-
-def test_clear_point_goes_far_enough_from_where_it_stands_and_keeps_off_the_partner():
-    """In a 4 x 4 m room seen all over, standing at (-1, 0) with the partner 1 m ahead (+x):
-    a point at least min_away from here, within the reach beyond that, clear of the walls,
-    outside the partner's circle, with a path that keeps out of it; the nearest by its path."""
-    grid = OccupancyGrid()
-    for yaw in (0.0, 2.1, -2.1) * 2:
-        scan(grid, (0.0, 0.0, yaw), ROOM)
-    partner = (np.zeros(2), np.zeros(2), 1.1)
-    found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner])
-    assert found is not None
-    p, path = found
-    length = float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
-    assert 1.2 <= math.dist(p, (-1.0, 0.0)) <= 2.2
-    assert math.dist(p, (0.0, 0.0)) >= 1.1
-    assert max(abs(p[0]), abs(p[1])) <= 1.5 + 1e-9  # the walls' faces at 2.0, the clearance
-    assert grid.free()[grid.cell(p)]
-    assert length == pytest.approx(math.dist(p, (-1.0, 0.0)), abs=0.05)  # straight there
-    assert length <= 1.6  # the nearest: beside where it stands, not across the room
-    # A second circle (the place the partner needs) on one side: the other side.
-    spot = (np.array([-1.0, 1.5]), np.array([-1.0, 1.5]), 1.5)
-    found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot])
-    assert found is not None and found[0][1] < 0.0 and math.dist(found[0], spot[0]) >= 1.5
-    # The partner's way from (0, 0) to (-1, -1.8) kept clear: off that line too.
-    way = (np.zeros(2), np.array([-1.0, -1.8]), 0.85)
-    found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, way])
-    assert found is not None
-    a, b = way[0], way[1]
-    t = float(np.clip((found[0] - a) @ (b - a) / float((b - a) @ (b - a)), 0.0, 1.0))
-    assert math.dist(found[0], a + t * (b - a)) >= 0.85 and found[0][1] > 0.0
-    # With the spot's circle as well, it is hemmed in: none.
-    assert clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot, way],
-                       reach_m=2.0) is None
-    # Standing inside that circle (handed over beside the spot): the path leaves it.
-    spot = (np.array([-1.0, 0.3]), np.array([-1.0, 0.3]), 1.5)
-    found = clear_point(grid, (-1.0, 0.0), (-1.0, 0.0), 1.2, 0.5, [partner, spot], reach_m=2.0)
-    assert found is not None and math.dist(found[0], spot[0]) >= 1.5
-    assert math.dist(found[0], partner[0]) >= 1.1
-
-
-def test_clear_point_none_when_the_room_has_no_such_place():
-    grid = OccupancyGrid()
-    for yaw in (0.0, 2.1, -2.1) * 2:
-        scan(grid, (0.0, 0.0, yaw), ROOM)
-    # Everything within reach of here is within the circle, or beyond the walls.
-    circle = (np.zeros(2), np.zeros(2), 2.5)
-    assert clear_point(grid, (0.0, 0.0), (0.0, 0.0), 1.2, 0.5, [circle]) is None
-    assert clear_point(grid, (0.0, 0.0), (0.0, 0.0), 2.5, 0.5) is None  # the room is 4 m
 
 
 def test_plan_gives_up_past_max_expansions():

@@ -14,7 +14,6 @@ from _support import (
     joints,
     kept_clear,
     kinematic_base,
-    laser_angles,
     laser_scan,
     object_seen,
     odom,
@@ -619,57 +618,6 @@ def test_youbot1_that_never_saw_the_place_clears_to_its_freer_side():
     assert agent.phase == "done"
     assert x == pytest.approx(0.0, abs=1e-9) and yaw == 0.0  # sideways, no turn
     assert y == pytest.approx(-C.clear_side_m, abs=0.02)  # to the right, the freer side
-
-
-def room_grid(half_m: float):
-    """youBot_1's occupancy grid of an empty square room about the origin, seen all over."""
-    from services.servo.mapping import OccupancyGrid
-
-    grid = OccupancyGrid()
-    c = grid._centres_m
-    inside = (np.abs(c)[:, None] < half_m) & (np.abs(c)[None, :] < half_m)
-    wall = (np.abs(c)[:, None] < half_m + 0.1) & (np.abs(c)[None, :] < half_m + 0.1) & ~inside
-    grid.logodds[inside], grid.logodds[wall] = -2.0, 3.0
-    return grid
-
-
-def test_youbot1_with_a_map_drives_out_of_the_way_to_a_free_point():
-    """youBot_1 at the retreat's end (origin, facing +x), youBot_2's chassis 0.8 m ahead of
-    its laser, the spot seen ahead on the left, in a 5 x 5 m room its grid shows: it drives
-    (turning first) to a point at least clear_side_m from there, outside youBot_2's circle
-    and clear_place_m from the spot, inside the room by the plan clearance."""
-    agent = agent_in("youbot1", "clear_place")
-    mem = agent.ctx.mem
-    mem.grid, mem.grid_stamp_s = room_grid(2.5), 0.0  # the map as it is (no new scans in it)
-    spot = np.array([1.0, 1.2])
-    mem.place_spot_odom = spot.copy()
-    ahead = np.abs(laser_angles()) < math.radians(20.0)
-
-    def laser(pose):  # youBot_2 ahead while youBot_1 faces it
-        facing = abs(math.remainder(pose[2], 2 * math.pi)) < math.radians(30.0)
-        return laser_scan(np.where(ahead & facing, 0.8, 3.0))
-
-    (x, y, yaw), t, outs = kinematic_base(
-        agent, (0.0, 0.0, 0.0), 0.0, DT,
-        lambda t, out: agent.phase != "clear_place" or t > 40.0, laser=laser)
-    assert agent.phase == "done" and t < C.clear_place_timeout_s
-    goal = mem.clear_point_odom
-    assert goal is not None and math.dist((x, y), goal) <= C.point_tol_m
-    assert math.dist((x, y), (0.0, 0.0)) >= C.clear_side_m
-    assert math.dist(goal, spot) >= C.clear_place_m
-    partner = (0.8 + 0.3 + 0.29, 0.0)  # the chassis seen ahead: its centre beyond
-    assert math.dist(goal, partner) >= C.partner_clear_m - 0.05
-    assert max(abs(goal[0]), abs(goal[1])) <= 2.5 - C.plan_clearance_m
-    assert any(abs(o.twist[2]) > 0.0 for o in outs)  # it turned to drive ahead
-    # Hemmed in (no free point on its grid): the move aside, as without a map.
-    agent = agent_in("youbot1", "clear_place", now=50.0)
-    agent.ctx.mem.grid, agent.ctx.mem.grid_stamp_s = room_grid(0.7), 0.0
-    (x, y, yaw), _, _ = kinematic_base(
-        agent, (0.0, 0.0, 0.0), 50.0, DT,
-        lambda t, out: agent.phase != "clear_place" or t > 90.0,
-        laser=lambda pose: laser_scan(3.0))
-    assert agent.phase == "done" and agent.ctx.mem.clear_point_odom is None
-    assert yaw == 0.0 and x == pytest.approx(0.0, abs=1e-9)  # sideways
 
 
 def scan_with_wall(left_m: float) -> m.LaserScan:

@@ -105,12 +105,10 @@ class ServoConfig(BaseModel):
     # youBot_1 after "view"
     retreat_m: float = 0.30
     """youBot_1 backs off this far (odometry) after saying "left", then stows its arm ..."""
-    clear_side_m: float = 1.2
-    """... and goes at least this far from where its retreat ended (youBot_2 keeps clear of
-    that place until its depth image shows it empty: the box it samples, 0.45 m each way,
-    youBot_1's half diagonal 0.35 m and 0.4 m for the error of youBot_2's estimate) to a
-    point its grid shows free, by a planned path; without one, sideways, away from the
-    set-down spot if it saw the place code, else to its freer side ..."""
+    clear_side_m: float = 1.0
+    """... and drives sideways at least this far (youBot_2 watches the place where youBot_1
+    stood until it sees it empty): away from the set-down spot if it saw the place code, else
+    to its freer side ..."""
     clear_place_m: float = 1.5
     """... and on until it is this far from the spot (youBot_2 needs the room around it)."""
     sweep_radius_m: float = 0.65

@@ -17,7 +17,6 @@ and on the cells themselves only when that fails (a passage narrower than a bloc
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 from scipy import ndimage
@@ -368,59 +367,6 @@ def vantage_point(grid: OccupancyGrid, here_xy_m, looked_from_xy_m, clearance_m:
         if plan_path(grid, here, pts[i], clearance_m) is not None:
             return pts[i]
     return None
-
-
-def clear_point(grid: OccupancyGrid, here_xy_m, away_from_xy_m, min_away_m: float,
-                clearance_m: float, keep_off: Sequence[tuple[object, object, float]] = (),
-                reach_m: float = 1.0, room_m: float | None = None
-                ) -> tuple[np.ndarray, list[np.ndarray]] | None:
-    """Where to stand out of the way (odometry frame, m) and the planned path there: a cell
-    seen free, more than ``room_m`` (default ``clearance_m``) from every occupied cell, at
-    least ``min_away_m`` (and at most that plus ``reach_m``) from ``away_from_xy_m``, outside
-    every ``keep_off`` capsule ((a, b, radius m): the points within radius of the segment
-    a-b; a circle where a is b: a partner, the way it will take) and reachable by
-    :func:`plan_path` with ``clearance_m`` without entering them (but for one ``here`` is in:
-    the path leaves it); of the ``VANTAGE_TRIES`` nearest such cells (the straight line from
-    ``here``), the one with the shortest path. None without one."""
-    free, occupied = grid.free(), grid.occupied()
-    if occupied.any():
-        dist_m = ndimage.distance_transform_edt(~occupied) * grid.resolution_m
-    else:
-        dist_m = np.full(free.shape, np.inf)
-    step = max(1, int(round(VANTAGE_LATTICE_M / grid.resolution_m)))
-    rows, cols = np.nonzero(free & (dist_m > (clearance_m if room_m is None else room_m)))
-    keep = (rows % step == 0) & (cols % step == 0)
-    pts = np.stack([grid._centres_m[cols[keep]], grid._centres_m[rows[keep]]], axis=1)
-    away = np.linalg.norm(pts - np.asarray(away_from_xy_m, float)[:2], axis=1)
-    ok = (away >= min_away_m) & (away <= min_away_m + reach_m)
-    here = np.asarray(here_xy_m, float)[:2]
-    extra = np.zeros(free.shape, bool)
-    cells = None
-    for a, b, radius in keep_off:
-        a, b = np.asarray(a, float)[:2], np.asarray(b, float)[:2]
-        ok &= np.linalg.norm(pts - nearest_on_segment(a, b, pts), axis=1) >= radius
-        if float(np.linalg.norm(here - nearest_on_segment(a, b, here))) < radius:
-            continue  # from inside, the path leaves it
-        if cells is None:
-            cx, cy = np.meshgrid(grid._centres_m, grid._centres_m)
-            cells = np.stack([cx, cy], axis=-1)
-        inside = np.linalg.norm(cells - nearest_on_segment(a, b, cells), axis=-1)
-        extra |= inside <= max(0.0, radius - clearance_m)
-    pts = pts[ok]
-    best: tuple[float, np.ndarray, list[np.ndarray]] | None = None
-    for i in np.argsort(np.linalg.norm(pts - here, axis=1))[:VANTAGE_TRIES]:
-        path = plan_path(grid, here, pts[i], clearance_m, extra)
-        if path is None:
-            continue
-        length = path_length_m(path)
-        if best is None or length < best[0]:
-            best = (length, pts[i], path)
-    return None if best is None else (best[1], best[2])
-
-
-def path_length_m(path: list[np.ndarray]) -> float:
-    """The length of a path of waypoints (m)."""
-    return float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
 
 
 def _search(grid: OccupancyGrid, allowed: np.ndarray, cost: np.ndarray,

@@ -118,8 +118,6 @@ class Memory:
     the arm looked for it ..."""
     round_to_object_odom: np.ndarray | None = None
     """... and the point youBot_1 goes round to, to see it with nothing in the way."""
-    clear_point_odom: np.ndarray | None = None
-    """youBot_1, after the handover: where it goes to stand out of youBot_2's way."""
     grid: OccupancyGrid | None = None
     """youBot_1: its laser's occupancy grid (odometry frame), every scan integrated."""
     grid_stamp_s: float = -1.0

@@ -18,20 +18,13 @@ import py_trees
 from py_trees.common import Status
 
 from protocol.robot.sensors import PARTNER_CODE_TEXTS, T_PEDESTAL_QR_BOARDS
-from protocol.task import (
-    PARTNER_FOOTPRINT_M,
-    PARTNER_HALF_DIAGONAL_M,
-    WORKPIECE_LENGTH_M,
-    WORKPIECE_RADIUS_M,
-)
+from protocol.task import PARTNER_FOOTPRINT_M, WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from ..laws import Feature, ServoTask
 from ..mapping import (
     OccupancyGrid,
-    clear_point,
     match_scan,
     nearest_on_segment,
-    path_length_m,
     plan_path,
     vantage_point,
 )
@@ -115,9 +108,8 @@ class AlignWall(Leaf):
 
 
 class ClearPlace(Leaf):
-    """youBot_1, done, with no free point on its map to go to (:func:`_pick_clear_point`): it
-    moves sideways (youBot_2 is in front of it; the laser covers both sides), so that youBot_2
-    finds the way to the place free: ``clear_side_m`` at least, to
+    """youBot_1, done: it moves sideways (youBot_2 is in front of it; the laser covers both
+    sides), so that youBot_2 finds the way to the place free: ``clear_side_m`` at least, to
     the side that takes it further from the set-down spot if it saw the spot on the way (and
     on until it is ``clear_place_m`` from it), else to the freer side. It stops early where
     the laser shows less than ``explore_free_m`` free on that side."""
@@ -565,7 +557,7 @@ def _pick_round_to_object(ctx: Context) -> bool:
         path = plan_path(mem.grid, here, p, c.plan_clearance_m, extra)
         if path is None:
             continue
-        length = path_length_m(path)
+        length = float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())
         if best is None or length < best[0]:
             best = (length, p)
     if best is None:
@@ -573,58 +565,6 @@ def _pick_round_to_object(ctx: Context) -> bool:
     mem.round_to_object_odom = best[1]
     log.info("%.2f s: the way to the object is blocked: going round to (%.2f, %.2f)",
              ctx.now, *best[1])
-    return True
-
-
-CLEAR_ROOM_MARGIN_M = 0.05
-"""The point out of the way has nothing the grid shows within the laser's way check
-(``way_free_min_m`` ahead of the laser) and this margin, so that the drive reaches it from
-any side ..."""
-YOUBOT2_WAY_HALF_WIDTH_M = PARTNER_FOOTPRINT_M[1] / 2 + PARTNER_HALF_DIAGONAL_M + 0.3
-"""... it lies this far from the line youBot_2 takes to the set-down spot (youBot_2's half
-width, youBot_1's half diagonal and a margin) ..."""
-CLEAR_REACH_M = 2.0
-"""The point out of the way lies at most this much farther than ``clear_side_m`` (and the
-drive's tolerance) from where the retreat ended (handed over beside the set-down spot,
-youBot_1 has to go 1.5 m from it)."""
-
-
-def _pick_clear_point(ctx: Context) -> bool:
-    """After the handover: a point to stand out of youBot_2's way, as ``mem.clear_point_odom``
-    (:func:`..mapping.clear_point`): ``clear_side_m`` from here at least, with the drive's
-    ``point_tol_m`` on top (youBot_2 keeps clear of where youBot_1's retreat ends until its
-    depth image shows that place empty), where the grid shows room to drive straight to it
-    (``CLEAR_ROOM_MARGIN_M``), outside ``partner_clear_m`` of youBot_2 (where the laser shows its
-    chassis straight ahead) and, if youBot_1 saw the set-down spot, ``clear_place_m`` of the
-    spot and ``YOUBOT2_WAY_HALF_WIDTH_M`` of the line from youBot_2 to it (its way there,
-    where the point would also hide the place youBot_2 looks at from its depth camera); the
-    nearest by its planned path. False without one (the move aside instead)."""
-    mem, c, s = ctx.mem, ctx.c, ctx.s
-    mem.clear_point_odom = None
-    pose = s.pose_xy_yaw()
-    if pose is None or mem.grid is None:
-        return False
-    here = np.array(pose[:2])
-    keep_off: list[tuple[np.ndarray, np.ndarray, float]] = []
-    partner = None
-    ahead = s.laser_ahead_m()
-    if ahead is not None and s.laser is not None and ahead < s.laser.range_max_m:
-        heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
-        partner = here + heading * (float(LASER_XY_M[0]) + ahead + PARTNER_FOOTPRINT_M[0] / 2)
-        keep_off.append((partner, partner, c.partner_clear_m))
-    spot = mem.place_spot_odom
-    if spot is not None:
-        keep_off.append((spot, spot, c.clear_place_m))
-        if partner is not None:
-            keep_off.append((partner, spot, YOUBOT2_WAY_HALF_WIDTH_M))
-    found = clear_point(mem.grid, here, here, c.clear_side_m + c.point_tol_m,
-                        c.plan_clearance_m, keep_off, reach_m=CLEAR_REACH_M,
-                        room_m=float(LASER_XY_M[0]) + c.way_free_min_m + CLEAR_ROOM_MARGIN_M)
-    if found is None:
-        return False
-    mem.clear_point_odom = found[0]
-    log.info("%.2f s: clearing the way: to (%.2f, %.2f), %.2f m by the plan",
-             ctx.now, found[0][0], found[0][1], path_length_m(found[1]))
     return True
 
 
@@ -934,13 +874,8 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
                                          (-c.back_off_speed_mps, 0.0)), ctx,
               c.retreat_timeout_s),
         Phase("stow", ArmGoal("arm to stow pose", ctx, "stow"), ctx, c.arm_timeout_s),
-        Phase("clear_place", Sel("clear the way", memory=True, children=[
-            Seq("out of the way", memory=True, children=[
-                Known("a free point out of the way", ctx,
-                      lambda x: True if _pick_clear_point(x) else None),
-                DriveToPoint("drive there", ctx, lambda x: x.mem.clear_point_odom,
-                             c.point_tol_m, _way_free, plan=True)]),
-            ClearPlace("move aside", ctx)]), ctx, c.clear_place_timeout_s, timeout_ok=True),
+        Phase("clear_place", ClearPlace("move aside", ctx), ctx, c.clear_place_timeout_s,
+              timeout_ok=True),
     ])
 
 
