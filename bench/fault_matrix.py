@@ -21,6 +21,7 @@ moment ("ok 193.3 s", or the failure), and the restarts; ``--json FILE`` keeps t
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import pathlib
 import sys
@@ -47,16 +48,6 @@ MOMENTS = {
     "take": ("youbot2", "take", TAKE_AFTER_S),
 }
 """Each moment: the robot and phase whose first start it follows, and by how much (sim s)."""
-
-
-class Quiet:
-    """A progress stream that drops the eval's progress lines."""
-
-    def write(self, text: str) -> None:
-        pass
-
-    def flush(self) -> None:
-        pass
 
 
 def moments_from(episode: Episode) -> dict[str, float]:
@@ -105,7 +96,7 @@ def main() -> int:
             p.error(f"--baseline {args.baseline} has no episode of seed {args.seed}")
     else:
         print(f"seed {args.seed} without faults ...", file=sys.stderr, flush=True)
-        base = run_episodes([args.seed], config, progress=Quiet())[0].episode
+        base = run_episodes([args.seed], config, progress=io.StringIO())[0].episode
     try:
         moments = moments_from(base)
     except ValueError as exc:
@@ -119,14 +110,14 @@ def main() -> int:
 
     def run(spec: str) -> Episode:
         e = run_episodes([args.seed], replace(config, faults=(parse_fault(spec),)),
-                         progress=Quiet())[0].episode
+                         progress=io.StringIO())[0].episode
         print(f"  {spec}: {cell(e)}; restarts {e.restarts or 'none'}", file=sys.stderr,
               flush=True)
         return e
 
+    faults = [spec for *_, spec in specs]
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        done = dict(zip([s for *_, s in specs], pool.map(run, [s for *_, s in specs]),
-                        strict=True))
+        done = dict(zip(faults, pool.map(run, faults), strict=True))
     width = max(len(s) for s, *_ in specs)
     print(f"{'killed':{width}} | " + " | ".join(f"{k} ({v:g} s)" for k, v in moments.items()))
     for target in dict.fromkeys(s for s, *_ in specs):
