@@ -70,7 +70,7 @@ def test_a_restarted_youbot2_servo_learns_the_handover_from_youbot1s_queryable(
             # what the link learnt, though no episode was known before it.
             svc.agent.senses.on_joints(joints(0.043, False, 2200))  # open
             svc.on_clock(clock(2200))
-            assert svc.link.state == "view_heard" and svc.agent.phase == "face_object"
+            assert svc.link.state == "view_heard" and svc.agent.phase == "rejoin"
             assert svc.agent.phase_since == pytest.approx(2200 / 30.0)
     finally:
         stop.set()

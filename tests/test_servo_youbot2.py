@@ -315,9 +315,9 @@ def test_losing_the_object_while_backing_away_fails_it():
     agent.senses.on_word("left")
     agent.step(0.0, DT)
     assert agent.phase == "back_away"
-    agent.ctx.mem.last_goal_id = 7  # the take's goal, which the arm fails when the grip goes
-    agent.senses.on_arm_status(m.ArmStatus(stamp=0.1, goal_id=7, name="take", state="failed",
-                                           reason="object lost: grip gone"))
+    take = agent.ctx.send_goal("take", np.array([0.48, 0.0, 0.45]))  # the arm fails the take
+    agent.senses.on_arm_status(m.ArmStatus(  # when the grip goes
+        stamp=0.1, goal_id=take, name="take", state="failed", reason="object lost: grip gone"))
     agent.step(0.1, DT)
     assert agent.phase == "failed" and agent.failure.startswith("back_away: arm: object lost")
 
@@ -518,9 +518,9 @@ def stalled_inputs(agent: Agent, phase: str) -> None:
 
 def test_every_timeout_of_youbot2_is_defined():
     names = Agent("youbot2", C).phase_names
-    assert names == ["init", "wait_view", "face_object", "approach_object", "take", "wait_left",
-                     "back_away", "carry", "search_place", "align_place", "approach_place", "place",
-                     "leave", "stow"]
+    assert names == ["init", "wait_view", "rejoin", "face_object", "approach_object", "take",
+                     "wait_left", "back_away", "carry", "search_place", "align_place",
+                     "approach_place", "place", "leave", "stow"]
     for node in phases(Agent("youbot2", C).root):
         phase, timeout_s = node.name, node.timeout_s
         if phase == "wait_view":  # youBot_2 waits for youBot_1 as long as it takes
@@ -687,7 +687,46 @@ def test_a_restarted_servo_resumes_from_the_link_state(state, phase):
     assert agent.phase == phase and agent.phase_since == 80.0
     out = agent.step(80.0, DT)  # it goes on there: nothing before it again, no word again
     assert agent.phase == phase and agent.phase_since == 80.0 and out.words == []
-    assert (out.arm_goal and out.arm_goal.name) == ("release" if phase == "release" else None)
+    assert (out.arm_goal and out.arm_goal.name) == (
+        "release" if phase in ("release", "rejoin") else None)
+
+
+def test_a_restarted_youbot2_after_view_frees_its_arm_before_it_faces_the_object():
+    agent = Agent("youbot2", C)  # killed in its take: the arm may be reaching into the object
+    agent.senses.on_odom(odom(0.0))
+    agent.resume("view_heard", 80.0)
+    t = 80.0
+    goal = agent.step(t, DT).arm_goal
+    assert agent.phase == "rejoin" and goal.name == "release"  # open where it is, first
+    agent.senses.on_arm_status(m.ArmStatus(stamp=t, goal_id=goal.goal_id, name="release",
+                                           state="done"))
+    x = 0.0
+    while True:  # then straight back, the arm where it is
+        t += DT
+        out = agent.step(t, DT)
+        if out.arm_goal is not None:
+            break
+        assert out.twist[0] <= 0.0 and out.twist[1] == 0.0 and out.twist[2] == 0.0
+        x += out.twist[0] * DT
+        agent.senses.on_odom(odom(x))
+        assert t < 90.0
+    assert x == pytest.approx(-C.take_back_off_m, abs=0.02)
+    assert out.arm_goal.name == "search" and agent.phase == "rejoin"  # then out of the way
+    agent.senses.on_arm_status(m.ArmStatus(stamp=t, goal_id=out.arm_goal.goal_id,
+                                           name="search", state="done"))
+    agent.step(t + DT, DT)
+    assert agent.phase == "face_object"
+    fresh = Agent("youbot2", C)  # without a restart the arm went to its search pose first,
+    fresh.senses.on_joints(joints())  # so "view" goes on to face the object at once
+    goal = fresh.step(0.0, DT).arm_goal
+    assert goal.name == "search"
+    fresh.senses.on_arm_status(m.ArmStatus(stamp=0.0, goal_id=goal.goal_id, name="search",
+                                           state="done"))
+    fresh.step(DT, DT)
+    assert fresh.phase == "wait_view"
+    fresh.senses.on_word("view")
+    out = fresh.step(2 * DT, DT)
+    assert fresh.phase == "face_object" and out.arm_goal is None
 
 
 def test_a_restarted_youbot1_holding_the_object_holds_it_out_and_finds_youbot2():

@@ -208,9 +208,11 @@ def test_arm_goal_sends_one_goal_and_succeeds_on_done():
         assert ctx.cmd.arm_goal is None  # sent once only
     ctx.s.on_arm_status(arm_status(goal.goal_id + 1, "done"))  # someone else's goal
     assert tick(leaf, ctx, 0.3) == Status.RUNNING
-    ctx.s.on_arm_status(arm_status(goal.goal_id, "moving"))
+    ctx.s.on_arm_status(arm_status(goal.goal_id, "done", name="stow"))  # same id, not it
+    assert tick(leaf, ctx, 0.35) == Status.RUNNING
+    ctx.s.on_arm_status(arm_status(goal.goal_id, "moving", name="grasp"))
     assert tick(leaf, ctx, 0.4) == Status.RUNNING and leaf.feedback_message == "moving"
-    ctx.s.on_arm_status(arm_status(goal.goal_id, "done"))
+    ctx.s.on_arm_status(arm_status(goal.goal_id, "done", name="grasp"))
     assert tick(leaf, ctx, 0.5) == Status.SUCCESS
     assert ctx.cmd.arm_goal is None and ctx.failure is None
 
@@ -230,10 +232,20 @@ def test_arm_goal_unanswered_is_sent_again_with_the_same_id():
     # The arm's status (repeated every second while it works on it): no resend.
     for k in range(1, 8):
         t = resend_s + 0.1 + k
-        ctx.s.on_arm_status(arm_status(goal.goal_id, "moving", stamp=t))
+        ctx.s.on_arm_status(arm_status(goal.goal_id, "moving", name="stow", stamp=t))
         assert tick(leaf, ctx, t + 0.5) == Status.RUNNING and ctx.cmd.arm_goal is None
-    ctx.s.on_arm_status(arm_status(goal.goal_id, "done", stamp=20.0))
+    ctx.s.on_arm_status(arm_status(goal.goal_id, "done", name="stow", stamp=20.0))
     assert tick(leaf, ctx, 20.0) == Status.SUCCESS
+
+
+def test_a_restarted_servos_goals_follow_the_ids_the_arm_still_reports():
+    ctx = make_ctx()  # a new servo; the arm repeats the status of its predecessor's goal 2
+    ctx.s.on_arm_status(arm_status(2, "failed", "preempted", name="take"))
+    leaf = ArmGoal("release", ctx, "release")
+    tick(leaf, ctx, 0.0)
+    assert ctx.cmd.arm_goal.goal_id == 3  # not 1 or 2: no old status can answer it
+    ctx.s.on_arm_status(arm_status(3, "done", name="release"))
+    assert tick(leaf, ctx, 0.1) == Status.SUCCESS
 
 
 def test_arm_goal_without_target_sends_none_and_a_rerun_sends_a_new_goal():
@@ -264,7 +276,7 @@ def test_arm_goal_default_failure_kind_is_arm():
     ctx = make_ctx()
     leaf = ArmGoal("lift", ctx, "lift")
     tick(leaf, ctx, 0.0)
-    ctx.s.on_arm_status(arm_status(ctx.mem.last_goal_id, "failed", "unreachable"))
+    ctx.s.on_arm_status(arm_status(ctx.mem.last_goal_id, "failed", "unreachable", "lift"))
     assert tick(leaf, ctx, 0.1) == Status.FAILURE and ctx.failure.kind == "arm"
 
 

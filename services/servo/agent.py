@@ -24,9 +24,13 @@ from .tasks.core import Context, Phase, phases, tree_message, walk
 from .tasks.leaves import SayWord
 
 RESUME_PHASES = {"view_said": "wait_grasped", "grasped_heard": "release",
-                 "left_said": "retreat", "view_heard": "face_object",
+                 "left_said": "retreat", "view_heard": "rejoin",
                  "grasped_said": "wait_left", "left_heard": "back_away"}
-"""Where a restarted servo goes on, from the handover state its link learnt."""
+"""Where a restarted servo goes on, from the handover state its link learnt. youBot_2 after
+"view" does not know where its take stood (its arm may be reaching into the held object):
+``rejoin`` opens the gripper where it is, backs off and puts the arm out of the way before it
+faces the object again; in a run without a restart the arm was sent to that pose at the start,
+and the phase passes in the tick it begins."""
 RESUME_HOLDING_YOUBOT1 = "present"
 """Where a restarted youBot_1 goes on before any word when its gripper holds the object."""
 

@@ -148,6 +148,7 @@ class Context:
         """(sim s, why) the latest tick a guard held the robot back from where it drove."""
         self._goal_id = 0
         self._goal: m.ArmGoal | None = None
+        self._goal_names: dict[int, str] = {}
 
     def begin_tick(self, now: float, dt_s: float) -> None:
         self.now, self.dt_s = now, dt_s
@@ -157,8 +158,11 @@ class Context:
         self.cmd.twist = (float(v_l), float(v_t), float(omega))
 
     def send_goal(self, name: str, target_m=None) -> int:
-        """Queue the arm goal ``name`` (with its base_link target, m); its goal id."""
-        self._goal_id += 1
+        """Queue the arm goal ``name`` (with its base_link target, m); its goal id: after
+        every id this servo sent or heard of (the arm's statuses of a goal sent before a
+        restart keep coming, and must not answer a new goal)."""
+        self._goal_id = max(self._goal_id, max(self.s.arm_status, default=0)) + 1
+        self._goal_names[self._goal_id] = name
         self.cmd.arm_goal = self._goal = m.ArmGoal(
             stamp=self.now, goal_id=self._goal_id, name=name,
             target_base_m=None if target_m is None else tuple(float(v) for v in target_m[:3]))
@@ -171,13 +175,19 @@ class Context:
         if self._goal is not None and self._goal.goal_id == goal_id:
             self.cmd.arm_goal = self._goal.model_copy(update={"stamp": self.now})
 
+    def goal_status(self, goal_id: int) -> m.ArmStatus | None:
+        """The latest status of goal ``goal_id`` as this servo sent it (by id and name; None:
+        none heard)."""
+        st = self.s.arm_status.get(goal_id)
+        return st if st is not None and self._goal_names.get(goal_id) == st.name else None
+
     def goal_heard_s(self, goal_id: int) -> float | None:
         """The stamp of the latest status of ``goal_id`` (None: none heard)."""
-        st = self.s.arm_status.get(goal_id)
+        st = self.goal_status(goal_id)
         return None if st is None else st.stamp
 
     def goal_state(self, goal_id: int) -> tuple[str | None, str | None]:
-        st = self.s.arm_status.get(goal_id)
+        st = self.goal_status(goal_id)
         return (st.state, st.reason) if st else (None, None)
 
     def say(self, word: str) -> None:

@@ -651,7 +651,7 @@ class Holding(Condition):
     kind: FailureKind = "dropped"
 
     def check(self) -> str | None:
-        st = self.ctx.s.arm_status.get(self.ctx.mem.last_goal_id)
+        st = self.ctx.goal_status(self.ctx.mem.last_goal_id)
         if st is not None and st.state == "failed":
             return f"arm: {st.reason}"
         return None

@@ -19,6 +19,7 @@ from .core import Context, Leaf, Phase, Recover, guarded
 from .guards import KeepClear
 from .leaves import (
     ArmGoal,
+    ArmPoseIs,
     Do,
     DriveByOdometry,
     HeldFor,
@@ -193,6 +194,13 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         Phase("stow", ArmGoal("arm to stow pose", ctx, "stow"), ctx, c.arm_timeout_s)]),
         ctx)
 
+    rejoin = Phase("rejoin", Sel("the arm out of the way", memory=True, children=[
+        ArmPoseIs("sent to its search pose", ctx, "search"),
+        Seq("open, back off, arm out of the way", memory=True, children=[
+            ArmGoal("open where it is", ctx, "release"),
+            DriveByOdometry("back off", ctx, c.take_back_off_m, (-c.back_off_speed_mps, 0.0)),
+            ArmGoal("arm to search pose", ctx, "search")])]), ctx, c.take_timeout_s)
+
     face = ServoTask(Feature("e_x_px", "omega", c.gains_face_object))
     face_object = Phase("face_object", Seq("face the held object", memory=True, children=[
         Search("turn for the held object", ctx, f.blob_seen),
@@ -202,6 +210,7 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
     return Seq("youbot2", memory=True, children=[
         Phase("init", ArmGoal("arm to search pose", ctx, "search"), ctx, c.arm_timeout_s),
         Phase("wait_view", WaitForWord("wait for view", ctx, "view"), ctx, None),
+        rejoin,
         face_object,
         take,
         SayWord("say grasped", ctx, "grasped"),
