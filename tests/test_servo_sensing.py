@@ -33,21 +33,22 @@ def sim():
 
 
 def youbot2_after_left(sim: Simulation, youbot1_xy_m, youbot2_yaw_rad: float = 0.0,
-                       youbot2_x_m: float = -1.0, youbot1_yaw_rad: float = math.pi) -> Agent:
-    """youBot_2 carrying at (``youbot2_x_m``, 0) and youBot_1 stowed at ``youbot1_xy_m``
-    (room frame); youBot_2's agent in search_place, remembering youBot_1 at
-    ``REMEMBERED_XY_M``, with one depth image of that scene."""
-    sim.robots["youbot2"].reset((youbot2_x_m, 0.0, youbot2_yaw_rad),
+                       youbot2_x_m: float = -1.0, youbot1_yaw_rad: float = math.pi,
+                       remembered_xy_m=REMEMBERED_XY_M, youbot2_y_m: float = 0.0) -> Agent:
+    """youBot_2 carrying at (``youbot2_x_m``, ``youbot2_y_m``) and youBot_1 stowed at
+    ``youbot1_xy_m`` (room frame); youBot_2's agent in search_place, remembering youBot_1 at
+    ``remembered_xy_m``, with one depth image of that scene."""
+    sim.robots["youbot2"].reset((youbot2_x_m, youbot2_y_m, youbot2_yaw_rad),
                                 q_arm_rad=ArmConfig().carry_q_youbot2_rad)
     sim.robots["youbot1"].reset((*youbot1_xy_m, youbot1_yaw_rad))
     sim.step_tick()
     agent = agent_at("youbot2", "search_place")
     s = agent.senses
-    s.on_odom(odom(youbot2_x_m, 0.0, youbot2_yaw_rad))
+    s.on_odom(odom(youbot2_x_m, youbot2_y_m, youbot2_yaw_rad))
     s.on_joints(sim.joint_state("youbot2"))
     s.on_camera_info(sim.camera_info("youbot2"))
     s.on_depth(sim.render_camera("youbot2")[1].pixels, 0.0)
-    agent.ctx.mem.partner_xy_odom = np.array(REMEMBERED_XY_M)
+    agent.ctx.mem.partner_xy_odom = np.array(remembered_xy_m)
     return agent
 
 
@@ -55,7 +56,24 @@ def box_empty(agent: Agent) -> bool | None:
     """Senses.partner_box_empty on youBot_1's remembered place, with the servo's settings."""
     return agent.senses.partner_box_empty(
         agent.ctx.mem.partner_xy_odom, C.partner_box_half_m, C.partner_box_heights_m,
-        C.partner_occupied_margin_m, C.partner_in_frame_frac, C.partner_min_samples)
+        C.partner_occupied_margin_m, C.partner_in_frame_frac, C.partner_min_samples,
+        C.partner_box_beyond_m)
+
+
+def test_a_wall_behind_youbot1s_place_is_not_youbot1(sim):
+    # The place 0.41 m before the +x wall (its inner face at x = 2 m): the box about it
+    # (0.45 m each way) reaches 4 cm into the wall, whose surface is nearer than the box's
+    # far samples. youBot_1 gone sideways: the place is free; youBot_1 back there: it is not.
+    place = (world.ROOM_HALF_SIZE_M - 0.41, 1.0)
+    gone = youbot2_after_left(sim, (0.5, -1.0), youbot2_x_m=place[0] - 1.4, youbot2_y_m=1.0,
+                              remembered_xy_m=place)
+    assert box_empty(gone) is True
+    assert gone.senses.partner_box_empty(  # judging the whole box, the wall would count
+        np.array(place), C.partner_box_half_m, C.partner_box_heights_m,
+        C.partner_occupied_margin_m, C.partner_in_frame_frac, C.partner_min_samples) is False
+    there = youbot2_after_left(sim, place, youbot2_x_m=place[0] - 1.4, youbot2_y_m=1.0,
+                               remembered_xy_m=place, youbot1_yaw_rad=math.pi / 2)
+    assert box_empty(there) is False
 
 
 def frames(agent: Agent, n: int) -> None:

@@ -203,6 +203,11 @@ class ServoConfig(BaseModel):
     """the box must lie this much within the image's columns (beyond the depth minimum) ..."""
     partner_min_samples: int = 20
     """the box counts as seen empty with at least this many samples seen through ..."""
+    partner_box_beyond_m: float = 0.1
+    """... of those at most this much deeper (along the camera's axis) than the place's
+    centre: youBot_1 standing there (within 0.1 m) shows its near side at least 0.19 m (its
+    half-width) before its centre, so a surface found only farther (a wall behind the place)
+    is not youBot_1 ..."""
     partner_gone_frames: int = 3
     """... in this many frames in a row: then youBot_2 no longer keeps clear of it."""
 

@@ -337,13 +337,17 @@ class Senses:
 
     def partner_box_empty(self, centre_odom: np.ndarray, half_m: float,
                           heights_m: tuple[float, ...], occupied_margin_m: float,
-                          in_frame_frac: float, min_samples: int) -> bool | None:
+                          in_frame_frac: float, min_samples: int,
+                          beyond_m: float = math.inf) -> bool | None:
         """Whether a box of sample points about an odometry-frame point (``half_m`` each way,
         at ``heights_m``) is free in the latest depth image: True when at least
         ``min_samples`` of them are seen through (a valid depth beyond them) and none is at or
         behind a surface, False when one is (even with the box partly in view), None when the
         box is not in view (less than ``in_frame_frac`` of it within the image's columns and
-        beyond the depth minimum) or too few samples have a return."""
+        beyond the depth minimum) or too few samples have a return. Only samples at most
+        ``beyond_m`` deeper than the point (along the optical axis) are judged: a body
+        standing at the point shows its near side nearer than that, so a surface only
+        beyond (a wall behind the place) is not it."""
         i, depth, T = self.info, self.depth_mm, self.T_base_camera()
         centre = self.to_base(centre_odom)
         if i is None or depth is None or T is None or centre is None:
@@ -354,8 +358,10 @@ class Senses:
         gx, gy, gz = np.meshgrid(g, g, np.asarray(heights_m), indexing="ij")
         pts = np.c_[gx.ravel() + centre[0], gy.ravel() + centre[1], gz.ravel(),
                     np.ones(gx.size)]
-        pc = (np.linalg.inv(T) @ pts.T)[:3]
+        T_inv = np.linalg.inv(T)
+        pc = (T_inv @ pts.T)[:3]
         z = pc[2]
+        z_centre = float(T_inv[2] @ np.array([centre[0], centre[1], np.mean(heights_m), 1.0]))
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.floor(i.fx_px * pc[0] / z + i.cx_px + 0.5)
             v = np.floor(i.fy_px * pc[1] / z + i.cy_px + 0.5)
@@ -363,7 +369,7 @@ class Senses:
         seen = in_frame & (v >= 0) & (v < i.height)
         meas = np.zeros(z.shape)
         meas[seen] = depth[v[seen].astype(int), u[seen].astype(int)] / 1000.0
-        seen &= meas > 0.0
+        seen &= (meas > 0.0) & (z <= z_centre + beyond_m)
         if np.any(seen & (meas < z + occupied_margin_m)):
             return False
         if in_frame.mean() < in_frame_frac:

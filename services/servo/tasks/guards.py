@@ -170,7 +170,8 @@ class KeepClear(py_trees.decorators.Decorator):
         self._depth_stamp = s.depth_stamp
         empty = s.partner_box_empty(mem.partner_xy_odom, c.partner_box_half_m,
                                     c.partner_box_heights_m, c.partner_occupied_margin_m,
-                                    c.partner_in_frame_frac, c.partner_min_samples)
+                                    c.partner_in_frame_frac, c.partner_min_samples,
+                                    c.partner_box_beyond_m)
         if empty is None:
             return  # not in view: no news
         self._empty_frames = self._empty_frames + 1 if empty else 0
