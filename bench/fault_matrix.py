@@ -73,7 +73,7 @@ def dropped(e: Episode) -> bool:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     p.add_argument("--seed", type=int, required=True)
     p.add_argument("--baseline", metavar="FILE",
                    help="a `handover eval --json` file with this seed's run without faults")
