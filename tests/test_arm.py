@@ -715,6 +715,28 @@ def test_lockstep_service_acts_at_the_servos_ack(session, client_settings):
     sub.undeclare()
 
 
+def test_a_lockstep_arm_acts_only_at_its_servos_ack_never_at_a_repeated_clock(client_settings):
+    """A repeated tick (the sim waits for someone) does not make the arm act on its own: had
+    the servo not yet answered it, the servo's goal of that tick would come after the arm's
+    action, a tick late, and the run would depend on which process came up first."""
+    from protocol.session import open_session
+
+    with open_session(client_settings) as arm_session:
+        node = Node(arm_session, Keys(), "youbot1", "arm")
+        svc = ArmService(node, C, lockstep=True)
+        acks: list[tuple[int, int]] = []
+        node.ack = lambda tick, episode, stamp: acks.append((episode, tick))
+        svc.on_joints(FakeArm(Q_TUCKED).state())
+        for _ in range(3):
+            svc.on_clock(m.Clock(stamp=0.0, tick=0, dt_s=DT_S, episode=0))
+        assert acks == [] and svc.executor.status is None
+        svc.on_goal(goal(1, "search"))  # the servo's goal of tick 0, then its ack
+        svc.on_servo_ack(m.LockstepAck(stamp=0.0, tick=0, episode=0))
+        svc.on_servo_ack(m.LockstepAck(stamp=0.0, tick=0, episode=0))  # its re-ack of a repeat
+        assert acks == [(0, 0)] and svc.executor.busy
+        assert (svc.executor.status.goal_id, svc.executor.status.state) == (1, "moving")
+
+
 def test_realtime_service_acts_on_every_joint_state(session, client_settings):
     from protocol.session import open_session
 

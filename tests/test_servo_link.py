@@ -167,6 +167,31 @@ def test_a_restarted_youbot1_servo_goes_on_from_its_own_grip(client_settings, op
         assert svc.agent.phase == phase
 
 
+def test_a_lockstep_servo_acks_every_repeat_of_a_tick_it_answered_and_acts_once(
+        client_settings):
+    """The sim repeats a tick while an ack is missing (a lost one, or an arm restarted after
+    the servo's ack, which acts only at that ack): the servo acks it again without acting."""
+    with open_session(client_settings) as s1:
+        node = Node(s1, client_settings.keys, "youbot2", "servo")
+        svc = ServoService(node, ServoConfig(), lockstep=True)
+        acks: list[tuple[int, int]] = []
+        sent: list[str] = []
+        node.ack = lambda tick, episode, stamp: acks.append((episode, tick))
+        publish = node.publish
+        node.publish = lambda key, msg: (sent.append(key), publish(key, msg))
+        svc.agent.senses.on_joints(joints(0.043, False, 0))
+        svc.on_clock(clock(0))
+        acted = len(sent)
+        assert acks == [(1, 0)] and acted > 0 and svc.agent.phase == "init"
+        svc.on_clock(clock(0))  # the repeat
+        assert acks == [(1, 0), (1, 0)] and len(sent) == acted  # acked again, nothing sent
+        svc.agent.senses.on_joints(joints(0.043, False, 1))
+        svc.on_clock(clock(1))
+        assert acks[-1] == (1, 1) and len(sent) > acted
+        svc.on_clock(clock(0))  # an older tick: neither acted on nor acked
+        assert acks[-1] == (1, 1) and len(acks) == 3
+
+
 def test_bad_link_flags_exit_with_the_reason():
     import argparse
 

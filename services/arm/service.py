@@ -5,8 +5,11 @@ lockstep, the servo's ack; publishes ``arm/cmd``, ``gripper/cmd`` and ``arm/stat
 
 Lockstep: the arm acts once per tick, when the servo's :class:`~protocol.messages.LockstepAck`
 for tick k arrives (by then the tick's joint state and any goal the servo sent are in the
-ordered inbox, before the ack), then acks tick k itself. Realtime: it acts on every joint state.
-A new episode (``Clock.episode`` changes) resets the executor.
+ordered inbox, before the ack), then acks tick k itself, and only then: an arm restarted after
+the servo's ack of tick k gets it again when the sim repeats tick k (the servo acks every repeat
+of a tick it answered), so what the arm does at a tick never depends on which process came up
+first. Realtime: it acts on every joint state. A new episode (``Clock.episode`` changes) resets
+the executor.
 """
 
 from __future__ import annotations
@@ -32,8 +35,6 @@ class ArmService:
         self.joints: m.JointState | None = None
         self.episode: int | None = None
         self.acked: tuple[int, int] = (-1, -1)  # (episode, tick) last acked
-        self.clock_seen: tuple[int, int] = (-1, -1)
-        self.servo_heard = False  # a servo ack came this episode
         self.stale_joints = 0
         k, r = self.k, self.robot
         node.on(k.clock, m.Clock, self.on_clock)
@@ -54,20 +55,10 @@ class ArmService:
             self.episode = episode
             self.executor.reset()
             self.acked = (episode, -1)
-            self.servo_heard = False
         return True
 
     def on_clock(self, clock: m.Clock) -> None:
-        if not self._episode(clock.episode):
-            return
-        tick = (clock.episode, clock.tick)
-        repeat = tick == self.clock_seen
-        self.clock_seen = tick
-        # Joined after the servo's ack of this tick: the sim repeats the tick for the missing
-        # responder, but the servo does not ack it again. Act on the repeat, once, at startup.
-        if self.lockstep and repeat and not self.servo_heard and tick > self.acked:
-            self.node.log.info("tick %d repeated without a servo ack: acting on it", clock.tick)
-            self.act(clock.stamp, clock.tick, clock.episode)
+        self._episode(clock.episode)
 
     def on_joints(self, js: m.JointState) -> None:
         self.joints = js
@@ -82,7 +73,6 @@ class ArmService:
     def on_servo_ack(self, ack: m.LockstepAck) -> None:
         if not self._episode(ack.episode):
             return
-        self.servo_heard = True
         if (ack.episode, ack.tick) <= self.acked:
             return  # already answered
         self.act(ack.stamp, ack.tick, ack.episode)

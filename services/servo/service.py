@@ -3,7 +3,9 @@
 Subscribes only to its own robot's sensor and service keys and to the link addressed to it;
 publishes the wheel speeds (inverse eq. 1), arm goals, words, the errors and the phase. In
 lockstep it acts once per sim tick, at the clock that closes the tick, after the perception
-results of that tick's frame have arrived; then it acks (see services/runtime.py).
+results of that tick's frame have arrived; then it acks (see services/runtime.py). A repeat
+of a tick it answered (the sim waits for a lost ack, or for an arm that missed it) is acked
+again, not acted on.
 
 The words go through a :class:`protocol.handover.LinkEnd` (sequence numbers, acks, resends,
 ``--link-loss`` / ``--link-delay`` impairment). A queryable on its own link key answers the
@@ -210,7 +212,11 @@ class ServoService:
             self.link = self._new_link()
             self._refused = 0
         if (clock.episode, clock.tick) <= self.last_tick:
-            return  # a repeat of a tick already answered
+            if self.lockstep and (clock.episode, clock.tick) == self.last_tick:
+                # The sim repeats a tick while an ack is missing: ours may have been lost, or
+                # the arm (restarted) missed it and acts only on our ack. Ack again; act once.
+                self.node.ack(clock.tick, clock.episode, clock.stamp)
+            return
         self.pending = clock
         self.try_act()
 
