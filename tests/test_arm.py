@@ -730,10 +730,16 @@ def test_a_lockstep_arm_acts_only_at_its_servos_ack_never_at_a_repeated_clock(cl
         for _ in range(3):
             svc.on_clock(m.Clock(stamp=0.0, tick=0, dt_s=DT_S, episode=0))
         assert acks == [] and svc.executor.status is None
+        sent: list[str] = []
+        publish = node.publish
+        node.publish = lambda key, msg: (sent.append(key), publish(key, msg))
         svc.on_goal(goal(1, "search"))  # the servo's goal of tick 0, then its ack
         svc.on_servo_ack(m.LockstepAck(stamp=0.0, tick=0, episode=0))
+        acted = len(sent)
+        assert acks == [(0, 0)] and acted > 0
         svc.on_servo_ack(m.LockstepAck(stamp=0.0, tick=0, episode=0))  # its re-ack of a repeat
-        assert acks == [(0, 0)] and svc.executor.busy
+        assert acks == [(0, 0), (0, 0)] and len(sent) == acted  # acked again, not acted on
+        assert svc.executor.busy
         assert (svc.executor.status.goal_id, svc.executor.status.state) == (1, "moving")
 
 
@@ -811,6 +817,7 @@ def test_grasp_lift_present_in_the_sim_holds_by_friction():
                                                                   abs=0.005)
         assert took["pre_grasp"] < 2.0 and took["grasp"] < 2.5 and took["lift"] < 1.5
         assert took["present"] < 1.5
+
         for _ in range(60):  # hold it for 2 s
             out = ex.update(sim.time_s, sim.joint_state("youbot1"))
             assert not [s for s in out.statuses if s.state == "failed"]

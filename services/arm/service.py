@@ -8,7 +8,8 @@ for tick k arrives (by then the tick's joint state and any goal the servo sent a
 ordered inbox, before the ack), then acks tick k itself, and only then: an arm restarted after
 the servo's ack of tick k gets it again when the sim repeats tick k (the servo acks every repeat
 of a tick it answered), so what the arm does at a tick never depends on which process came up
-first. Realtime: it acts on every joint state. A new episode (``Clock.episode`` changes) resets
+first; a re-ack of the tick it answered is acked again (its own ack may have been lost), not
+acted on. Realtime: it acts on every joint state. A new episode (``Clock.episode`` changes) resets
 the executor.
 """
 
@@ -74,7 +75,9 @@ class ArmService:
         if not self._episode(ack.episode):
             return
         if (ack.episode, ack.tick) <= self.acked:
-            return  # already answered
+            if (ack.episode, ack.tick) == self.acked:  # the servo's re-ack of a repeated tick:
+                self.node.ack(ack.tick, ack.episode, ack.stamp)  # ours may have been lost
+            return  # answered: not acted on again
         self.act(ack.stamp, ack.tick, ack.episode)
 
     # -- acting ---------------------------------------------------------------------------
