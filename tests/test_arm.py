@@ -817,7 +817,6 @@ def test_grasp_lift_present_in_the_sim_holds_by_friction():
                                                                   abs=0.005)
         assert took["pre_grasp"] < 2.0 and took["grasp"] < 2.5 and took["lift"] < 1.5
         assert took["present"] < 1.5
-
         for _ in range(60):  # hold it for 2 s
             out = ex.update(sim.time_s, sim.joint_state("youbot1"))
             assert not [s for s in out.statuses if s.state == "failed"]
