@@ -26,3 +26,9 @@ def client_settings(router_endpoint) -> ZenohSettings:
 def session(client_settings):
     with open_session(client_settings) as s:
         yield s
+
+
+def pytest_collection_modifyitems(items):
+    """The Docker tests run last: scripts/test.sh builds their images in the background while
+    the other tests run (scripts/docker_images.sh)."""
+    items.sort(key=lambda item: item.get_closest_marker("docker") is not None)

@@ -1,7 +1,8 @@
 """docker-compose.yml run by Docker Compose, as README's Deployment section says to (issue 17).
 
-No container registry is needed: the project image is built on the Debian 12 root of
-scripts/docker_base.sh (debootstrap + `docker import`) and installs from its wheelhouse, and
+No container registry is needed: scripts/docker_images.sh builds the project image on the
+Debian 12 root of scripts/docker_base.sh (debootstrap + `docker import`), installing from its
+wheelhouse (scripts/test.sh starts that build in the background as the suite begins), and
 the router is the project image's `handover router` with the same deploy/zenoh-router.json5
 (docker-compose.local-router.yml) in place of eclipse/zenoh. Then, in order: every service
 healthy (the image's HEALTHCHECK, `handover health`); the `zenoh` CLI on the host, as the
@@ -33,7 +34,7 @@ from handover.compose import DASHBOARD_PORT, LOCAL_ROUTER_FILE, ROUTER_PORT
 from handover.processes import PROCESS_TABLE
 from protocol.keys import ROBOTS, Keys
 
-pytestmark = [pytest.mark.docker, pytest.mark.slow, pytest.mark.timeout(1500)]
+pytestmark = [pytest.mark.docker, pytest.mark.slow, pytest.mark.timeout(2400)]
 
 PROJECT = "youbot-handover-test"
 """The compose project of the test (its containers and network are named after it)."""
@@ -156,10 +157,10 @@ class CliSubscriber:
         self.err.close()
 
 
-def build_base() -> str:
-    """The registry-free base image (cached by tag); its tag."""
-    out = run(["bash", "scripts/docker_base.sh"], timeout_s=900)
-    return out.strip().splitlines()[-1]
+def build_images() -> None:
+    """The registry-free base and the project image on it (scripts/docker_images.sh: cached
+    by Docker; waits for the build scripts/test.sh started in the background, if any)."""
+    run(["bash", "scripts/docker_images.sh"], timeout_s=1500)
 
 
 @pytest.mark.skipif(why_no_docker() is not None, reason=str(why_no_docker()))
@@ -170,9 +171,7 @@ def test_docker_compose_runs_the_whole_system(tmp_path):
     for port in (ROUTER_PORT, DASHBOARD_PORT):
         assert port_free(port), (f"127.0.0.1:{port} is taken (a stack or `handover up` "
                                  f"running?): the test publishes the compose file's ports")
-    base = build_base()
-    run([*compose, "build", "--build-arg", f"BASE={base}", "--build-arg", "PIP_WHEELS=/wheels"],
-        timeout_s=900)
+    build_images()
     subs: list[CliSubscriber] = []
     try:
         run([*compose, "up", "-d"], timeout_s=300)
