@@ -354,6 +354,27 @@ class Children:
         self.stop()
 
 
+def open_robot_routers(stack: contextlib.ExitStack, site_router, site_endpoint: str,
+                       users_file: str | None, keys: Keys
+                       ) -> tuple[dict[str, str], dict[str, LinkRelay]]:
+    """The per-robot topology's routers, entered on ``stack``: for each robot a router on a
+    free loopback port (with the access control of ``users_file``, if any) that links, as a
+    router, to ``site_router`` (listening on ``site_endpoint``) through a :class:`LinkRelay`,
+    and holds the liveliness token ``<root>/alive/<robot>/router``. Returns each robot's
+    router endpoint (what its services connect to) and its relay (what cuts the link)."""
+    site_zid = str(site_router.info.zid())
+    connect: dict[str, str] = {}
+    relays: dict[str, LinkRelay] = {}
+    for robot in ROBOTS:
+        relay = stack.enter_context(LinkRelay.to_endpoint(site_endpoint))
+        endpoint = free_loopback_endpoint()
+        r = stack.enter_context(open_router([endpoint], users_file=users_file, keys=keys,
+                                            uplink=Uplink(robot, relay.endpoint, site_zid)))
+        stack.enter_context(r.liveliness().declare_token(keys.alive(robot, "router")))
+        connect[robot], relays[robot] = endpoint, relay
+    return connect, relays
+
+
 def run_up(config: UpConfig, sink=None) -> int:
     """Run the system until stopped; return the exit code (0 unless the sim failed, or a child
     died more often than the restart policy allows)."""
@@ -394,18 +415,11 @@ def run_up(config: UpConfig, sink=None) -> int:
             connect: dict[str, str] = {}  # robot -> its router's endpoint (per-robot)
             relays: dict[str, LinkRelay] = {}
             if config.topology == "per-robot":
-                site_zid = str(router.info.zid())
+                connect, relays = open_robot_routers(robot_routers, router, config.listen[0],
+                                                     users_file, keys)
                 for robot in ROBOTS:
-                    relay = robot_routers.enter_context(LinkRelay.to_endpoint(config.listen[0]))
-                    endpoint = free_loopback_endpoint()
-                    r = robot_routers.enter_context(open_router(
-                        [endpoint], users_file=users_file, keys=keys,
-                        uplink=Uplink(robot, relay.endpoint, site_zid)))
-                    robot_routers.enter_context(
-                        r.liveliness().declare_token(keys.alive(robot, "router")))
-                    connect[robot], relays[robot] = endpoint, relay
-                    children.say(f"{robot}'s router listening on {endpoint} ({acl}), linked to "
-                                 f"the site router through {relay.endpoint}")
+                    children.say(f"{robot}'s router listening on {connect[robot]} ({acl}), "
+                                 f"linked to the site router through {relays[robot].endpoint}")
             cuts_until: dict[str, float] = {}
 
             def start(spec: ProcessSpec) -> None:

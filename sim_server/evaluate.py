@@ -74,6 +74,7 @@ phases as it runs; the children's output goes to ``--log FILE``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -91,15 +92,29 @@ from dataclasses import asdict, dataclass, field
 import zenoh
 
 from handover.access import credentials, identity_env, write_users_file
-from handover.launcher import Children, RestartPolicy, Supervisor, child_env
+from handover.launcher import (
+    TOPOLOGIES,
+    Children,
+    RestartPolicy,
+    Supervisor,
+    child_env,
+    open_robot_routers,
+)
 from handover.processes import HEADLESS_TABLE, ProcessSpec
+from handover.relay import LinkRelay
 from handover.router import RouterError, free_loopback_endpoint, open_router
 from protocol import codec
 from protocol import messages as m
 from protocol.handover import add_link_arguments, link_fault_args
 from protocol.keys import ROBOTS, Keys
 from protocol.robot import OPEN_GAP_M, finger_positions_to_opening_m
-from protocol.session import RouterUnreachable, ZenohSettings, open_session, wait_matching
+from protocol.session import (
+    ENV,
+    RouterUnreachable,
+    ZenohSettings,
+    open_session,
+    wait_matching,
+)
 from protocol.task import WORKPIECE_LENGTH_M, WORKPIECE_RADIUS_M
 
 from .faults import Fault, link_outage_args, parse_fault, process_faults
@@ -512,7 +527,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="inject a fault, reproducibly (repeatable): kill:ROBOT/SERVICE@T "
                         "(SIGKILL at sim time T s; restarted as `up` does), "
                         "stop:ROBOT/SERVICE@T+D (SIGSTOP for D s of wall time), "
-                        "drop-link@T+D (the robots' link down for D s of sim time)")
+                        "drop-link@T+D (the robots' link down for D s of sim time), "
+                        "cut:ROBOT@T+D (with --topology per-robot: ROBOT's router cut off "
+                        "the site router for D s of wall time)")
+    p.add_argument("--topology", choices=TOPOLOGIES, default="single",
+                   help="single: every process a client of the episode's router; per-robot: "
+                        "each robot's services clients of a router of the robot's own, linked "
+                        "to the site router (the sim's) through a relay, as `handover up "
+                        "--topology per-robot` (default %(default)s)")
 
 
 CORES_PER_EPISODE = 1.5
@@ -545,9 +567,14 @@ def run(args: argparse.Namespace) -> int:
                          "by the cluster's CPUs)")
     if args.html is not None and os.path.isfile(args.html):
         raise SystemExit(f"handover eval: --html {args.html}: is a file, not a directory")
-    config = EvalConfig(max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
-                        root=args.root, link_loss=args.link_loss, link_delay_s=args.link_delay,
-                        trace=args.trace is not None or args.html is not None, faults=faults)
+    try:
+        config = EvalConfig(max_sim_time_s=args.max_sim_time, camera_size=args.camera_size,
+                            root=args.root, link_loss=args.link_loss,
+                            link_delay_s=args.link_delay,
+                            trace=args.trace is not None or args.html is not None,
+                            faults=faults, topology=args.topology)
+    except ValueError as exc:
+        raise SystemExit(f"handover eval: {exc}") from None
     stop = threading.Event()
 
     def interrupted(signum, _frame):  # stop every episode; the finished ones are still written
@@ -692,6 +719,7 @@ def provenance(config: EvalConfig, *, jobs: int | None = 1, ray: str | None = No
         "packages": packages,
         "link": {"loss": config.link_loss, "delay_s": config.link_delay_s},
         "faults": [str(f) for f in config.faults],
+        "topology": config.topology,
         "max_sim_time_s": config.max_sim_time_s,
         "camera_size": config.camera_size,
         "jobs": jobs,
@@ -723,8 +751,19 @@ class EvalConfig:
     """Faults to inject in every episode (:mod:`.faults`)."""
     restart: RestartPolicy = field(default_factory=RestartPolicy)
     """How a robot service that dies is restarted (as in ``handover up``)."""
+    topology: str = "single"
+    """"single": every process a client of the episode's router. "per-robot": each robot's
+    services are clients of a router of the robot's own, linked to the episode's (the site's:
+    the sim's, the judge's) through a relay a ``cut`` fault cuts (``handover up --topology
+    per-robot``)."""
 
     def __post_init__(self) -> None:
+        if self.topology not in TOPOLOGIES:
+            raise ValueError(f"--topology must be one of {', '.join(TOPOLOGIES)}, "
+                             f"got {self.topology!r}")
+        if self.topology != "per-robot" and any(f.kind == "cut" for f in self.faults):
+            raise ValueError("a cut fault (cut:ROBOT@T+D) needs --topology per-robot: it "
+                             "cuts a robot's router off the site router")
         link_fault_args(self.link_loss, self.link_delay_s)  # ValueError when out of range
         parse_camera_size(self.camera_size)
         if not self.max_sim_time_s > 0:
@@ -793,12 +832,22 @@ def run_episode(seed: int, config: EvalConfig, *, progress: Progress | None = No
         users_file = write_users_file(tmp)
         router, endpoint = _open_private_router(users_file, keys)
         try:
-            with router, Children(child_env([endpoint], config.root), sink=log) as children:
+            with router, contextlib.ExitStack() as robot_routers, \
+                    Children(child_env([endpoint], config.root), sink=log) as children:
+                connect: dict[str, str] = {}  # robot -> its router (per-robot topology)
+                relays: dict[str, LinkRelay] = {}
+                if config.topology == "per-robot":
+                    connect, relays = open_robot_routers(robot_routers, router, endpoint,
+                                                         users_file, keys)
+
                 def start(spec: ProcessSpec) -> None:
+                    env = identity_env(spec.identity)
+                    if spec.robot in connect:
+                        env = {**env, ENV["connect"]: connect[spec.robot]}
                     children.start(spec, child_args(
                         spec, seed=seed, camera_size=config.camera_size, responders=responders,
                         link_loss=config.link_loss, link_delay_s=config.link_delay_s,
-                        faults=config.faults), identity_env(spec.identity))
+                        faults=config.faults), env)
 
                 for spec in HEADLESS_TABLE:
                     start(spec)
@@ -807,7 +856,8 @@ def run_episode(seed: int, config: EvalConfig, *, progress: Progress | None = No
                 try:
                     with open_session(settings) as session:
                         episode, trace = _judge_episode(session, keys, seed, config,
-                                                        children, start, progress, stop)
+                                                        children, start, progress, stop,
+                                                        relays)
                 except (RuntimeError, RouterUnreachable) as exc:
                     episode, trace = Episode(seed, failure=f"eval: {exc}"), ""
         finally:
@@ -831,17 +881,19 @@ def _open_private_router(users_file: str, keys: Keys, tries: int = 5):
 
 
 class _Faults:
-    """The kills and stops of an episode, each done with the sim paused at its tick, and the
-    supervisor that restarts what dies (pure bookkeeping; the eval loop does the I/O)."""
+    """The kills, stops and cuts of an episode, each done with the sim paused at its tick, and
+    the supervisor that restarts what dies (pure bookkeeping; the eval loop does the I/O)."""
 
     def __init__(self, config: EvalConfig, children: Children,
-                 start: Callable[[ProcessSpec], None]) -> None:
+                 start: Callable[[ProcessSpec], None],
+                 relays: dict[str, LinkRelay] | None = None) -> None:
         from .config import SimConfig
 
         tick_s = SimConfig().dt_tick_s  # eval runs the sim at its default tick rate
         self.pending = [(math.ceil(f.at_s / tick_s - 1e-9), f)
                         for f in process_faults(config.faults)]
         self.children, self.start = children, start
+        self.relays = relays or {}  # robot -> the relay of its router's link (per-robot)
         self.supervisor = Supervisor(config.restart)
         self.resume_at: list[tuple[float, int]] = []  # (wall time, pid) of SIGCONTs to send
         self.done: list[str] = []
@@ -859,6 +911,11 @@ class _Faults:
             return False
         while self.pending and self.pending[0][0] <= status.tick:
             _, f = self.pending.pop(0)
+            if f.kind == "cut":
+                self.relays[f.target].cut(f.duration_s)
+                self.done.append(f"{f} at tick {status.tick} ({status.stamp:.2f} s)")
+                self.children.say(f"fault {self.done[-1]}")
+                continue
             proc = next((p for s, p in self.children.procs if s.name == f.process), None)
             if proc is None or proc.poll() is not None:
                 self.done.append(f"{f}: {f.process} not running at tick {status.tick}")
@@ -898,7 +955,8 @@ class _Faults:
 
 def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children: Children,
                    start: Callable[[ProcessSpec], None], progress: Progress | None,
-                   stop: threading.Event) -> tuple[Episode, str]:
+                   stop: threading.Event, relays: dict[str, LinkRelay] | None = None
+                   ) -> tuple[Episode, str]:
     # One subscriber, so that the judge gets truths and words in the order the router
     # delivers them (it judges a word at its arrival, against the newest truth before it);
     # zenoh-python runs each subscriber's callback on its own thread, so two would reorder.
@@ -918,7 +976,7 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
     if not wait_matching([control], 30):
         raise RuntimeError("the sim does not subscribe to the control key")
     # The sim starts paused in episode 0 with this seed; resume it (up to the first fault).
-    faults = _Faults(config, children, start)
+    faults = _Faults(config, children, start, relays or {})
     codec.put_json(control, None, faults.resume())
     t0 = time.monotonic()
     judge = Judge(seed, 0, config.max_sim_time_s)

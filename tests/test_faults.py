@@ -17,6 +17,9 @@ def test_fault_specs_parse_to_what_they_say():
     f = parse_fault("kill:youbot2/arm@0")
     assert (f.process, str(f)) == ("arm-youbot2", "kill:youbot2/arm@0")
     assert str(parse_fault("stop:youbot1/arm@7+0.5")) == "stop:youbot1/arm@7+0.5"
+    cut = parse_fault("cut:youbot2@45+5")
+    assert cut == Fault("cut", "youbot2", 45.0, 5.0)
+    assert (cut.process, str(cut)) == (None, "cut:youbot2@45+5")  # a router, not a process
 
 
 @pytest.mark.parametrize(("spec", "why"), [
@@ -30,11 +33,37 @@ def test_fault_specs_parse_to_what_they_say():
     ("drop-link@40", "expected kill:ROBOT/SERVICE@T"),
     ("drop-link@40+0", "the outage D must be > 0"),
     ("explode:youbot1/servo@4", "expected kill:ROBOT/SERVICE@T"),
+    ("cut:youbot3@4+5", "robot must be one of youbot1, youbot2"),
+    ("cut:youbot1@4", "a cut needs its duration"),
+    ("cut:youbot1@4+0", "the cut's D must be > 0"),
+    ("cut:youbot1@-4+5", "T must be a number of seconds >= 0"),
+    ("cut:youbot1/servo@4+5", "cut:ROBOT@T\\+D"),
     ("", "expected"),
 ])
 def test_bad_fault_specs_say_what_is_wrong(spec, why):
     with pytest.raises(ValueError, match=why):
         parse_fault(spec)
+
+
+def test_a_cut_needs_the_per_robot_topology_and_eval_says_so():
+    from sim_server.evaluate import EvalConfig
+
+    cut = (parse_fault("cut:youbot1@40+5"),)
+    assert EvalConfig(topology="per-robot", faults=cut).topology == "per-robot"
+    with pytest.raises(ValueError, match="a cut fault .* needs --topology per-robot"):
+        EvalConfig(faults=cut)
+    with pytest.raises(ValueError, match="--topology must be one of single, per-robot"):
+        EvalConfig(topology="mesh")
+
+
+def test_eval_refuses_a_cut_without_the_per_robot_topology_before_it_starts(capsys):
+    from handover.cli import main
+
+    with pytest.raises(SystemExit, match="a cut fault .* needs --topology per-robot"):
+        main(["eval", "--seeds", "1", "--fault", "cut:youbot1@40+5"])
+    with pytest.raises(SystemExit):
+        main(["eval", "--seeds", "1", "--topology", "mesh"])
+    assert "invalid choice: 'mesh'" in capsys.readouterr().err
 
 
 def test_link_outages_go_to_both_servos_and_kills_are_ordered_by_time():

@@ -244,3 +244,32 @@ def test_the_relay_cut_drops_connections_and_refuses_new_ones_until_it_ends():
         assert peer2.recv(4) == b"pong"
         for s in (client, peer, again, back, peer2):
             s.close()
+
+
+WHOLE_TASK_SEED = 2
+"""A layout where the whole task succeeds (186.7 s of sim time with the single router, README
+"The whole task"); youBot_1 says "view" at 105.3 s and hears "grasped" at 144.5 s."""
+CUT_AT_S = 115.0
+"""youBot_1 holds the cylinder out and waits for "grasped" (youBot_2 on its way to it)."""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1500)
+def test_the_whole_task_runs_per_robot_through_a_5_s_cut_of_a_robot_router(tmp_path):
+    """`handover eval --topology per-robot --fault cut:youbot1@115+5`: the sim, the judge
+    and the site router in the eval, each robot's services behind a router of its own, in
+    lockstep; youBot_1's router is cut off the site for 5 s in the middle of the handover, and
+    the task goes on to the set-down once the link is back (nothing restarted)."""
+    from sim_server.evaluate import EvalConfig, run_episodes
+    from sim_server.faults import parse_fault
+
+    config = EvalConfig(topology="per-robot",
+                        faults=(parse_fault(f"cut:youbot1@{CUT_AT_S:g}+{CUT_S:g}"),))
+    log = tmp_path / "children.log"
+    (run,) = run_episodes([WHOLE_TASK_SEED], config, log_path=str(log))
+    e = run.episode
+    assert e.success, (e.failure, e.phases, log.read_text()[-3000:])
+    assert e.faults == [f"cut:youbot1@{CUT_AT_S:g}+{CUT_S:g} at tick 3450 (115.00 s)"]
+    assert e.restarts == {}
+    # The cut came between youBot_1's "view" and youBot_2's "grasped": the words waited.
+    assert e.milestones["view_sent"] < CUT_AT_S < e.milestones["grasped_sent"], e.milestones
