@@ -10,6 +10,9 @@ services:
       - "/etc/zenoh/router-youbot1.json5"
     volumes:
       - "./deploy:/etc/zenoh:ro"
+    networks:
+      - "default"
+      - "youbot1"
     depends_on:
       - "router"
     restart: "unless-stopped"
@@ -20,36 +23,54 @@ services:
       - "/etc/zenoh/router-youbot2.json5"
     volumes:
       - "./deploy:/etc/zenoh:ro"
+    networks:
+      - "default"
+      - "youbot2"
     depends_on:
       - "router"
     restart: "unless-stopped"
   perception-youbot1:
     environment:
       HANDOVER_ZENOH_CONNECT: "tcp/router-youbot1:7447"
+    networks:
+      - "youbot1"
     depends_on:
       - "router-youbot1"
   servo-youbot1:
     environment:
       HANDOVER_ZENOH_CONNECT: "tcp/router-youbot1:7447"
+    networks:
+      - "youbot1"
     depends_on:
       - "router-youbot1"
   arm-youbot1:
     environment:
       HANDOVER_ZENOH_CONNECT: "tcp/router-youbot1:7447"
+    networks:
+      - "youbot1"
     depends_on:
       - "router-youbot1"
   perception-youbot2:
     environment:
       HANDOVER_ZENOH_CONNECT: "tcp/router-youbot2:7447"
+    networks:
+      - "youbot2"
     depends_on:
       - "router-youbot2"
   servo-youbot2:
     environment:
       HANDOVER_ZENOH_CONNECT: "tcp/router-youbot2:7447"
+    networks:
+      - "youbot2"
     depends_on:
       - "router-youbot2"
   arm-youbot2:
     environment:
       HANDOVER_ZENOH_CONNECT: "tcp/router-youbot2:7447"
+    networks:
+      - "youbot2"
     depends_on:
       - "router-youbot2"
+networks:
+  youbot1: {}
+  youbot2: {}

@@ -16,6 +16,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from protocol.keys import ROBOTS
 from protocol.session import DEFAULT_ENDPOINT, ENV, RouterUnreachable
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -61,6 +62,11 @@ def _router_only_args(p: argparse.ArgumentParser) -> None:
                    help="authenticate sessions against FILE (user:password lines, e.g. "
                         "deploy/zenoh-users.txt) and apply handover/access.py's access control "
                         "(default: none)")
+    p.add_argument("--robot", default=None, choices=ROBOTS,
+                   help="this is ROBOT's router (the per-robot topology, e.g. on "
+                        "deploy/router-youbot1.json5): it declares <root>/alive/ROBOT/router, as "
+                        "`handover up --topology per-robot`'s robot routers do, instead of "
+                        "<root>/alive/router/router")
 
 
 def _router_run(args: argparse.Namespace) -> int:
@@ -79,7 +85,8 @@ def _router_run(args: argparse.Namespace) -> int:
         raise SystemExit(f"handover router: --users {args.users}: no such file")
     with open_router(listen, config_file=args.config, users_file=args.users,
                      keys=Keys(args.root)) as router, \
-            router.liveliness().declare_token(Keys(args.root).alive("router", "router")):
+            router.liveliness().declare_token(Keys(args.root).alive(
+                *((args.robot, "router") if args.robot else ("router", "router")))):
         logging.getLogger("router").info(
             "listening on %s", ", ".join(listen) if listen else
             f"{zenoh.Config.from_file(args.config).get_json('listen/endpoints')} ({args.config})")

@@ -24,7 +24,8 @@ from protocol.session import RouterUnreachable, add_zenoh_args, open_session, se
 from .processes import PROCESS_TABLE
 
 ROUTER_TOKEN = ("router", "router")
-"""What ``handover router`` (and ``handover up``'s embedded router) declares."""
+"""What ``handover router`` (and ``handover up``'s embedded router) declares; a robot's router
+(``handover router --robot ROBOT``) declares ``(ROBOT, "router")``."""
 
 
 def token_of(argv: Sequence[str]) -> tuple[str, str] | None:
@@ -42,14 +43,14 @@ def token_of(argv: Sequence[str]) -> tuple[str, str] | None:
         return None
     rest = argv[start:]
     command = next((a for a in rest if not a.startswith("-")), None)
-    if command == "router":
-        return ROUTER_TOKEN
     robot = None
     for i, arg in enumerate(rest):
         if arg == "--robot" and i + 1 < len(rest):
             robot = rest[i + 1]
         elif arg.startswith("--robot="):
             robot = arg.partition("=")[2]
+    if command == "router":  # a robot's router (--robot) holds its robot's router token
+        return (robot, "router") if robot in ROBOTS else ROUTER_TOKEN
     for spec in PROCESS_TABLE:
         if spec.argv[0] != command:
             continue

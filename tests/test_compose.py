@@ -177,6 +177,8 @@ def test_health_finds_the_token_of_each_process_from_its_command_line():
     assert token_of(["python", "-m", "handover", "-v", "servo", "--robot=youbot2"]) == (
         "youbot2", "servo")
     assert token_of(["/opt/venv/bin/handover", "router", "--config", "x"]) == ("router", "router")
+    assert token_of(["/opt/venv/bin/handover", "router", "--config", "x", "--robot", "youbot1"]
+                    ) == ("youbot1", "router")  # a robot's router (the per-robot topology)
     assert token_of(["/opt/venv/bin/handover", "eval"]) is None
     assert token_of(["/usr/bin/sleep", "100"]) is None
     assert token_of(["/opt/venv/bin/handover", "servo", "--robot", "youbot3"]) is None
@@ -237,12 +239,14 @@ def test_the_lock_pins_every_dependency_pyproject_lists():
 
 def test_the_per_robot_override_gives_each_robot_a_router_linked_to_the_site():
     """docker-compose.per-robot.yml: a zenohd per robot on its own deploy/ config, each robot
-    service connected to its robot's router; valid Compose, alone and over the base file."""
+    service connected to its robot's router, on the robot's own network (the router on it and
+    on the site's); valid Compose, alone and over the base file."""
     from handover.compose import PER_ROBOT_FILE, ZENOH_IMAGE, per_robot_yaml, robot_router
     from protocol.keys import ROBOTS
 
     text = (ROOT / PER_ROBOT_FILE).read_text()
     assert text == per_robot_yaml(), f"{PER_ROBOT_FILE} is stale: run `handover compose --write .`"
+    assert yaml.safe_load(text)["networks"] == {r: {} for r in ROBOTS}
     override = yaml.safe_load(text)["services"]
     base = load_compose()["services"]
     routers = {robot_router(r) for r in ROBOTS}
@@ -251,6 +255,7 @@ def test_the_per_robot_override_gives_each_robot_a_router_linked_to_the_site():
     for robot in ROBOTS:
         svc = override[robot_router(robot)]
         assert svc["image"] == ZENOH_IMAGE and svc["depends_on"] == ["router"]
+        assert svc["networks"] == ["default", robot]
         assert svc["volumes"] == base["router"]["volumes"]
         config = svc["command"][-1].rsplit("/", 1)[1]
         assert json.loads(_strip_comments((ROOT / "deploy" / config).read_text()))[
@@ -259,11 +264,42 @@ def test_the_per_robot_override_gives_each_robot_a_router_linked_to_the_site():
     for name, robot in robot_services.items():
         assert override[name] == {
             "environment": {"HANDOVER_ZENOH_CONNECT": f"tcp/{robot_router(robot)}:7447"},
+            "networks": [robot],
             "depends_on": [robot_router(robot)]}
     merged = {k: {**base.get(k, {}), **v} for k, v in override.items()}
+    networks = {r: {} for r in ROBOTS}
     schema = json.loads(SPEC.read_text())
-    for doc in ({"services": override}, {"services": {**base, **merged}}):
+    for doc in ({"services": override, "networks": networks},
+                {"services": {**base, **merged}, "networks": networks}):
         jsonschema.Draft7Validator(schema).validate(doc)
+
+
+def test_the_per_robot_local_router_override_runs_handover_router_per_robot():
+    """docker-compose.per-robot.local-router.yml: each robot router is the project image's
+    `handover router --robot ROBOT` on the same deploy/ config the zenohd of the per-robot
+    override gets; it declares the token that `handover health` there asks for."""
+    from handover.compose import (
+        PER_ROBOT_FILE,
+        PER_ROBOT_LOCAL_ROUTER_FILE,
+        PROJECT_IMAGE,
+        per_robot_local_router_yaml,
+        robot_router,
+    )
+    from handover.health import token_of
+    from protocol.keys import ROBOTS
+
+    text = (ROOT / PER_ROBOT_LOCAL_ROUTER_FILE).read_text()
+    assert text == per_robot_local_router_yaml(), (
+        f"{PER_ROBOT_LOCAL_ROUTER_FILE} is stale: run `handover compose --write .`")
+    override = yaml.safe_load(text)["services"]
+    zenohd = yaml.safe_load((ROOT / PER_ROBOT_FILE).read_text())["services"]
+    assert set(override) == {robot_router(r) for r in ROBOTS}
+    for robot in ROBOTS:
+        svc = override[robot_router(robot)]
+        assert svc["image"] == PROJECT_IMAGE
+        assert svc["command"][:4] == ["handover", "router", "--config",
+                                      zenohd[robot_router(robot)]["command"][-1]]
+        assert token_of(svc["command"]) == (robot, "router")
 
 
 def _strip_comments(text: str) -> str:

@@ -88,10 +88,10 @@ def wait_until(predicate, timeout_s: float, what: str, diagnose=lambda: "",
         time.sleep(step_s)
 
 
-def containers() -> dict[str, dict]:
+def containers(project: str = PROJECT) -> dict[str, dict]:
     """`docker inspect` of every container of the project (running or not), by service."""
     ids = run(["docker", "ps", "-aq", "--filter",
-               f"label=com.docker.compose.project={PROJECT}"]).split()
+               f"label=com.docker.compose.project={project}"]).split()
     if not ids:
         return {}
     return {c["Config"]["Labels"]["com.docker.compose.service"]: c
@@ -166,8 +166,17 @@ def build_images() -> None:
 @pytest.mark.skipif(why_no_docker() is not None, reason=str(why_no_docker()))
 @pytest.mark.skipif(not ZENOH.exists(), reason=f"zenoh-cli (the `zenoh` command) not at {ZENOH}")
 def test_docker_compose_runs_the_whole_system(tmp_path):
-    compose = [*compose_command(), "-p", PROJECT, "-f", "docker-compose.yml",
-               "-f", LOCAL_ROUTER_FILE]
+    run_stack(PROJECT, ["docker-compose.yml", LOCAL_ROUTER_FILE], tmp_path,
+              check_the_running_stack)
+
+
+def run_stack(project: str, files: list[str], tmp_path: Path, check) -> None:
+    """`up -d` of the compose ``files`` as ``project``, ``check(compose, tmp_path, subs)``,
+    then (whatever happened) the logs to tmp_path/compose.log and `down -v`; and then nothing
+    of the project is left, both ports free again."""
+    compose = [*compose_command(), "-p", project]
+    for f in files:
+        compose += ["-f", f]
     for port in (ROUTER_PORT, DASHBOARD_PORT):
         assert port_free(port), (f"127.0.0.1:{port} is taken (a stack or `handover up` "
                                  f"running?): the test publishes the compose file's ports")
@@ -175,18 +184,35 @@ def test_docker_compose_runs_the_whole_system(tmp_path):
     subs: list[CliSubscriber] = []
     try:
         run([*compose, "up", "-d"], timeout_s=300)
-        check_the_running_stack(compose, tmp_path, subs)
+        check(compose, tmp_path, subs)
     finally:
         for s in subs:
             s.close()
         logs = run([*compose, "logs", "--no-color"], check=False, timeout_s=120)
         (tmp_path / "compose.log").write_text(logs)
         run([*compose, "down", "-v", "--remove-orphans"], timeout_s=300)
-    label = f"label=com.docker.compose.project={PROJECT}"
+    label = f"label=com.docker.compose.project={project}"
     assert run(["docker", "ps", "-aq", "--filter", label]).split() == []
     assert run(["docker", "network", "ls", "-q", "--filter", label]).split() == []
     assert run(["docker", "volume", "ls", "-q", "--filter", label]).split() == []
     assert port_free(ROUTER_PORT) and port_free(DASHBOARD_PORT)
+
+
+def wait_healthy(compose: list[str], project: str, services: set[str],
+                 timeout_s: float = 420) -> None:
+    """Every one of ``services`` running and healthy (the image's HEALTHCHECK: the router holds
+    the process's liveliness token); fails at once, with its logs, if one is not running."""
+    def all_healthy() -> bool:
+        cs = containers(project)
+        bad = [n for n, c in cs.items() if c["State"]["Status"] != "running"]
+        if bad:
+            raise AssertionError(f"{bad} not running: {summary(cs)}\n" + "\n".join(
+                run([*compose, "logs", "--no-color", n], check=False, timeout_s=60)[-2000:]
+                for n in bad))
+        return set(cs) == services and all(health(c) == "healthy" for c in cs.values())
+
+    wait_until(all_healthy, timeout_s, "every service to be healthy",
+               lambda: summary(containers(project)), step_s=2)
 
 
 def check_the_running_stack(compose: list[str], tmp_path: Path,
@@ -198,15 +224,7 @@ def check_the_running_stack(compose: list[str], tmp_path: Path,
         return summary(containers())
 
     # -- every service healthy: the router holds each process's liveliness token -------------
-    def all_healthy() -> bool:
-        cs = containers()
-        bad = [n for n, c in cs.items() if c["State"]["Status"] != "running"]
-        if bad:
-            raise AssertionError(f"{bad} not running: {summary(cs)}\n"
-                                 + "\n".join(logs_of(n)[-2000:] for n in bad))
-        return set(cs) == SERVICES and all(health(c) == "healthy" for c in cs.values())
-
-    wait_until(all_healthy, 420, "every service to be healthy", states, step_s=2)
+    wait_healthy(compose, PROJECT, SERVICES)
     cs = containers()
     assert cs["router"]["Config"]["Cmd"][:2] == ["handover", "router"]
     for c in cs.values():
@@ -304,3 +322,73 @@ def check_the_running_stack(compose: list[str], tmp_path: Path,
     run([*compose, "up", "-d", "--no-deps", killed], timeout_s=120)
     wait_until(lambda: health(containers()[killed]) == "healthy", 120,
                f"{killed} healthy after `up -d`", states, step_s=2)
+
+
+PER_ROBOT_PROJECT = "youbot-handover-test-per-robot"
+CUT_S = 5.0
+
+
+@pytest.mark.skipif(why_no_docker() is not None, reason=str(why_no_docker()))
+@pytest.mark.skipif(not ZENOH.exists(), reason=f"zenoh-cli (the `zenoh` command) not at {ZENOH}")
+def test_docker_compose_per_robot_survives_a_5_s_cut_of_a_robot_router(tmp_path):
+    """docker-compose.per-robot.yml (with the project image's routers: the two local-router
+    overrides): every service and both robot routers healthy; youBot_1's router taken off the
+    site's network for 5 s (`docker network disconnect`, its services keep their router on
+    youBot_1's own network): youBot_1's agent state stops reaching the site and its base stops;
+    once it is connected again, youBot_1's agent state reaches the site again, and no youBot_1
+    service was restarted."""
+    from handover.compose import (
+        PER_ROBOT_FILE,
+        PER_ROBOT_LOCAL_ROUTER_FILE,
+        SITE_NETWORK,
+        robot_router,
+    )
+
+    files = ["docker-compose.yml", LOCAL_ROUTER_FILE, PER_ROBOT_FILE, PER_ROBOT_LOCAL_ROUTER_FILE]
+    services = SERVICES | {robot_router(r) for r in ROBOTS}
+
+    def check(compose: list[str], tmp_path: Path, subs: list[CliSubscriber]) -> None:
+        wait_healthy(compose, PER_ROBOT_PROJECT, services)
+        cs = containers(PER_ROBOT_PROJECT)
+        y1 = {n: c for n, c in cs.items() if n.endswith("-youbot1") and n != "router-youbot1"}
+        assert all(set(c["NetworkSettings"]["Networks"]) == {f"{PER_ROBOT_PROJECT}_youbot1"}
+                   for c in y1.values()), {n: list(c["NetworkSettings"]["Networks"])
+                                           for n, c in y1.items()}
+        router = cs["router-youbot1"]
+        site_net = f"{PER_ROBOT_PROJECT}_{SITE_NETWORK}"
+        assert set(router["NetworkSettings"]["Networks"]) == {site_net,
+                                                              f"{PER_ROBOT_PROJECT}_youbot1"}
+        odom, agent = (CliSubscriber(key, tmp_path / f"cli{i}.err") for i, key in enumerate(
+            [K.base_odom("youbot1"), K.agent_state("youbot1")]))
+        subs.extend([odom, agent])
+        wait_until(lambda: len(agent.on(K.agent_state("youbot1"))) >= 3, 120,
+                   "youBot_1's agent state at the site (the observer's CLI)",
+                   lambda: (tmp_path / "cli1.err").read_text()[-2000:])
+        # Wait for youBot_1's base to move, so that "it stops" means something.
+        wait_until(lambda: any(_speed(o) >= 0.02 for o in odom.on(K.base_odom("youbot1"))),
+                   180, "youBot_1's base to move", step_s=0.5)
+        run(["docker", "network", "disconnect", site_net, router["Id"]], timeout_s=60)
+        t_cut = time.monotonic()
+        time.sleep(CUT_S)
+        during = [o for o in odom.on(K.base_odom("youbot1"), since=t_cut + 1.5)]
+        states_during = agent.on(K.agent_state("youbot1"), since=t_cut + 0.5)
+        run(["docker", "network", "connect", "--alias", "router-youbot1", site_net,
+             router["Id"]], timeout_s=60)
+        t_back = time.monotonic()
+        assert during, "no odometry of youBot_1 at the site during the cut (the sim's)"
+        assert max(_speed(o) for o in during) < 0.01, [_speed(o) for o in during]
+        assert states_during == [], states_during[:3]
+        wait_until(lambda: agent.on(K.agent_state("youbot1"), since=t_back), 120,
+                   "youBot_1's agent state at the site again after the cut",
+                   lambda: summary(containers(PER_ROBOT_PROJECT)))
+        after = containers(PER_ROBOT_PROJECT)
+        assert {n: after[n]["RestartCount"] for n in y1} == {n: c["RestartCount"]
+                                                            for n, c in y1.items()}
+
+    run_stack(PER_ROBOT_PROJECT, files, tmp_path, check)
+
+
+def _speed(odometry: dict) -> float:
+    """How fast a base moves, from an odometry sample (m/s, with a turn of 1 rad/s as 0.3)."""
+    return (abs(odometry["v_long_mps"]) + abs(odometry["v_trans_mps"])
+            + abs(odometry["omega_radps"]) * 0.3)
