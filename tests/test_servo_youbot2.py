@@ -652,8 +652,11 @@ def test_youbot1_steps_away_from_a_wall_before_it_turns_with_the_object():
     assert agent.phase == "search_partner"
 
 
-def test_youbot1_aligning_with_youbot2_steps_away_from_a_wall_first():
-    """align_partner is wrapped in the sweep guard too: the alignment turns the base."""
+def test_youbot1_aligning_with_youbot2_steps_away_only_from_what_a_small_turn_can_hit():
+    """align_partner is wrapped in the sweep guard with ``small_turns``: a wall along the
+    base's side, out of the chassis's turning circle and not before the held object, does not
+    hold the alignment back; one 0.3 m beside the base centre (inside the chassis's circle)
+    does: the base steps away from it first."""
     agent = agent_in("youbot1", "align_partner")
     mk = m.Marker(text="youbot2/front", corners_px=((140, 100), (180, 100), (180, 140), (140, 140)),
                   centroid_px=(160.0, 120.0), area_px=1600.0, orientation_rad=0.0,
@@ -661,12 +664,13 @@ def test_youbot1_aligning_with_youbot2_steps_away_from_a_wall_first():
     agent.senses.on_markers(m.PerceptionMarkers(stamp=0.0, frame_seq=0, tick=0, latency_s=0.0,
                                                 markers=[mk]))
     agent.senses.on_laser(scan_with_wall(0.45))
-    for i in range(30):
-        v_l, v_t, w = agent.step(i * DT, DT).twist
-    assert w == 0.0 and v_t < 0.0 and agent.ctx.cmd.error == {}  # not aligning meanwhile
-    agent.senses.on_laser(scan_with_wall(C.sweep_radius_m + C.sweep_margin_m + 0.01))
-    out = agent.step(1.0, DT)
+    out = agent.step(0.0, DT)
     assert out.error["e_d_m"] == pytest.approx(0.10) and agent.phase == "align_partner"
+    agent.senses.on_laser(scan_with_wall(0.30))
+    for i in range(30):
+        v_l, v_t, w = agent.step((i + 1) * DT, DT).twist
+    assert w == 0.0 and v_t < 0.0 and agent.ctx.cmd.error == {}  # not aligning meanwhile
+    assert agent.phase == "align_partner"
 
 
 def test_youbot1_waiting_for_grasped_times_out_still_holding():

@@ -34,7 +34,14 @@ from services.servo.tasks.core import (
     tree_message,
     walk,
 )
-from services.servo.tasks.guards import KeepClear, SweepClear, bump_guard
+from services.servo.tasks.guards import (
+    KeepClear,
+    SweepClear,
+    back_guard,
+    bump_guard,
+    move_blocked,
+    rear_blocked,
+)
 from services.servo.tasks.leaves import (
     DETOUR_MARGIN,
     DETOUR_STEP_M,
@@ -420,6 +427,54 @@ def test_servo_succeeds_once_within_tolerance_for_hold_s():
     assert tick(leaf, ctx, 0.55) == Status.RUNNING  # 0.25 s held
     assert tick(leaf, ctx, 0.65) == Status.SUCCESS
     assert ctx.cmd.twist == (0.0, 0.0, 0.0)
+
+
+def test_servo_ends_as_far_as_the_room_allows_once_an_error_stops_shrinking():
+    """e_x 20 px (tolerance 5, room tolerance 30, ``stuck_s`` 1 s) that stays put while the
+    servo drives: it counts as converged after 1 s, and the servo succeeds after hold_s more.
+    An error that shrinks (the move happens), one beyond the room tolerance, or one still in
+    its first second does not end it."""
+    ctx = make_ctx()
+    feature = Seen()
+    leaf = Servo("servo", ctx, approach_task(), feature, {"e_x_px": 5.0, "e_y_px": 5.0},
+                 0.3, 1.5, room_tolerances={"e_x_px": 30.0}, stuck_s=1.0)
+    feature.errors = {"e_x_px": 20.0, "e_y_px": 1.0}
+    for i in range(10):
+        assert tick(leaf, ctx, 0.1 * i) == Status.RUNNING
+        assert ctx.cmd.twist[1] > 0.0  # it drives, to no effect
+    assert tick(leaf, ctx, 1.0) == Status.RUNNING
+    assert "e_x_px: as far as the room allows" in leaf.feedback_message
+    assert tick(leaf, ctx, 1.2) == Status.RUNNING
+    assert tick(leaf, ctx, 1.35) == Status.SUCCESS
+    for name, errors in (("shrinking", lambda i: 25.0 - 0.5 * i),
+                         ("beyond the room", lambda i: 35.0),
+                         ("noisy, not nearing", lambda i: 20.0 + (-1) ** i)):
+        leaf.stop(Status.INVALID)
+        statuses = []
+        for i in range(30):
+            feature.errors = {"e_x_px": errors(i), "e_y_px": 1.0}
+            statuses.append(tick(leaf, ctx, 10.0 + 0.1 * i))
+        assert (Status.SUCCESS in statuses) == (name == "noisy, not nearing"), name
+        assert Status.SUCCESS not in statuses[:13]  # 1 s to judge it, then hold_s
+    plain = servo_leaf(ctx, feature)  # without room tolerances: never
+    for i in range(40):
+        feature.errors = {"e_x_px": 20.0, "e_y_px": 1.0}
+        assert tick(plain, ctx, 20.0 + 0.1 * i) == Status.RUNNING
+
+
+def test_move_blocked_sees_a_corner_against_a_wall():
+    """Turned 45 deg to a wall the grid shows (y = -2 m) with the chassis's rear right corner
+    2 cm from it: a move right or back would press that corner in, a move left or ahead
+    would not."""
+    ctx = make_ctx()
+    ctx.mem.grid = _room_grid(-3.0, 3.0, -2.0, 2.0)
+    yaw = math.pi / 4
+    corner = np.array([-float(CHASSIS_SIZE_M[0]), -float(CHASSIS_SIZE_M[1])]) / 2
+    c, s = math.cos(yaw), math.sin(yaw)
+    y = -2.0 + 0.02 - (s * corner[0] + c * corner[1])
+    ctx.s.on_odom(odom(0.0, y, yaw))
+    assert move_blocked(ctx, (0.0, -1.0)) and move_blocked(ctx, (-1.0, 0.0))
+    assert not move_blocked(ctx, (0.0, 1.0)) and not move_blocked(ctx, (1.0, 0.0))
 
 
 def test_servo_needs_every_toleranced_error_measured():
@@ -1089,6 +1144,65 @@ def test_sweep_clear_steps_away_from_a_wall_behind_that_only_the_grid_shows():
     assert v_l == pytest.approx(C.back_off_speed_mps, abs=1e-3) and abs(v_t) < 0.02 and w == 0
     ctx.s.on_odom(odom(0.0, 0.5, -math.pi / 2))  # well away from it
     assert tick(guard, ctx, 0.1) == Status.RUNNING and child.ticks == 1
+
+
+def _beam_to(xy) -> tuple[float, float]:
+    """The beam angle and range (rad, m) of youBot_1's laser return at a base_link point."""
+    d = np.asarray(xy, dtype=float) - LASER_XY_M
+    return math.atan2(d[1], d[0]), float(np.linalg.norm(d))
+
+
+def test_sweep_clear_for_small_turns_heeds_only_the_chassis_circle_and_the_held_objects_way():
+    """With ``small_turns``: a return 0.5 m off the base centre at 75 deg (inside the sweep,
+    out of the chassis's circle, well off the held object's line) lets the child run; one
+    0.55 m ahead at 10 deg (before the object) pauses it and the base steps away from it; one
+    0.37 m off at 60 deg, beside the chassis (inside its turning circle) does too. The way it
+    turns counts: a return at -25 deg is in the way of a turn to the right, not to the left."""
+    chassis_m = float(np.hypot(*CHASSIS_SIZE_M[:2])) / 2
+
+    def at(bearing_deg: float, dist_m: float) -> dict[float, float]:
+        a = math.radians(bearing_deg)
+        return dict([_beam_to((dist_m * math.cos(a), dist_m * math.sin(a)))])
+
+    ctx = make_ctx()
+    child = Script("align", ctx, ["run"], twist=(0.0, 0.0, 0.2))
+    guard = SweepClear("keep the sweep clear", child, ctx, small_turns=True)
+    ctx.s.on_laser(scan(at(75, 0.5)))
+    assert chassis_m + 0.1 < 0.5 < C.sweep_radius_m
+    assert tick(guard, ctx, 0.0) == Status.RUNNING and child.ticks == 1
+    assert tick(SweepClear("full circle", Script("a", ctx, ["run"], twist=(0.0, 0.0, 0.2)),
+                           ctx), ctx, 0.1) == Status.RUNNING
+    assert ctx.cmd.twist[2] == 0.0  # without small_turns the same return holds it back
+    ctx.s.on_laser(scan(at(10, 0.55)))
+    assert tick(guard, ctx, 0.2) == Status.RUNNING and child.ticks == 1  # paused
+    v = np.array(ctx.cmd.twist[:2])
+    q = beam_point(*next(iter(at(10, 0.55).items())))
+    assert v / np.linalg.norm(v) == pytest.approx(-q / np.linalg.norm(q))
+    ctx.s.on_laser(scan(at(60, 0.37)))
+    assert 0.37 < chassis_m + C.sweep_margin_m
+    assert tick(guard, ctx, 0.3) == Status.RUNNING and child.ticks == 1
+    ctx.s.on_laser(scan(at(-25, 0.5)))
+    assert tick(guard, ctx, 0.4) == Status.RUNNING and child.ticks == 2  # turning left
+    assert guard.turn_sign == 1.0
+    child.twist = (0.0, 0.0, -0.2)
+    tick(guard, ctx, 0.5)  # the child turns right: from the next tick on, that return counts
+    assert child.ticks == 3 and guard.turn_sign == -1.0
+    assert tick(guard, ctx, 0.6) == Status.RUNNING and child.ticks == 3
+
+
+def test_back_guard_stops_backing_into_what_the_grid_shows_behind():
+    """Facing +x 0.35 m from a wall behind it (x = -2 m; the chassis's rear 0.06 m from it):
+    no backing, the rest of the twist passes; ahead and well away from the wall, it backs."""
+    ctx = make_ctx()
+    ctx.mem.grid = _room_grid(-2.0, 2.0, -2.0, 2.0)
+    ctx.s.on_odom(odom(-2.0 + float(CHASSIS_SIZE_M[0]) / 2 + 0.06, 0.0, 0.0))
+    assert rear_blocked(ctx)
+    assert back_guard(ctx, (-0.1, 0.05, 0.2)) == (0.0, 0.05, 0.2)
+    assert ctx.held_back is not None
+    assert back_guard(ctx, (0.1, 0.05, 0.2)) == (0.1, 0.05, 0.2)
+    ctx.s.on_odom(odom(0.0, 0.0, 0.0))
+    assert not rear_blocked(ctx)
+    assert back_guard(ctx, (-0.1, 0.0, 0.0)) == (-0.1, 0.0, 0.0)
 
 
 def test_occupied_within_gives_the_occupied_cells_in_a_circle():

@@ -100,6 +100,11 @@ class ServoConfig(BaseModel):
     """... and, facing it there without seeing it (youBot_2's pose, estimated from a code
     seen from afar, is a little off), backs away at most this far until it reads it."""
     partner_ex_tol_px: float = 12.0
+    partner_ex_room_tol_px: float = 40.0
+    """youBot_1's alignment with youBot_2's code also ends with the code this far off the
+    image centre (about 0.2 m off the code's axis at 1.4 m) once the image shows it no longer
+    nearing the centre (the sideways move blocked: a chassis stalled against a wall);
+    youBot_2 servos on the held end face, not on that axis."""
     partner_close_area_px: float = 12000.0
 
     # youBot_1 after "view"

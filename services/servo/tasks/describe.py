@@ -48,10 +48,14 @@ def _line(node: py_trees.behaviour.Behaviour) -> str:
     if isinstance(node, py_trees.composites.Selector):
         return f"*{node.name}*, the first that succeeds of:"
     if isinstance(node, py_trees.decorators.Decorator):
-        return f"*{node.name}* ({kind}) over:"
+        small = ", small turns" if getattr(node, "small_turns", False) else ""
+        return f"*{node.name}* ({kind}{small}) over:"
     if isinstance(node, Servo):
         tol = ", ".join(f"|{k}| < {v:g}" for k, v in node.tolerances.items())
-        return f"{node.name} ({kind}: {tol} for {node.hold_s:g} s; lost after {node.lost_s:g} s)"
+        room = "".join(f" (|{k}| < {v:g} once it stops shrinking over {node.stuck_s:g} s)"
+                       for k, v in node.room_tolerances.items())
+        return f"{node.name} ({kind}: {tol}{room} for {node.hold_s:g} s; " \
+               f"lost after {node.lost_s:g} s)"
     turns = getattr(node, "turns", None)
     if turns is not None:
         return f"{node.name} ({kind}, " + (

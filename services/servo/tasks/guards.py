@@ -31,13 +31,39 @@ def side_blocked(ctx: Context, sign: float) -> bool:
     """Whether youBot_1's occupancy grid shows something within ``SIDE_GUARD_M`` of the
     chassis's left side (``sign`` > 0) or right side, along the chassis's length. (The laser
     sees beside only the chassis's front; the grid keeps what it saw there before.)"""
-    grid, pose = ctx.mem.grid, ctx.s.pose_xy_yaw()
-    if grid is None or pose is None:
-        return False
     hx, hy = float(CHASSIS_SIZE_M[0]) / 2.0, float(CHASSIS_SIZE_M[1]) / 2.0
     xs, ys = np.meshgrid(np.arange(-hx, hx + 1e-9, 0.02),
                          math.copysign(1.0, sign) * (hy + np.arange(0.01, SIDE_GUARD_M + 1e-9,
                                                                     0.02)))
+    return _grid_occupied_at(ctx, xs, ys)
+
+
+def move_blocked(ctx: Context, direction_xy) -> bool:
+    """Whether youBot_1's occupancy grid shows something the chassis would touch moving
+    ``SIDE_GUARD_M`` or less along ``direction_xy`` (base_link, a unit vector): its outline,
+    corners included, shifted along it. (The laser sees nothing behind; the grid keeps what it
+    saw there.)"""
+    hx, hy = float(CHASSIS_SIZE_M[0]) / 2.0, float(CHASSIS_SIZE_M[1]) / 2.0
+    xs, ys = np.arange(-hx, hx + 1e-9, 0.02), np.arange(-hy, hy + 1e-9, 0.02)
+    outline = np.vstack([np.c_[xs, np.full_like(xs, -hy)], np.c_[xs, np.full_like(xs, hy)],
+                         np.c_[np.full_like(ys, -hx), ys], np.c_[np.full_like(ys, hx), ys]])
+    u = np.asarray(direction_xy, dtype=float)
+    pts = np.vstack([outline + d * u for d in np.arange(0.01, SIDE_GUARD_M + 1e-9, 0.02)])
+    pts = pts[(np.abs(pts[:, 0]) > hx) | (np.abs(pts[:, 1]) > hy)]  # off the chassis
+    return _grid_occupied_at(ctx, pts[:, 0], pts[:, 1])
+
+
+def rear_blocked(ctx: Context) -> bool:
+    """Whether the grid shows something the chassis would touch backing (:func:`move_blocked`
+    straight back)."""
+    return move_blocked(ctx, (-1.0, 0.0))
+
+
+def _grid_occupied_at(ctx: Context, xs: np.ndarray, ys: np.ndarray) -> bool:
+    """Whether the grid holds any of these base_link points (m) occupied."""
+    grid, pose = ctx.mem.grid, ctx.s.pose_xy_yaw()
+    if grid is None or pose is None:
+        return False
     c, s = math.cos(pose[2]), math.sin(pose[2])
     x = pose[0] + c * xs - s * ys
     y = pose[1] + s * xs + c * ys
@@ -59,10 +85,27 @@ def bump_guard(ctx: Context, twist: Twist) -> Twist:
     return (v_l, v_t, w)
 
 
+def back_guard(ctx: Context, twist: Twist) -> Twist:
+    """No backing while the grid shows something within ``SIDE_GUARD_M`` behind the chassis
+    (:func:`rear_blocked`); the rest of the twist passes."""
+    v_l, v_t, w = twist
+    if v_l < 0.0 and rear_blocked(ctx):
+        ctx.held_back = (ctx.now, "something behind the chassis: not backing")
+        return (0.0, v_t, w)
+    return twist
+
+
 SPOT_TURN_RADPS = 0.05
 """A twist turns on the spot when its yaw rate is above this ..."""
 SPOT_TURN_MAX_MPS = 0.02
 """... and its speed below this."""
+TURNING_RADPS = 0.01
+"""A child's yaw rate above this gives :class:`SweepClear` the direction it turns."""
+HELD_HALF_WIDTH_M = 0.06
+"""Half the width of what youBot_1 holds out ahead (the open fingers about the object)."""
+SMALL_TURN_LOOKAHEAD_RAD = 0.3
+"""How far (rad) a small turn's look ahead reaches past the held object's line (an
+alignment turns at 0.4 rad/s at the most: the guard looks most of a second ahead)."""
 
 
 class SweepClear(py_trees.decorators.Decorator):
@@ -74,20 +117,48 @@ class SweepClear(py_trees.decorators.Decorator):
     against one, a turn on the spot pressed the chassis into it and stalled there while the
     laser showed nothing near.) With ``drives_pass``, a child that
     drives on (its latest twist not a turn on the spot) passes: driving ahead is the laser's
-    way check's, and a wall beside the way is no danger to the object held out ahead."""
+    way check's, and a wall beside the way is no danger to the object held out ahead.
+
+    With ``small_turns`` (the alignment, which turns only by the corrections its corner
+    depths ask for) only what a small turn can hit counts: a return within the chassis's own
+    turning circle (its half diagonal and ``sweep_margin_m``), or one inside the sweep that
+    lies before the held object (within ``HELD_HALF_WIDTH_M`` and the margin of its line
+    straight ahead), that line widened by ``SMALL_TURN_LOOKAHEAD_RAD`` in the direction the
+    child last turned (both ways before it has). A wall behind or beside the base, out of the
+    chassis's circle, no longer holds the alignment back."""
 
     def __init__(self, name: str, child: py_trees.behaviour.Behaviour, ctx: Context,
-                 drives_pass: bool = False) -> None:
+                 drives_pass: bool = False, small_turns: bool = False) -> None:
         super().__init__(name=name, child=child)
         self.ctx = ctx
         self.drives_pass = drives_pass
+        self.small_turns = small_turns
         self.stepping = False
         self.child_turns = True
         """Whether the child's latest twist turned on the spot (so at first)."""
+        self.turn_sign = 0.0
+        """The sign of the child's latest yaw rate (0: not known, or not turning)."""
 
     def initialise(self) -> None:
         self.stepping = False
         self.child_turns = True
+        self.turn_sign = 0.0
+
+    def _in_danger(self, pts: np.ndarray, dist: np.ndarray, radius_m: float) -> np.ndarray:
+        """Which of these base_link points (m) a turn can bring the chassis or the held object
+        into (see the class docstring)."""
+        inside = dist < radius_m
+        if not self.small_turns:
+            return inside
+        margin = self.ctx.c.sweep_margin_m * (2.0 if self.stepping else 1.0)
+        chassis = dist < float(np.hypot(*CHASSIS_SIZE_M[:2])) / 2.0 + margin
+        bearing = np.arctan2(pts[:, 1], pts[:, 0])
+        lo = -SMALL_TURN_LOOKAHEAD_RAD if self.turn_sign <= 0.0 else 0.0
+        hi = SMALL_TURN_LOOKAHEAD_RAD if self.turn_sign >= 0.0 else 0.0
+        with np.errstate(divide="ignore"):
+            half = np.arcsin(np.clip((HELD_HALF_WIDTH_M + margin) / dist, 0.0, 1.0))
+        ahead = (pts[:, 0] > 0.0) & (bearing >= lo - half) & (bearing <= hi + half)
+        return chassis | (inside & ahead)
 
     def away(self) -> Twist | None:
         c, s = self.ctx.c, self.ctx.s
@@ -99,10 +170,12 @@ class SweepClear(py_trees.decorators.Decorator):
         if grid is not None and pose is not None:
             pts = np.vstack([pts, s.to_base(grid.occupied_within(pose[:2], radius))])
         dist = np.linalg.norm(pts, axis=1)
-        if not dist.size or dist.min() >= radius:
+        danger = self._in_danger(pts, dist, radius) if dist.size else dist.astype(bool)
+        if not danger.any():
             self.stepping = False
             return None
         self.stepping = True
+        pts, dist = pts[danger], dist[danger]
         nearest = pts[int(np.argmin(dist))]
         v = -c.back_off_speed_mps * nearest / float(np.linalg.norm(nearest))
         return (float(v[0]), float(v[1]), 0.0)
@@ -118,6 +191,7 @@ class SweepClear(py_trees.decorators.Decorator):
             v_l, v_t, w = self.ctx.cmd.twist
             self.child_turns = not self.drives_pass or (
                 abs(w) > SPOT_TURN_RADPS and math.hypot(v_l, v_t) < SPOT_TURN_MAX_MPS)
+            self.turn_sign = math.copysign(1.0, w) if abs(w) > TURNING_RADPS else 0.0
             return
         self.ctx.drive(*twist)
         self.feedback_message = "stepping away from a return inside the held object's sweep"
@@ -252,4 +326,5 @@ GLANCE_MARGIN_M = 0.05
 beyond the depth minimum."""
 
 
-__all__ = ["KeepClear", "SweepClear", "bump_guard"]
+__all__ = ["KeepClear", "SweepClear", "back_guard", "bump_guard", "move_blocked",
+           "rear_blocked"]

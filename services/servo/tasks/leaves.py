@@ -152,14 +152,24 @@ def orbit(twist: Twist, x_m: float, speed_max_mps: float) -> Twist:
 class Servo(Leaf):
     """The paper's visual servoing: the task's twist from ``feature``'s errors each tick (eq.
     4-5) until every error named in ``tolerances`` stays within it for ``hold_s`` (SUCCESS).
-    The target unseen for ``lost_s``: FAILURE ("lost"). ``post`` filters the twist."""
+    The target unseen for ``lost_s``: FAILURE ("lost"). ``post`` filters the twist.
+
+    With ``room_tolerances``: an error beyond its tolerance but within its room tolerance
+    counts as converged once it has stopped shrinking while the servo drives (over the last
+    ``stuck_s`` of measurements, the newest quarter's mean came less than ``STUCK_PROGRESS``
+    of its tolerance nearer zero than the oldest quarter's): the image shows that the move
+    which would reduce it does not happen (a chassis stalled against a wall it cannot sense
+    there), and the servo ends at the best pose the room allows."""
 
     def __init__(self, name: str, ctx: Context, task: ServoTask, feature: Feature,
                  tolerances: dict[str, float], hold_s: float, lost_s: float,
-                 post: TwistFilter | None = None) -> None:
+                 post: TwistFilter | None = None,
+                 room_tolerances: dict[str, float] | None = None, stuck_s: float = 3.0) -> None:
         super().__init__(name, ctx)
         self.task, self.feature, self.tolerances = task, feature, tolerances
         self.hold_s, self.lost_s, self.post = hold_s, lost_s, post
+        self.room_tolerances, self.stuck_s = room_tolerances or {}, stuck_s
+        self._history: dict[str, list[tuple[float, float]]] = {}
         self._held_since: float | None = None
         self._last_seen_s = 0.0
 
@@ -167,6 +177,7 @@ class Servo(Leaf):
         self.task.reset()
         self._held_since = None
         self._last_seen_s = self.ctx.now
+        self._history = {}
         self.feedback_message = ""
 
     def update(self) -> Status:
@@ -175,6 +186,7 @@ class Servo(Leaf):
         if meas is None:
             ctx.cmd.error = {name: None for name in self.tolerances}
             self._held_since = None
+            self._history = {}
             unseen = ctx.now - self._last_seen_s
             if unseen > self.lost_s:
                 self.feedback_message = f"lost: not seen for {unseen:.1f} s"
@@ -184,8 +196,9 @@ class Servo(Leaf):
         self._last_seen_s = ctx.now
         ctx.cmd.error = {**meas.errors, **meas.extra}
         ctx.cmd.ref_px = meas.ref_px
+        blocked = [k for k in self.tolerances if self._stuck(k, meas.errors.get(k), meas.stamp_s)]
         ok = all(meas.errors.get(k) is not None and abs(meas.errors[k]) < tol
-                 for k, tol in self.tolerances.items())
+                 or k in blocked for k, tol in self.tolerances.items())
         if ok:
             self._held_since = ctx.now if self._held_since is None else self._held_since
             if ctx.now - self._held_since >= self.hold_s:
@@ -201,8 +214,33 @@ class Servo(Leaf):
             twist = self.post(ctx, twist)
         ctx.drive(*twist)
         self.feedback_message = ", ".join(
-            f"{k} {v:+.3g}" for k, v in meas.errors.items() if v is not None)
+            f"{k} {v:+.3g}" for k, v in meas.errors.items() if v is not None) + (
+            f" ({', '.join(blocked)}: as far as the room allows)" if blocked else "")
         return Status.RUNNING
+
+    def _stuck(self, name: str, error: float | None, stamp_s: float) -> bool:
+        """Whether ``name``'s error, beyond its tolerance and within its room tolerance, has
+        stopped shrinking (see the class docstring)."""
+        room = self.room_tolerances.get(name)
+        if room is None or error is None or not self.tolerances[name] <= abs(error) < room:
+            self._history.pop(name, None)
+            return False
+        hist = self._history.setdefault(name, [])
+        if not hist or stamp_s > hist[-1][0]:
+            hist.append((stamp_s, abs(error)))
+        while len(hist) > 1 and hist[1][0] <= stamp_s - self.stuck_s:
+            hist.pop(0)
+        if stamp_s - hist[0][0] < self.stuck_s or len(hist) < 4:
+            return False
+        quarter = len(hist) // 4  # the oldest and newest quarters' means: noise averages out
+        progress = (sum(e for _, e in hist[:quarter]) - sum(e for _, e in hist[-quarter:])) \
+            / quarter
+        return progress < STUCK_PROGRESS * self.tolerances[name]
+
+
+STUCK_PROGRESS = 0.25
+"""A servo error that came less than this share of its tolerance nearer zero over
+``stuck_s`` has stopped shrinking (:class:`Servo`)."""
 
 
 class DriveByOdometry(Leaf):

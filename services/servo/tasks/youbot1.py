@@ -31,7 +31,7 @@ from ..mapping import (
 from ..senses import FRONT_X_M, LASER_SELF_M, LASER_XY_M
 from . import features as f
 from .core import Context, Leaf, Phase, Recover, guarded
-from .guards import SweepClear, bump_guard
+from .guards import SweepClear, back_guard, bump_guard
 from .leaves import (
     ArmGoal,
     ArmPoseIs,
@@ -821,7 +821,9 @@ def build(ctx: Context) -> py_trees.behaviour.Behaviour:
         Phase("align_partner", SweepClear("keep the sweep clear", Servo(
             "align with youbot2's code", ctx, align,
             lambda x: f.code_alignment(x, partner_code(x), c.partner_distance_m, True),
-            {"e_d_m": c.align_tol_m, "e_x_px": c.partner_ex_tol_px}, c.hold_s, c.lost_s), ctx),
+            {"e_d_m": c.align_tol_m, "e_x_px": c.partner_ex_tol_px}, c.hold_s, c.lost_s,
+            post=back_guard, room_tolerances={"e_x_px": c.partner_ex_room_tol_px}), ctx,
+            small_turns=True),
             ctx, c.align_partner_timeout_s)]),
         ctx, on={"lost"}, attempts=c.lost_retries, reason="lost youbot2's code: search again")
 
