@@ -2,11 +2,13 @@
 
 - :class:`SweepClear` (youBot_1 turning with the object held out): before its child runs, the
   circle the held object sweeps must be free of laser returns and of what the occupancy grid
-  holds occupied; it steps away first.
+  holds occupied; it steps away first. Round the alignment (``small_turns``) only what a
+  small turn can hit counts.
 - :class:`KeepClear` (youBot_2 after "left"): never drives closer to where youBot_1 stands;
   held back for long, it turns to look whether youBot_1 is still there.
 - :func:`bump_guard`: a twist filter, no driving on into a laser return near ahead, and no
   sideways move into something beside the chassis (the grid's): the base turns instead.
+- :func:`back_guard`: a twist filter, no backing into what the grid shows behind the chassis.
 """
 
 from __future__ import annotations
