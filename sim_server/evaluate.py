@@ -976,7 +976,7 @@ def _judge_episode(session, keys: Keys, seed: int, config: EvalConfig, children:
     if not wait_matching([control], 30):
         raise RuntimeError("the sim does not subscribe to the control key")
     # The sim starts paused in episode 0 with this seed; resume it (up to the first fault).
-    faults = _Faults(config, children, start, relays or {})
+    faults = _Faults(config, children, start, relays)
     codec.put_json(control, None, faults.resume())
     t0 = time.monotonic()
     judge = Judge(seed, 0, config.max_sim_time_s)

@@ -196,9 +196,9 @@ class Servo(Leaf):
         self._last_seen_s = ctx.now
         ctx.cmd.error = {**meas.errors, **meas.extra}
         ctx.cmd.ref_px = meas.ref_px
-        blocked = [k for k in self.tolerances if self._stuck(k, meas.errors.get(k), meas.stamp_s)]
+        stuck = [k for k in self.tolerances if self._stuck(k, meas.errors.get(k), meas.stamp_s)]
         ok = all(meas.errors.get(k) is not None and abs(meas.errors[k]) < tol
-                 or k in blocked for k, tol in self.tolerances.items())
+                 or k in stuck for k, tol in self.tolerances.items())
         if ok:
             self._held_since = ctx.now if self._held_since is None else self._held_since
             if ctx.now - self._held_since >= self.hold_s:
@@ -215,7 +215,7 @@ class Servo(Leaf):
         ctx.drive(*twist)
         self.feedback_message = ", ".join(
             f"{k} {v:+.3g}" for k, v in meas.errors.items() if v is not None) + (
-            f" ({', '.join(blocked)}: as far as the room allows)" if blocked else "")
+            f" ({', '.join(stuck)}: as far as the room allows)" if stuck else "")
         return Status.RUNNING
 
     def _stuck(self, name: str, error: float | None, stamp_s: float) -> bool:
